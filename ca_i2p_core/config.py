@@ -1,0 +1,237 @@
+"""Every number of CA-I2P in one place.
+
+Values come from the CA-I2P paper and, where it is silent, from 2D3D-MATR (see
+``../shared/reference/design-notes.md``). Code reads numbers from these dataclasses; it never
+hard-codes them. ``Config.to_dict`` / ``Config.from_dict`` round-trip through checkpoints and YAML.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass
+class DepthConfig:
+    """How a dataset's depth PNG maps to metres."""
+    scale: float = 1000.0          # metres = value / scale
+    max_depth: float = 6.0         # metres; farther values are dropped
+    invalid_values: tuple = (0, 65535)
+
+
+@dataclass
+class DataConfig:
+    gray: bool = True              # 2D3D-MATR feeds grayscale minus its own mean; False = RGB
+    max_points: int = 30000        # training cloud cap (random subsampling)
+    aug_rotation_deg: float = 10.0
+    aug_translation_sigma: float = 0.06
+    aug_jitter: float = 0.0025
+    # ground-truth pixel-point correspondence: 3D distance AND 2D distance
+    gt_dist_3d: float = 0.0375
+    gt_dist_2d: float = 8.0
+    pixel_stride: int = 2          # pixels of a 2D patch are taken at this stride
+
+
+@dataclass
+class ImageBackboneConfig:
+    in_channels: int = 1
+    base_width: int = 128          # encoder widths base, 2*base, 4*base
+    num_blocks: tuple = (2, 2, 2)
+    fine_dim: int = 128
+    coarse_dim: int = 512
+    norm_groups: int = 32
+    min_group_channels: int = 8
+    leaky_slope: float = 0.2
+    input_scale: float = 1.0       # compact presets may downscale the image internally
+
+
+@dataclass
+class PointBackboneConfig:
+    voxel_sizes: tuple = (0.05, 0.10, 0.20)   # grid subsampling of levels 1..3
+    kernel_points: int = 15
+    kernel_radius: float = 0.0625             # stage 1, doubles each stage
+    kernel_sigma: float = 0.05
+    widths: tuple = (64, 128, 256, 512, 1024)
+    fine_dim: int = 128
+    neighbor_limits: tuple = (32, 32, 32, 32)  # calibrated on training data
+    input_voxel: float = 0.025                # level-0 voxel of the input cloud before the backbone
+
+
+@dataclass
+class TransformerConfig:
+    d_model: int = 256
+    num_heads: int = 4
+    ffn_dim: int = 512
+    blocks: tuple = ("self", "cross", "self", "cross", "self", "cross")
+    fourier_frequencies: int = 10             # 2^0 .. 2^9, raw input kept
+    token_grid: tuple = (24, 32)              # coarse image tokens (h, w)
+    pyramid_levels: int = 3                   # 24x32 -> 12x16 -> 6x8 image patches
+
+
+@dataclass
+class CAAConfig:
+    ice: bool = True
+    pce: bool = True
+    cmcf: bool = True
+    ice_kernel: int = 7
+    pce_mode: str = "channel"                 # "channel": C x C attention (paper text); "point": N x N
+    cmcf_iterations: int = 1
+    cmcf_groups: int = 3
+
+
+@dataclass
+class GOSConfig:
+    enabled: bool = True
+    sinkhorn_iterations: int = 10
+    sinkhorn_epsilon: float = 0.05
+    readout: str = "mutual_argmax"            # how matches are read from the transport plan
+    readout_threshold: float = 0.0            # plan entries (times N) below this are dropped
+
+
+@dataclass
+class MatchingConfig:
+    patch_max_points: int = 128
+    patch_min_points: int = 5
+    coarse_topk: int = 3
+    coarse_threshold: float = 0.75
+    coarse_fallback: int = 96
+    fine_topk: int = 1
+    fine_threshold: float = 0.75
+
+
+@dataclass
+class PnPConfig:
+    method: str = "P3P"
+    iterations: int = 50000
+    reprojection_error: float = 8.0
+    confidence: float = 0.99
+    min_correspondences: int = 4
+    refine: bool = True                       # Levenberg-Marquardt on the inliers
+
+
+@dataclass
+class LossConfig:
+    l1_cmcf: float = 1.0
+    l2_coarse: float = 1.0
+    l3_fine: float = 1.0
+    positive_margin: float = 0.1
+    negative_margin: float = 1.4
+    coarse_scale: float = 40.0
+    fine_scale: float = 24.0
+    coarse_positive_overlap: float = 0.3
+    coarse_negative_overlap: float = 0.2
+    fine_samples: int = 256
+    fine_neg_dist_3d: float = 0.10
+    fine_neg_dist_2d: float = 12.0
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    lr_decay: float = 0.95                    # per epoch
+    epochs: int = 20
+    batch_size: int = 1
+    seed: int = 0
+
+
+@dataclass
+class MetricConfig:
+    ir_threshold: float = 0.05                # metres
+    fmr_threshold: float = 0.1                # IR share
+    rr_rmse: float = 0.1                      # metres
+
+
+@dataclass
+class Config:
+    name: str = "paper"
+    data: DataConfig = field(default_factory=DataConfig)
+    image: ImageBackboneConfig = field(default_factory=ImageBackboneConfig)
+    point: PointBackboneConfig = field(default_factory=PointBackboneConfig)
+    transformer: TransformerConfig = field(default_factory=TransformerConfig)
+    caa: CAAConfig = field(default_factory=CAAConfig)
+    gos: GOSConfig = field(default_factory=GOSConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    metric: MetricConfig = field(default_factory=MetricConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        """Inverse of ``to_dict``; unknown keys are an error so a stale checkpoint is caught."""
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(d) - set(names)
+        if unknown:
+            raise ValueError(f"unknown config sections {sorted(unknown)}; expected {sorted(names)}")
+        kwargs = {}
+        for key, value in d.items():
+            factory = names[key].default_factory
+            is_section = factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
+            kwargs[key] = _section_from_dict(factory, value) if is_section else value
+        return cls(**kwargs)
+
+
+def _section_from_dict(section_cls, d: dict):
+    names = {f.name: f for f in dataclasses.fields(section_cls)}
+    unknown = set(d) - set(names)
+    if unknown:
+        raise ValueError(f"unknown keys {sorted(unknown)} in config section {section_cls.__name__}")
+    defaults = section_cls()
+    # YAML/JSON turn tuples into lists: restore the declared container type
+    return section_cls(**{k: tuple(v) if isinstance(getattr(defaults, k), tuple) else v for k, v in d.items()})
+
+
+# The paper's ablation rows (Table "Ablation study results"): (ice, pce, cmcf, gos)
+ABLATIONS = {
+    "M1": (False, False, False, False),
+    "M2": (True, False, False, False),
+    "M3": (False, True, False, False),
+    "M4": (True, True, False, False),
+    "M5": (False, False, True, False),
+    "M6": (True, True, True, False),
+    "M7": (False, False, False, True),
+    "M8": (True, True, True, True),
+}
+
+
+def apply_ablation(cfg: Config, row: str) -> Config:
+    if row not in ABLATIONS:
+        raise ValueError(f"unknown ablation {row!r}; expected one of {sorted(ABLATIONS)}")
+    cfg = copy.deepcopy(cfg)
+    cfg.caa.ice, cfg.caa.pce, cfg.caa.cmcf, cfg.gos.enabled = ABLATIONS[row]
+    return cfg
+
+
+def paper() -> Config:
+    """The design-notes widths (2D3D-MATR backbone sizes)."""
+    return Config(name="paper")
+
+
+def compact() -> Config:
+    """Narrow model for a 2-core CPU: <= 0.5 s a registration at 640x480 with 30k points."""
+    cfg = Config(name="compact")
+    cfg.image.base_width = 32
+    cfg.image.coarse_dim = 128
+    cfg.image.fine_dim = 64
+    cfg.image.input_scale = 0.5
+    cfg.point.widths = (32, 64, 128, 256, 256)
+    cfg.point.fine_dim = 64
+    cfg.point.input_voxel = 0.03
+    cfg.transformer.d_model = 128
+    cfg.transformer.ffn_dim = 256
+    cfg.data.max_points = 8000
+    return cfg
+
+
+PRESETS = {"paper": paper, "compact": compact}
+
+
+def get_config(name: str = "compact", ablation: str | None = None) -> Config:
+    if name not in PRESETS:
+        raise ValueError(f"unknown config preset {name!r}; expected one of {sorted(PRESETS)}")
+    cfg = PRESETS[name]()
+    return apply_ablation(cfg, ablation) if ablation else cfg

@@ -1,0 +1,32 @@
+"""ament_python package: installs the ament index marker, package.xml, config and launch files."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "ca_i2p_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=["ca_i2p_core*", "ca_i2p_ros*", "msg_tools*"]),
+    package_data={"ca_i2p_core": ["checkpoints/*.pt", "checkpoints/*.md"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+    ],
+    python_requires=">=3.10",
+    install_requires=["numpy", "scipy", "torch", "tqdm", "pyyaml", "rosbags"],
+    zip_safe=False,
+    maintainer="ca-i2p-ros developers",
+    maintainer_email="ca-i2p-ros@users.noreply.github.com",
+    description="CA-I2P image-to-point-cloud registration: library, ROS 2 localization node, bag tools",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "ca-i2p = ca_i2p_core.cli:main",
+            "ca_i2p_localizer = ca_i2p_ros.localizer:main",
+        ],
+    },
+)
