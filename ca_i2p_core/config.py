@@ -30,6 +30,23 @@ class DataConfig:
     gt_dist_3d: float = 0.0375
     gt_dist_2d: float = 8.0
     pixel_stride: int = 2          # pixels of a 2D patch are taken at this stride
+    max_depth: float = 6.0         # metres; farther depth values are dropped
+    # 7-Scenes (raw release): depth camera K, and the 'community' colour calibration
+    sevenscenes_depth_scale: float = 1000.0
+    sevenscenes_intrinsics: tuple = (585.0, 585.0, 320.0, 240.0)          # fx fy cx cy
+    sevenscenes_community_intrinsics: tuple = (525.0, 525.0, 320.0, 240.0)
+    sevenscenes_community_shift: tuple = (-0.025, 0.0, 0.0)  # depth point -> colour camera, metres
+    # RGB-D Scenes V2 (UW release): depth in 0.1 mm, intrinsics not shipped (see shared/data/README.md)
+    rgbdv2_depth_scale: float = 10000.0
+    rgbdv2_intrinsics: tuple = (525.0, 525.0, 320.0, 240.0)
+    # pair building (ca-i2p build-pairs): fragments of N frames, one image every S frames
+    fragment_frames: int = 25
+    image_stride: int = 25
+    fragment_voxel: float = 0.01           # metres, grid of the fused fragment cloud
+    fragment_pixel_stride: int = 2         # depth pixels fused into a fragment, every k-th row/column
+    overlap_pixel_stride: int = 4          # image pixels tested when scoring a pair's overlap
+    min_overlap_7scenes: float = 0.5
+    min_overlap_rgbdv2: float = 0.3
 
 
 @dataclass
