@@ -1,0 +1,80 @@
+"""``ca-i2p train``: train a CA-I2P model on pairs metadata (single process, or torchrun for DDP).
+
+    ca-i2p train --config compact --ablation M8 --data-root PAIRS/data --metadata PAIRS/metadata/train.pkl \
+        --val-metadata VAL/metadata/val.pkl --val-data-root VAL/data --out runs/compact_m8 --resume
+    torchrun --nproc_per_node 2 -m ca_i2p_core.cli train ... --device cuda       # DDP, nccl
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ca_i2p_core.config import ABLATIONS, PRESETS, get_config
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", choices=sorted(PRESETS), default="compact", help="config preset")
+    p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None,
+                   help="the paper's ablation row (M1 = 2D3D-MATR baseline ... M8 = all modules)")
+    p.add_argument("--data-root", required=True, help="folder the training records' paths are relative to")
+    p.add_argument("--metadata", required=True, help="training pairs metadata .pkl")
+    p.add_argument("--val-metadata", default=None, help="validation pairs metadata .pkl (for RR and best.pt)")
+    p.add_argument("--val-data-root", default=None, help="folder of the validation records (default --data-root)")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, CSV logs, curves.png)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default: the config's train.epochs)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUT/last.pt with its config (starts fresh when there is none)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (under torchrun: cuda = cuda:LOCAL_RANK)")
+    p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision (default: on for CUDA only)")
+    p.add_argument("--num-workers", type=int, default=1, help="DataLoader workers preparing point pyramids")
+    p.add_argument("--val-every", type=int, default=0, help="validate every N steps (0: at epoch ends only)")
+    p.add_argument("--val-pairs", type=int, default=30, help="cap on validation pairs (evenly spread; 0 = all)")
+    p.add_argument("--save-every", type=int, default=50, help="write OUT/last.pt every N steps")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
+    p.add_argument("--lr", type=float, default=None, help="learning rate (default: the config's train.lr)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads of the main process")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bars (logs still written)")
+
+
+def resolve_config(args):
+    """The preset + ablation, or on --resume the config stored in OUT/last.pt (it must not change mid-run)."""
+    last = Path(args.out) / "last.pt"
+    if args.resume and last.is_file():
+        from ca_i2p_core.checkpoint import read_checkpoint
+        cfg = read_checkpoint(last)["config"]
+        asked = get_config(args.config, args.ablation)
+        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name):
+            print(f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation", file=sys.stderr)
+        return cfg
+    if args.resume:
+        print(f"--resume: {last} does not exist yet; starting a new run", file=sys.stderr)
+        args.resume = False
+    cfg = get_config(args.config, args.ablation)
+    if args.epochs is not None:
+        cfg.train.epochs = args.epochs
+    if args.lr is not None:
+        cfg.train.lr = args.lr
+    return cfg
+
+
+def run(args) -> int:
+    from ca_i2p_core.training.trainer import Trainer, TrainOptions
+
+    cfg = resolve_config(args)
+    opts = TrainOptions(data_root=args.data_root, metadata=args.metadata, out=args.out,
+                        val_metadata=args.val_metadata, val_data_root=args.val_data_root, epochs=args.epochs,
+                        max_steps=args.max_steps, resume=args.resume, device=args.device, amp=args.amp,
+                        num_workers=args.num_workers, val_every=args.val_every, val_pairs=args.val_pairs,
+                        save_every=args.save_every, seed=args.seed, threads=args.threads,
+                        progress=not args.no_progress)
+    trainer = Trainer(cfg, opts)
+    try:
+        summary = trainer.train()
+    except KeyboardInterrupt:
+        return 130
+    if trainer.dist.is_main:
+        print(json.dumps(summary))
+    return 0

@@ -1,0 +1,405 @@
+"""The CA-I2P trainer: Adam with the config's lr / weight decay / per-epoch decay, resumable, DDP, AMP.
+
+Run directory layout (``--out``):
+    last.pt           weights + optimizer / scheduler / scaler / step / RNG state, every ``save_every`` steps,
+                      at each epoch end and on an interrupt (SIGINT / SIGTERM): ``--resume`` restarts from it,
+                      mid-epoch included (the epoch's sample order is a function of seed and epoch, so the
+                      pairs already seen are skipped)
+    epoch_NNN.pt      weights at the end of each epoch
+    best.pt           weights with the best validation RR so far (ties: higher IR)
+    train_log.csv     one row per optimizer step (loss terms, lr, seconds)
+    val_log.csv       one row per validation (RR, IR, FMR, PIR, RRE, RTE, latency)
+    curves.png        loss and validation RR against step, redrawn after each validation
+"""
+from __future__ import annotations
+
+import math
+import random
+import signal
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Sampler
+from tqdm import tqdm
+
+from ca_i2p_core.checkpoint import read_checkpoint, save_checkpoint
+from ca_i2p_core.config import ABLATIONS, Config
+from ca_i2p_core.data import read_metadata
+from ca_i2p_core.training import distributed
+from ca_i2p_core.training.evaluation import evaluate_records, spread_subset
+from ca_i2p_core.training.log import CsvLog
+
+LOSS_KEYS = ("total", "coarse", "fine", "cmcf")
+VAL_KEYS = ("RR", "IR", "FMR", "PIR", "RRE", "RTE")
+DATA_ATTRIBUTION = ("Microsoft 7-Scenes (Shotton et al., CVPR 2013), Microsoft Research non-commercial "
+                    "research licence")
+
+
+@dataclass
+class TrainOptions:
+    data_root: str
+    metadata: str
+    out: str
+    val_metadata: str | None = None
+    val_data_root: str | None = None       # defaults to data_root
+    epochs: int | None = None              # default cfg.train.epochs
+    max_steps: int | None = None           # stop after this many optimizer steps in total
+    resume: bool = False
+    device: str = "cpu"
+    amp: bool | None = None                # default: on for CUDA
+    num_workers: int = 1
+    val_every: int = 0                     # steps between validations; 0 = at epoch ends only
+    val_pairs: int = 30                    # cap on validation pairs (evenly spread)
+    save_every: int = 50                   # steps between last.pt writes
+    seed: int | None = None                # default cfg.train.seed
+    threads: int | None = None             # torch intra-op threads of the main process
+    progress: bool = True
+
+
+class EpochSampler(Sampler):
+    """A seeded permutation per epoch, split across ranks, that can start after ``skip`` of this rank's items."""
+
+    def __init__(self, n: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1, skip: int = 0):
+        g = torch.Generator().manual_seed(seed * 100_003 + epoch)
+        order = torch.randperm(n, generator=g).tolist()
+        per_rank = math.ceil(n / world_size)
+        order += order[: per_rank * world_size - n]          # pad so every rank takes the same number of steps
+        self.indices = order[rank::world_size][skip:]
+
+    def __iter__(self):
+        return iter(self.indices)
+
+    def __len__(self):
+        return len(self.indices)
+
+
+def steps_per_epoch(n_pairs: int, batch_size: int, world_size: int) -> int:
+    return math.ceil(n_pairs / world_size) // batch_size
+
+
+def _seed_worker(worker_id: int) -> None:
+    # numpy / random in workers would otherwise share the parent's state (identical augmentation)
+    seed = torch.initial_seed() % 2 ** 32
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def to_device(obj, device):
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device, non_blocking=True)
+    if isinstance(obj, dict):
+        return {k: to_device(v, device) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_device(v, device) for v in obj)
+    return obj
+
+
+def _rng_state() -> dict:
+    np_state = np.random.get_state()
+    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
+             "python_version": random.getstate()[0], "python_gauss": random.getstate()[2],
+             "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), *np_state[2:]]}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    random.setstate((state["python_version"], tuple(state["python"]), state["python_gauss"]))
+    name, keys, *rest = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), *rest))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def describe_data(records: list[dict], metadata_path: str, data_root: str) -> dict:
+    """What a checkpoint was trained on, from the records themselves."""
+    frames = [r["image_frame"] for r in records if "image_frame" in r]
+    overlaps = [float(r["overlap"]) for r in records]
+    return {"metadata": str(metadata_path), "data_root": str(data_root), "pairs": len(records),
+            "scenes": sorted({str(r["scene_name"]) for r in records}),
+            "datasets": sorted({str(r.get("dataset", "?")) for r in records}),
+            "image_frames": [int(min(frames)), int(max(frames))] if frames else None,
+            "overlap": [min(overlaps), max(overlaps)] if overlaps else None,
+            "calibration": sorted({str(r.get("calibration", "?")) for r in records}),
+            "attribution": DATA_ATTRIBUTION}
+
+
+class Trainer:
+    def __init__(self, cfg: Config, opts: TrainOptions):
+        from ca_i2p_core.data.dataset import PairDataset
+        from ca_i2p_core.model import CAI2P
+
+        self.cfg, self.opts = cfg, opts
+        self.dist, self.device = distributed.setup(opts.device)
+        self.out = Path(opts.out)
+        self.seed = cfg.train.seed if opts.seed is None else opts.seed
+        self.cfg.train.seed = self.seed
+        self.epochs = cfg.train.epochs if opts.epochs is None else opts.epochs
+        if opts.threads:
+            torch.set_num_threads(opts.threads)
+        self._seed_everything(self.seed + self.dist.rank)
+        self.amp = self.device.type == "cuda" if opts.amp is None else opts.amp and self.device.type == "cuda"
+        self.amp_dtype = torch.bfloat16 if self.amp and torch.cuda.is_bf16_supported() else torch.float16
+
+        self.train_records = read_metadata(opts.metadata)
+        if not self.train_records:
+            raise ValueError(f"{opts.metadata}: no training pairs")
+        self.val_records = read_metadata(opts.val_metadata) if opts.val_metadata else []
+        self.dataset = PairDataset(opts.data_root, self.train_records, cfg, train=True)
+        self.steps_per_epoch = steps_per_epoch(len(self.dataset), cfg.train.batch_size, self.dist.world_size)
+        if self.steps_per_epoch == 0:
+            raise ValueError(f"{len(self.dataset)} pairs over {self.dist.world_size} processes make no batch of "
+                             f"{cfg.train.batch_size}")
+
+        self.model = CAI2P(cfg).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.train.lr_decay)
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp and self.amp_dtype == torch.float16)
+        self.step, self.epoch, self.step_in_epoch = 0, 0, 0
+        self.best = (-1.0, -1.0)          # (RR, IR) of best.pt
+        self.skipped = 0                  # steps dropped for a non-finite loss or gradient
+        self.elapsed = 0.0
+        self.last_val, self.last_val_step = None, None     # metrics of the latest validation
+        if opts.resume:
+            self._resume()
+        self.net = self.model
+        if self.dist.enabled:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=True)
+        resume_step = self.step if opts.resume else None
+        self.train_log = self.val_log = None
+        if self.dist.is_main:
+            self.train_log = CsvLog(self.out / "train_log.csv",
+                                    ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped"],
+                                    resume_step)
+            self.val_log = CsvLog(self.out / "val_log.csv", ["step", "epoch", "pairs", *VAL_KEYS, "latency_median_s"],
+                                  resume_step)
+
+    # ----------------------------------------------------------------------------------------- set-up
+    def _seed_everything(self, seed: int) -> None:
+        random.seed(seed)
+        np.random.seed(seed % 2 ** 32)
+        torch.manual_seed(seed)
+
+    def _resume(self) -> None:
+        path = self.out / "last.pt"
+        payload = read_checkpoint(path, map_location=self.device)
+        from ca_i2p_core.checkpoint import load_into_model
+        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
+        state = payload.get("training_state")
+        if state is None:
+            raise ValueError(f"{path} has no training state (optimizer, step); it cannot be resumed")
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.step, self.epoch, self.step_in_epoch = state["step"], state["epoch"], state["step_in_epoch"]
+        self.best, self.skipped, self.elapsed = tuple(state["best"]), state["skipped"], state["elapsed_s"]
+        self.last_val, self.last_val_step = state["last_val"], state["last_val_step"]
+        if state["world_size"] == self.dist.world_size:
+            _set_rng_state(state["rng"][self.dist.rank] if self.dist.rank < len(state["rng"]) else state["rng"][0])
+        if self.dist.is_main:
+            print(f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
+                  file=sys.stderr)
+
+    def _loader(self) -> DataLoader:
+        skip = self.step_in_epoch * self.cfg.train.batch_size
+        sampler = EpochSampler(len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip)
+        return DataLoader(self.dataset, batch_size=None, sampler=sampler, num_workers=self.opts.num_workers,
+                          worker_init_fn=_seed_worker, pin_memory=self.device.type == "cuda",
+                          persistent_workers=False)
+
+    # ----------------------------------------------------------------------------------------- loop
+    def train(self) -> dict:
+        """Train until ``epochs`` or ``max_steps``; returns a summary. Interrupts save last.pt first."""
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            while self.epoch < self.epochs and not self._done():
+                self._train_epoch()
+                if self.step_in_epoch >= self.steps_per_epoch:        # a full epoch, not a max-steps stop
+                    self._end_epoch()
+            self._validate_all_ranks()
+            if self.dist.is_main:
+                self._draw_curves()
+            self._save_last()
+        except KeyboardInterrupt:
+            self._save_last(collective=False)          # other ranks may be gone: no collective call
+            if self.dist.is_main:
+                print(f"interrupted: saved {self.out / 'last.pt'} at step {self.step}; continue with --resume",
+                      file=sys.stderr)
+            raise
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            distributed.teardown(self.dist)
+        return {"step": self.step, "epoch": self.epoch, "best_rr": self.best[0], "skipped": self.skipped,
+                "elapsed_s": self.elapsed, "out": str(self.out)}
+
+    def _done(self) -> bool:
+        return self.opts.max_steps is not None and self.step >= self.opts.max_steps
+
+    def _train_epoch(self) -> None:
+        self.model.train()
+        loader = self._loader()
+        bs = self.cfg.train.batch_size
+        bar = tqdm(total=self.steps_per_epoch, initial=self.step_in_epoch, desc=f"epoch {self.epoch + 1}/{self.epochs}",
+                   disable=not (self.opts.progress and self.dist.is_main), dynamic_ncols=True)
+        micro, started = [], time.perf_counter()
+        for item in loader:
+            micro.append(item)
+            if len(micro) < bs:
+                continue
+            losses = self._optimizer_step(micro)
+            micro = []
+            seconds = time.perf_counter() - started
+            self.elapsed += seconds
+            self.step += 1
+            self.step_in_epoch += 1
+            self._log_step(losses, seconds)
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses['total']:.3f}", lr=f"{self._lr():.2e}")
+            if self.opts.val_every and self.step % self.opts.val_every == 0:
+                self._validate_all_ranks()
+            if self.opts.save_every and self.step % self.opts.save_every == 0:
+                self._save_last()
+            if self._done() or self.step_in_epoch >= self.steps_per_epoch:
+                break
+            started = time.perf_counter()
+        bar.close()
+
+    def _optimizer_step(self, micro: list) -> dict:
+        self.optimizer.zero_grad(set_to_none=True)
+        totals = {k: 0.0 for k in LOSS_KEYS}
+        finite = True
+        for i, item in enumerate(micro):
+            sync = nullcontext() if (i == len(micro) - 1 or not self.dist.enabled) else self.net.no_sync()
+            with sync:
+                losses = self._losses(item)
+                total = losses["total"] / len(micro)
+                finite &= bool(torch.isfinite(total))
+                self.scaler.scale(total).backward()
+            for k in LOSS_KEYS:
+                if k in losses:
+                    totals[k] += float(losses[k].detach()) / len(micro)
+        self.scaler.unscale_(self.optimizer)
+        finite &= all(torch.isfinite(p.grad).all() for p in self.model.parameters() if p.grad is not None)
+        if self.dist.enabled:                 # every rank must agree, or their weights drift apart
+            flag = torch.tensor([float(finite)], device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MIN)
+            finite = bool(flag.item())
+        if finite:
+            self.scaler.step(self.optimizer)
+        else:
+            self.skipped += 1
+        self.scaler.update()
+        return totals
+
+    def _losses(self, item) -> dict:
+        inputs, gt = to_device(item["inputs"], self.device), to_device(item["gt"], self.device)
+        with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp):
+            out = self.net(inputs)
+            return self.model.loss(out, gt)
+
+    def _lr(self) -> float:
+        return self.optimizer.param_groups[0]["lr"]
+
+    def _log_step(self, losses: dict, seconds: float) -> None:
+        if self.train_log:
+            self.train_log.write({"step": self.step, "epoch": self.epoch + 1, "lr": self._lr(), "seconds": seconds,
+                                  "skipped": self.skipped, **{f"loss_{k}": v for k, v in losses.items()}})
+
+    def _end_epoch(self) -> None:
+        self.epoch += 1
+        self.step_in_epoch = 0
+        self.scheduler.step()
+        self._validate_all_ranks()
+        if self.dist.is_main:
+            save_checkpoint(self.out / f"epoch_{self.epoch:03d}.pt", self.model, self.cfg, self._metadata())
+        self._save_last()
+
+    # ----------------------------------------------------------------------------------------- validation
+    def _validate_all_ranks(self) -> None:
+        """Rank 0 validates (once a step at most) while the others wait."""
+        if not self.val_records or self.last_val_step == self.step:
+            return
+        if self.dist.is_main:
+            self._validate()
+        self.last_val_step = self.step
+        distributed.barrier(self.dist)
+
+    def _validate(self) -> dict:
+        from ca_i2p_core.registrar import Registrar
+
+        records = spread_subset(self.val_records, self.opts.val_pairs)
+        registrar = Registrar(self.model, self.cfg, device=self.device)
+        report, _ = evaluate_records(registrar, self.opts.val_data_root or self.opts.data_root, records,
+                                     self.cfg.metric, progress=self.opts.progress, desc="validation")
+        self.model.train()
+        mean = report["mean"]
+        self.last_val, self.last_val_step = {k: mean.get(k) for k in VAL_KEYS}, self.step
+        self.val_log.write({"step": self.step, "epoch": self.epoch, "pairs": len(records), **self.last_val,
+                            "latency_median_s": report["latency_s"]["median"]})
+        score = (float(mean.get("RR") or 0.0), float(mean.get("IR") or 0.0))
+        if score > self.best:
+            self.best = score
+            save_checkpoint(self.out / "best.pt", self.model, self.cfg, self._metadata())
+        self._draw_curves()
+        return report
+
+    def _draw_curves(self) -> None:
+        from ca_i2p_core.figures import training_curves
+        training_curves(self.out / "curves.png", self.out / "train_log.csv", self.out / "val_log.csv")
+
+    # ----------------------------------------------------------------------------------------- checkpoints
+    def _metadata(self) -> dict:
+        return {
+            "training": {"ablation": ablation_of(self.cfg), "step": self.step, "epoch": self.epoch, "epochs": self.epochs, "seed": self.seed,
+                         "device": str(self.device), "device_name": _device_name(self.device),
+                         "world_size": self.dist.world_size, "amp": self.amp, "lr": self._lr(),
+                         "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
+                         "options": asdict(self.opts), "command": " ".join(sys.argv)},
+            "data": {"train": describe_data(self.train_records, self.opts.metadata, self.opts.data_root),
+                     "val": describe_data(self.val_records, self.opts.val_metadata, self.opts.val_data_root
+                                          or self.opts.data_root) if self.val_records else None},
+            "metrics": {"val": self.last_val, "val_step": self.last_val_step,
+                        "val_pairs": min(len(self.val_records), self.opts.val_pairs or len(self.val_records)),
+                        "best_val_rr": self.best[0] if self.best[0] >= 0 else None},
+        }
+
+    def _save_last(self, collective: bool = True) -> None:
+        rng = [_rng_state()]
+        if self.dist.enabled and collective:
+            gathered = [None] * self.dist.world_size
+            torch.distributed.all_gather_object(gathered, rng[0])
+            rng = gathered
+        if not self.dist.is_main:
+            return
+        state = {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                 "scaler": self.scaler.state_dict(), "step": self.step, "epoch": self.epoch,
+                 "step_in_epoch": self.step_in_epoch, "best": list(self.best), "skipped": self.skipped,
+                 "elapsed_s": self.elapsed, "world_size": self.dist.world_size, "rng": rng,
+                 "last_val": self.last_val, "last_val_step": self.last_val_step}
+        save_checkpoint(self.out / "last.pt", self.model, self.cfg, self._metadata(), training_state=state)
+
+
+def ablation_of(cfg: Config) -> str | None:
+    """The ablation row (M1..M8) whose module switches this config has."""
+    switches = (cfg.caa.ice, cfg.caa.pce, cfg.caa.cmcf, cfg.gos.enabled)
+    return next((row for row, sw in ABLATIONS.items() if sw == switches), None)
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    import platform
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")

@@ -1,0 +1,78 @@
+"""Checkpoints: round trip with config and metadata, fp16 storage, clear errors for bad files."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ca_i2p_core.checkpoint import (DEFAULT_CHECKPOINT, CheckpointError, config_differences, load_checkpoint,
+                                    load_into_model, save_checkpoint)
+from ca_i2p_core.config import get_config
+
+
+def _net(width=16):
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Linear(3, width), torch.nn.GroupNorm(4, width), torch.nn.Linear(width, width))
+
+
+def test_round_trip_keeps_weights_config_and_metadata(tmp_path):
+    cfg = get_config("compact", "M1")
+    net = _net()
+    meta = {"data": {"pairs": 3, "scenes": ["redkitchen"]}, "metrics": {"val": {"RR": 0.5}}}
+    save_checkpoint(tmp_path / "a.pt", net, cfg, meta)
+    state, cfg2, meta2 = load_checkpoint(tmp_path / "a.pt")
+    assert cfg2 == cfg and cfg2.caa.ice is False
+    assert meta2["data"] == meta["data"] and meta2["metrics"] == meta["metrics"]
+    assert meta2["storage_dtype"] == "float32"
+    for k, v in net.state_dict().items():
+        assert torch.equal(state[k], v)
+    assert not list(tmp_path.glob(".*.tmp")), "atomic write left a temp file"
+
+
+def test_half_storage_is_smaller_and_loads_as_float32(tmp_path):
+    cfg = get_config("compact")
+    net = _net(512)
+    full = save_checkpoint(tmp_path / "full.pt", net, cfg)
+    half = save_checkpoint(tmp_path / "half.pt", net, cfg, half=True)
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    state, _, meta = load_checkpoint(half)
+    assert meta["storage_dtype"] == "float16"
+    for k, v in net.state_dict().items():
+        assert state[k].dtype == torch.float32
+        torch.testing.assert_close(state[k], v, atol=2e-3, rtol=1e-3)
+
+
+def test_missing_truncated_and_foreign_files(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "nope.pt")
+    good = save_checkpoint(tmp_path / "good.pt", _net(), get_config("compact"))
+    data = good.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+        load_checkpoint(tmp_path / "cut.pt")
+    torch.save({"model": _net().state_dict()}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a CA-I2P checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    torch.save(_net(), tmp_path / "pickled_module.pt")
+    with pytest.raises(CheckpointError, match="safe .weights_only. load refuses"):
+        load_checkpoint(tmp_path / "pickled_module.pt")
+
+
+def test_default_path_error_names_the_recipe():
+    if DEFAULT_CHECKPOINT.is_file():
+        pytest.skip("the shipped checkpoint exists")
+    with pytest.raises(CheckpointError, match="make train-compact"):
+        load_checkpoint()
+
+
+def test_mismatch_names_the_differences(tmp_path):
+    a, b = get_config("compact"), get_config("paper")
+    diffs = config_differences(a, b)
+    assert any(d.startswith("image.base_width: 32 != 128") for d in diffs)
+    net = _net()
+    state = net.state_dict()
+    with pytest.raises(CheckpointError, match="another architecture.*image.base_width"):
+        load_into_model(net, state, a, b)
+    with pytest.raises(CheckpointError, match="another shape"):
+        load_into_model(_net(8), state, a, a)
+    with pytest.raises(CheckpointError, match="missing"):
+        load_into_model(_net(), {k: v for k, v in list(state.items())[1:]}, a, a)
