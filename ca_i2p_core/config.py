@@ -42,9 +42,9 @@ class DataConfig:
     # pair building (ca-i2p build-pairs): fragments of N frames, one image every S frames
     fragment_frames: int = 25
     image_stride: int = 25
-    fragment_voxel: float = 0.01           # metres, grid of the fused fragment cloud
-    fragment_pixel_stride: int = 2         # depth pixels fused into a fragment, every k-th row/column
-    overlap_pixel_stride: int = 4          # image pixels tested when scoring a pair's overlap
+    fragment_voxel: float = 0.02           # metres, grid of the fused fragment cloud (model input grid is coarser)
+    fragment_pixel_stride: int = 3         # depth pixels fused into a fragment, every k-th row/column
+    overlap_pixel_stride: int = 8          # image pixels tested when scoring a pair's overlap (4800 at 640x480)
     min_overlap_7scenes: float = 0.5
     min_overlap_rgbdv2: float = 0.3
 

@@ -182,13 +182,21 @@ def voxel_downsample(points: np.ndarray, voxel: float, *extra: np.ndarray):
     if len(points) == 0:
         return (points.reshape(0, 3), *extra) if extra else points.reshape(0, 3)
     keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) < 2.0 ** 62:
+        # one int64 a voxel (x-major, so the order equals the lexicographic one): 1-D unique is ~10x faster
+        linear = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+        _, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
+    else:
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
 
     def mean(a):
-        out = np.zeros((len(counts),) + a.shape[1:], dtype=np.float64)
-        np.add.at(out, inverse, a)
-        return (out / counts.reshape((-1,) + (1,) * (a.ndim - 1))).astype(a.dtype)
+        flat = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+        sums = np.stack([np.bincount(inverse, weights=flat[:, c], minlength=len(counts))
+                         for c in range(flat.shape[1])], axis=1)
+        return (sums / counts[:, None]).reshape((len(counts),) + a.shape[1:]).astype(a.dtype)
 
     down = mean(points)
     return (down, *[mean(a) for a in extra]) if extra else down

@@ -148,12 +148,8 @@ class RGBDFrame:
 
     def points(self, pixel_stride: int = 1) -> np.ndarray:
         """Valid depth pixels back-projected into the colour camera frame, (N, 3) float64 metres."""
-        depth = self.depth
-        if pixel_stride > 1:
-            mask = np.zeros(depth.shape, dtype=bool)
-            mask[::pixel_stride, ::pixel_stride] = True
-            depth = np.where(mask, depth, 0.0)
-        pts, _ = geo.backproject(depth, self.K_depth)
+        v, u = np.nonzero(self.depth[::pixel_stride, ::pixel_stride] > 0)
+        pts, _ = geo.backproject(self.depth, self.K_depth, np.stack([u, v], axis=1) * pixel_stride)
         return geo.transform(self.depth_to_color, pts)
 
     def depth_in_color(self) -> np.ndarray:

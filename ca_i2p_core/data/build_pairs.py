@@ -1,0 +1,243 @@
+"""Image / point-cloud pairs from raw RGB-D sequences, written in the 2D3D-MATR layout (``pairs.py``).
+
+Construction (design notes, "Benchmarks and metrics"): a *fragment* fuses N consecutive depth frames
+(every k-th depth pixel back-projected, moved into the fragment's first colour camera, voxel-grid
+downsampled); one *image* every S frames; every image is scored against every fragment of the same
+sequence and a pair is kept when its overlap is at or above the threshold (0.5 7-Scenes, 0.3 RGB-D V2).
+
+Overlap of a pair = share of the image's depth pixels (on a grid of every ``overlap_pixel_stride``-th
+pixel, back-projected with the image's own depth) whose nearest fragment point in 3D lies within
+``gt_dist_3d`` (3.75 cm) AND projects within ``gt_dist_2d`` (8 px) of the pixel: the pixel side of
+the ground-truth rule in ``ground_truth.py``. With ``--frames A:B`` both the image and every frame of a
+fragment lie in [A, B). A fragment window uses the frames of it that exist (RGB-D V2 in ../shared has
+only every 50th frame) and is skipped when it has none.
+
+Images are copied (byte for byte), depth is written as millimetre PNG aligned with the image under
+the recorded K (the raw depth for calibration 'none'), clouds as float32 ``.npy``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.config import DataConfig
+from ca_i2p_core.data import ground_truth as gt
+from ca_i2p_core.data import rgbdv2, sevenscenes
+from ca_i2p_core.data.frames import DataError, read_intrinsics_txt, write_depth_mm, write_intrinsics_txt
+from ca_i2p_core.data.pairs import write_metadata
+
+DATASETS = ("7scenes", "rgbdv2")
+HIST_BINS = np.round(np.arange(0.0, 1.0001, 0.1), 2)
+
+
+@dataclass
+class BuildOptions:
+    dataset: str
+    root: str
+    out: str
+    scenes: list = field(default_factory=list)      # empty: every scene of the split found under root
+    split: str = "all"
+    frames: tuple | None = None                     # [A, B) or None for all
+    frames_per_fragment: int | None = None          # None: DataConfig.fragment_frames
+    image_stride: int | None = None                 # None: DataConfig.image_stride
+    min_overlap: float | None = None                # None: the paper's threshold of the dataset
+    voxel_size: float | None = None                 # None: DataConfig.fragment_voxel
+    calibration: str = "none"                       # 7-Scenes only
+    name: str | None = None                         # metadata/<name>.pkl; None: the split
+
+
+def parse_frames(text: str | None) -> tuple | None:
+    if text in (None, ""):
+        return None
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise DataError(f"--frames {text!r}: expected A:B with integers A < B") from None
+    if not 0 <= a < b:
+        raise DataError(f"--frames {text!r}: expected 0 <= A < B")
+    return a, b
+
+
+def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
+    """One loader per sequence (7-Scenes) or scene (RGB-D V2) of the split that exists under root."""
+    root = Path(opts.root)
+    if not root.is_dir():
+        raise DataError(f"{root}: dataset root not found")
+    if opts.dataset == "7scenes":
+        scenes = opts.scenes or [s for s in sevenscenes.SCENES if (root / s).is_dir()]
+        wanted = [(s, q) for s in scenes for q in sevenscenes.split_sequences(s, opts.split)]
+        found = [(s, q) for s, q in wanted if (root / s / q).is_dir()]
+        missing = [f"{s}/{q}" for s, q in wanted if (s, q) not in found]
+        make = lambda s, q: sevenscenes.SevenScenes(root, s, q, opts.calibration, cfg)  # noqa: E731
+    elif opts.dataset == "rgbdv2":
+        allowed = rgbdv2.split_scenes(opts.split)
+        numbers = [rgbdv2.scene_number(s) for s in opts.scenes] or allowed
+        outside = [n for n in numbers if n not in allowed]
+        if outside:
+            raise DataError(f"RGB-D Scenes V2 scenes {outside} are not in split {opts.split!r} ({allowed})")
+        wanted = [(f"scene_{n:02d}", None) for n in numbers]
+        found = [(s, q) for s, q in wanted if (root / "imgs" / s).is_dir()]
+        missing = [s for s, _ in wanted if (s, None) not in found]
+        make = lambda s, q: rgbdv2.RGBDScenesV2(root, s, cfg)  # noqa: E731
+    else:
+        raise DataError(f"unknown dataset {opts.dataset!r}; expected one of {DATASETS}")
+    if missing and opts.scenes:
+        print(f"build-pairs: not under {root}, skipped: {', '.join(missing)}", file=sys.stderr)
+    if not found:
+        raise DataError(f"{root}: none of the {opts.dataset} folders of split {opts.split!r} found "
+                        f"(looked for {', '.join(missing) or 'any scene'})")
+    return [make(s, q) for s, q in found]
+
+
+def windows(indices: list[int], frames: tuple | None, length: int) -> list[list[int]]:
+    """Fragment windows [s, s + length) from the range start, inside the range, with their existing frames."""
+    have = set(indices)
+    lo, hi = frames if frames else (indices[0], indices[-1] + 1)
+    out = []
+    for start in range(lo, hi - length + 1, length):
+        members = [i for i in range(start, start + length) if i in have]
+        if members:
+            out.append(members)
+    return out
+
+
+def image_frames(indices: list[int], frames: tuple | None, stride: int) -> list[int]:
+    lo, hi = frames if frames else (indices[0], indices[-1] + 1)
+    have = set(indices)
+    return [i for i in range(lo, hi, stride) if i in have]
+
+
+def fuse_fragment(source, members: list[int], cfg: DataConfig, voxel: float):
+    """(float32 points in the first member's colour camera, T_world_cam of that camera)."""
+    first = source.frame(members[0], color=False)
+    world_to_first = geo.invert(first.pose)
+    parts = []
+    for i in members:
+        f = first if i == members[0] else source.frame(i, color=False)
+        parts.append(geo.transform(world_to_first @ f.pose, f.points(cfg.fragment_pixel_stride)))
+    points = geo.voxel_downsample(np.concatenate(parts), voxel)
+    return points.astype(np.float32), first.pose
+
+
+def rel_dir(source) -> str:
+    return f"{source.scene}/{source.sequence}" if getattr(source, "sequence", "") else source.scene
+
+
+def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = True) -> tuple[list[dict], dict]:
+    cfg = cfg or DataConfig()
+    n_frag = opts.frames_per_fragment or cfg.fragment_frames
+    stride = opts.image_stride or cfg.image_stride
+    voxel = opts.voxel_size or cfg.fragment_voxel
+    default_overlap = cfg.min_overlap_7scenes if opts.dataset == "7scenes" else cfg.min_overlap_rgbdv2
+    min_overlap = default_overlap if opts.min_overlap is None else opts.min_overlap
+    calibration = opts.calibration if opts.dataset == "7scenes" else "registered"
+    if n_frag < 1 or stride < 1 or voxel <= 0:
+        raise DataError("--frames-per-fragment and --image-stride must be >= 1 and --voxel-size > 0")
+    data_dir = Path(opts.out) / "data"
+    records, all_overlaps, cloud_sizes, fragment_counts = [], [], [], []
+    for source in open_sources(opts, cfg):
+        frags = windows(source.indices, opts.frames, n_frag)
+        images = image_frames(source.indices, opts.frames, stride)
+        if not frags or not images:
+            continue
+        rel = rel_dir(source)
+        _write_intrinsics(data_dir / source.scene / "camera-intrinsics.txt", source.K)
+        fused = []
+        for members in tqdm(frags, desc=f"fuse {rel}", disable=not progress, leave=False):
+            pts, pose = fuse_fragment(source, members, cfg, voxel)
+            fused.append((members, pts, pose, cKDTree(pts.astype(np.float64))))
+        kept_images = {}
+        for index in tqdm(images, desc=f"pair {rel}", disable=not progress, leave=False):
+            frame = source.frame(index, color=False)
+            depth = frame.depth_in_color()
+            pixels, pixel_points = gt.depth_pixels(depth, frame.K, cfg.overlap_pixel_stride)
+            for members, pts, pose, tree in fused:
+                T = geo.invert(frame.pose) @ pose
+                ov = gt.pixel_overlap(pixels, pixel_points, pts.astype(np.float64), tree, T, frame.K,
+                                      cfg.gt_dist_3d, cfg.gt_dist_2d)
+                all_overlaps.append(ov)
+                if ov < min_overlap:
+                    continue
+                kept_images[index] = (frame, depth)
+                records.append(dict(
+                    scene_name=source.scene, image_file=f"{rel}/frame-{index:06d}.color{Path(frame.color_path).suffix}",
+                    depth_file=f"{rel}/frame-{index:06d}.depth.png",
+                    cloud_file=f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy",
+                    overlap=float(ov), cloud_to_image=T,
+                    pair_id=f"{rel}/{index:06d}/{members[0]:06d}-{n_frag:03d}f", dataset=source.dataset,
+                    sequence=getattr(source, "sequence", ""), image_frame=int(index),
+                    cloud_frames=[int(i) for i in members], calibration=calibration,
+                    fragment_voxel=float(voxel), depth_scale=1000.0))
+        used = {r["cloud_file"] for r in records if r["scene_name"] == source.scene}
+        for members, pts, _, _ in fused:
+            path = f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy"
+            if path in used:
+                (data_dir / path).parent.mkdir(parents=True, exist_ok=True)
+                np.save(data_dir / path, pts)
+                cloud_sizes.append(len(pts))
+                fragment_counts.append(len(members))
+        for index, (frame, depth) in kept_images.items():
+            dst = data_dir / rel / f"frame-{index:06d}.color{Path(frame.color_path).suffix}"
+            shutil.copyfile(frame.color_path, dst)
+            write_depth_mm(data_dir / rel / f"frame-{index:06d}.depth.png", depth)
+    name = opts.name or opts.split
+    write_metadata(Path(opts.out) / "metadata" / f"{name}.pkl", records)
+    summary = _summary(opts, records, all_overlaps, cloud_sizes, fragment_counts,
+                       dict(frames_per_fragment=n_frag, image_stride=stride, voxel_size=voxel,
+                            min_overlap=min_overlap, calibration=calibration, name=name))
+    with open(Path(opts.out) / "metadata" / f"{name}.summary.json", "w") as f:
+        json.dump(summary, f, indent=2)
+    return records, summary
+
+
+def _write_intrinsics(path: Path, K: np.ndarray) -> None:
+    """Two runs into one folder must agree on K (e.g. both 'none' or both 'community')."""
+    if path.is_file():
+        old = read_intrinsics_txt(path)
+        if not np.allclose(old, K):
+            raise DataError(f"{path}: holds intrinsics {old.tolist()} but this run uses {K.tolist()}; "
+                            "write a different calibration into a different --out")
+        return
+    write_intrinsics_txt(path, K)
+
+
+def _summary(opts, records, overlaps, cloud_sizes, fragment_counts, params) -> dict:
+    kept = np.array([r["overlap"] for r in records])
+    per_scene = {}
+    for r in records:
+        per_scene[r["scene_name"]] = per_scene.get(r["scene_name"], 0) + 1
+    hist = lambda a: np.histogram(a, bins=HIST_BINS)[0].tolist()  # noqa: E731
+    stats = lambda a: ({"min": int(np.min(a)), "median": int(np.median(a)), "max": int(np.max(a))}  # noqa: E731
+                       if len(a) else {})
+    return dict(
+        dataset=opts.dataset, root=str(opts.root), split=opts.split, frames=list(opts.frames) if opts.frames else None,
+        **params, pairs=len(records), candidates=len(overlaps), per_scene=per_scene,
+        overlap_bins=HIST_BINS.tolist(), overlap_hist_kept=hist(kept), overlap_hist_candidates=hist(overlaps),
+        overlap_mean=float(kept.mean()) if len(kept) else None, clouds=len(cloud_sizes),
+        points_per_cloud=stats(cloud_sizes), frames_per_cloud=stats(fragment_counts))
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"{s['pairs']} pairs of {s['candidates']} candidates ({s['dataset']}, split {s['split']}, "
+             f"frames {s['frames'] or 'all'}, {s['frames_per_fragment']} frames a fragment, image every "
+             f"{s['image_stride']}, voxel {s['voxel_size']} m, overlap >= {s['min_overlap']}, calibration "
+             f"{s['calibration']})",
+             "per scene: " + ", ".join(f"{k} {v}" for k, v in s["per_scene"].items()),
+             f"clouds: {s['clouds']}, points per cloud {s['points_per_cloud']}, frames per cloud "
+             f"{s['frames_per_cloud']}", "overlap      kept  candidates"]
+    bins = s["overlap_bins"]
+    for i, (k, c) in enumerate(zip(s["overlap_hist_kept"], s["overlap_hist_candidates"])):
+        lines.append(f"  {bins[i]:.1f}-{bins[i + 1]:.1f}  {k:6d}  {c:10d}")
+    return "\n".join(lines)
+
+
+def options_dict(opts: BuildOptions) -> dict:
+    return asdict(opts)
