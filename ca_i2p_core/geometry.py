@@ -38,6 +38,12 @@ def validate_pose(T: np.ndarray, atol: float = ROTATION_TOLERANCE, what: str = "
     return T
 
 
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation closest to a nearly orthonormal matrix (SVD), e.g. one stored to 4 decimals."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R

@@ -66,11 +66,17 @@ def write_depth_mm(path: Path, depth_m: np.ndarray) -> None:
         raise DataError(f"{path}: could not write the depth PNG")
 
 
-def check_pose(T: np.ndarray, path: Path) -> np.ndarray:
+POSE_TOLERANCE = 1e-3   # datasets store rotations to ~1e-4; anything worse is a broken file
+
+
+def check_pose(T: np.ndarray, path) -> np.ndarray:
+    """Validate a stored pose and snap its rotation to the nearest exact one, so that inverses and
+    compositions downstream stay rigid (a 1e-4 error would be 0.3 mm at 3 m)."""
     try:
-        return geo.validate_pose(T, atol=1e-3, what=f"{path}: pose")
+        T = geo.validate_pose(T, atol=POSE_TOLERANCE, what=f"{path}: pose")
     except geo.GeometryError as err:
         raise DataError(str(err)) from None
+    return geo.make_pose(geo.nearest_rotation(T[:3, :3]), T[:3, 3])
 
 
 def read_pose_matrix(path: Path) -> np.ndarray:

@@ -103,6 +103,7 @@ def load_pair(data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_dep
     else:
         image = np.zeros(depth.shape + (3,), np.uint8)
     return Pair(image=image, depth=depth, K=K, points=read_cloud(data_root / record["cloud_file"]),
-                cloud_to_image=np.asarray(record["cloud_to_image"], dtype=np.float64),
+                cloud_to_image=check_pose(np.asarray(record["cloud_to_image"], dtype=np.float64),
+                                          f"metadata entry {pair_id_of(record)}: cloud_to_image"),
                 scene=str(record["scene_name"]), pair_id=pair_id_of(record), overlap=float(record["overlap"]),
                 record=record)

@@ -1,0 +1,132 @@
+"""Training / evaluation samples from a pairs metadata file (2D3D-MATR layout).
+
+A sample is a dict of tensors (batch size 1 in the paper; ``collate_single`` unwraps)::
+
+    image        (C, H, W) float32   gray in [0, 1] minus its own mean (C = 1), or RGB minus each
+                                     channel's mean (C = 3) when ``cfg.data.gray`` is False
+    depth        (H, W) float32      metres, 0 = invalid (ground truth / metrics only)
+    K            (3, 3) float32
+    points       (N, 3) float32      N <= cfg.data.max_points: random subset in training,
+                                     a fixed subset (seeded by the pair id) in evaluation
+    transform    (4, 4) float32      cloud_to_image, updated by the augmentation
+    corr_pixels  (M, 2) int64        (u, v) of ground-truth pixel-point pairs (``ground_truth.py``)
+    corr_points  (M,) int64          indices into ``points``
+    scene, pair_id (str), overlap (float)
+
+Ground truth is computed on the returned (capped) cloud before augmentation; the augmentation is
+rigid (plus mm jitter), so indices stay valid. It is cached next to the cloud whenever the cloud is
+deterministic (evaluation, or a cloud already under the cap); a random training subset is matched
+afresh (~0.1 s for 40k points).
+
+Augmentation (training only, design notes "Input"): rotation about the cloud centroid by a random
+axis and an angle uniform in [0, aug_rotation_deg], a translation with sigma aug_translation_sigma
+per axis, and point jitter uniform in +-aug_jitter.
+"""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.config import Config
+from ca_i2p_core.data import ground_truth as gt
+from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
+
+GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721], dtype=np.float32)   # ITU-R BT.709 luma, as skimage
+
+
+def image_tensor(rgb: np.ndarray, gray: bool) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (C, H, W) float32 zero-mean input of the image backbone."""
+    img = rgb.astype(np.float32) / 255.0
+    if gray:
+        g = img @ GRAY_WEIGHTS
+        return torch.from_numpy((g - g.mean())[None].copy())
+    img = img - img.reshape(-1, 3).mean(axis=0)
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+
+
+def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(rng.uniform(0.0, max_deg))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def augment(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, data_cfg):
+    """Move the cloud by A (rotation about its centroid + translation) and return (points', T @ A^-1)."""
+    c = points.mean(axis=0).astype(np.float64)
+    R = random_rotation(rng, data_cfg.aug_rotation_deg)
+    t = rng.normal(scale=data_cfg.aug_translation_sigma, size=3)
+    A = geo.make_pose(R, c + t - R @ c)
+    moved = geo.transform(A, points.astype(np.float64))
+    moved += rng.uniform(-data_cfg.aug_jitter, data_cfg.aug_jitter, size=moved.shape)
+    return moved.astype(np.float32), cloud_to_image @ geo.invert(A)
+
+
+def _pair_seed(pair_id: str) -> int:
+    return int.from_bytes(hashlib.sha1(pair_id.encode()).digest()[:8], "little")
+
+
+class PairDataset(Dataset):
+    def __init__(self, data_root, metadata, cfg: Config, train: bool = False, cache: bool = True):
+        """``metadata``: a ``.pkl`` path or a list of records; ``data_root``: the layout's ``data/`` folder."""
+        self.data_root = Path(data_root)
+        self.records = read_metadata(metadata) if isinstance(metadata, (str, Path)) else list(metadata)
+        self.cfg, self.train, self.cache = cfg, train, cache
+        self._calls = 0
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def _rng(self, index: int) -> np.random.Generator:
+        # torch's seed differs per DataLoader worker and per epoch, so workers do not repeat each other
+        self._calls += 1
+        return np.random.default_rng([torch.initial_seed() & 0xFFFFFFFF, index, self._calls])
+
+    def _cap(self, n: int, pair_id: str, rng: np.random.Generator | None) -> np.ndarray | None:
+        cap = self.cfg.data.max_points
+        if n <= cap:
+            return None
+        chooser = rng if rng is not None else np.random.default_rng(_pair_seed(pair_id))
+        return np.sort(chooser.choice(n, cap, replace=False))
+
+    def __getitem__(self, index: int) -> dict:
+        record = self.records[index]
+        pair = load_pair(self.data_root, record)
+        d = self.cfg.data
+        rng = self._rng(index) if self.train else None
+        keep = self._cap(len(pair.points), pair.pair_id, rng)
+        points = pair.points if keep is None else pair.points[keep]
+        cache_file = None
+        if self.cache and (keep is None or not self.train):
+            cache_file = gt.cache_path(self.data_root / record["cloud_file"], pair.pair_id, len(points),
+                                       gt.points_digest(points), d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
+        pixels, idx = gt.cached_correspondences(cache_file, pair.depth, pair.K, points, pair.cloud_to_image,
+                                                d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
+        transform = pair.cloud_to_image
+        if self.train:
+            points, transform = augment(points, transform, rng, d)
+        return {
+            "image": image_tensor(pair.image, d.gray),
+            "depth": torch.from_numpy(pair.depth),
+            "K": torch.from_numpy(pair.K.astype(np.float32)),
+            "points": torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)),
+            "transform": torch.from_numpy(transform.astype(np.float32)),
+            "corr_pixels": torch.from_numpy(pixels.astype(np.int64)),
+            "corr_points": torch.from_numpy(idx.astype(np.int64)),
+            "scene": pair.scene,
+            "pair_id": pair_id_of(record),
+            "overlap": float(pair.overlap),
+        }
+
+
+def collate_single(batch: list[dict]) -> dict:
+    """Batch size 1: the sample itself."""
+    if len(batch) != 1:
+        raise ValueError(f"collate_single takes batches of one sample, got {len(batch)}")
+    return batch[0]
