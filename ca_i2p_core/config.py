@@ -157,6 +157,7 @@ class MetricConfig:
     ir_threshold: float = 0.05                # metres
     fmr_threshold: float = 0.1                # IR share
     rr_rmse: float = 0.1                      # metres
+    min_correspondences: int = 4              # fewer is a registration failure
 
 
 @dataclass

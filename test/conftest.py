@@ -31,3 +31,15 @@ def sevenscenes_root() -> Path:
 @pytest.fixture(scope="session")
 def rgbdv2_root() -> Path:
     return _require(RGBDV2_ROOT)
+
+
+@pytest.fixture(scope="session")
+def built_pairs(tmp_path_factory, sevenscenes_root):
+    """A small real build: redkitchen frames 0-99, fragments of 25 frames, an image every 25."""
+    from ca_i2p_core.data.build_pairs import BuildOptions, build
+
+    out = tmp_path_factory.mktemp("pairs")
+    opts = BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(out), scenes=["redkitchen"],
+                        frames=(0, 100), frames_per_fragment=25, image_stride=25, name="slice")
+    records, summary = build(opts, progress=False)
+    return out, records, summary
