@@ -161,6 +161,20 @@ class MetricConfig:
 
 
 @dataclass
+class BagConfig:
+    """Dataset -> rosbag2 conversion (``ca-i2p bag convert``) and bag reading (msg_tools); not model config."""
+    frame_rate: float = 30.0                  # Hz, both datasets' sequences
+    epoch_sec: int = 1_700_000_000            # stamp of frame 0 (2023-11-14T22:13:20Z): deterministic bags
+    map_voxel: float = 0.025                  # metres, grid of the fused --mode map cloud
+    map_pixel_stride: int = 2                 # depth pixels fused into the map, every k-th row/column
+    sensor_qos_depth: int = 10                # offered keep-last depth of image / info / cloud / pose topics
+    map_qos_depth: int = 1                    # /map/points: reliable + transient-local, latest map only
+    jpeg_quality: int = 95                    # CompressedImage jpeg
+    sync_tolerance: float = 0.005             # seconds: header stamps closer than this pair up
+    sync_window: float = 1.0                  # seconds (bag time) an image waits for its partners
+
+
+@dataclass
 class Config:
     name: str = "paper"
     data: DataConfig = field(default_factory=DataConfig)

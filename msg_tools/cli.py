@@ -1,0 +1,115 @@
+"""``ca-i2p bag convert`` (dataset -> rosbag2 MCAP) and ``ca-i2p bag info`` (like ``ros2 bag info``)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import datetime, timezone
+
+from msg_tools.bag_reader import BagReader
+from msg_tools.bag_writer import COMPRESSIONS
+from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
+from msg_tools.errors import BagError
+from msg_tools.typestore import NS_PER_S
+
+
+def parse_frames(text: str | None) -> tuple | None:
+    if not text:
+        return None
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise BagError(f"--frames {text!r}: expected A:B with integers 0 <= A < B") from None
+    if not 0 <= a < b:
+        raise BagError(f"--frames {text!r}: expected 0 <= A < B")
+    return a, b
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bag_command", metavar="{convert,info}", required=True)
+    c = sub.add_parser("convert", help="write a dataset as a rosbag2 MCAP bag")
+    c.add_argument("--dataset", choices=DATASETS, required=True)
+    c.add_argument("--root", required=True, help="dataset root (for 'pairs': the build-pairs data folder)")
+    c.add_argument("--metadata", help="pairs metadata .pkl (--dataset pairs)")
+    c.add_argument("--out", required=True, help="bag directory to create")
+    c.add_argument("--frames", help="A:B frame range [A, B) (record range for --dataset pairs)")
+    c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
+    c.add_argument("--mode", choices=MODES, default="pairs",
+                   help="pairs: each image with its own fragment; map: one fused map, then the images")
+    c.add_argument("--compression", choices=COMPRESSIONS, default="zstd", help="MCAP chunk compression")
+    c.add_argument("--with-depth", action="store_true", help="also write /camera/depth/image_raw (16UC1 mm)")
+    c.add_argument("--scene", help="7scenes scene (default redkitchen) or rgbdv2 scene number (default 1)")
+    c.add_argument("--sequence", default="seq-01", help="7scenes sequence folder")
+    c.add_argument("--calibration", default="none", choices=("none", "community"), help="7scenes colour model")
+    c.add_argument("--force", action="store_true", help="replace an existing bag at --out")
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+    i = sub.add_parser("info", help="topics, types, counts, duration and size of a bag")
+    i.add_argument("bag", help="bag directory or .mcap file")
+
+
+def _time(ns: int) -> str:
+    sec, rest = divmod(int(ns), NS_PER_S)
+    text = datetime.fromtimestamp(sec, tz=timezone.utc).strftime("%b %d %Y %H:%M:%S")
+    return f"{text}.{rest:09d} UTC ({sec}.{rest:09d})"
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024
+
+
+def _chunk_compression(bag: BagReader) -> str:
+    if bag.truncated:
+        return "unknown (truncated)"
+    from mcap.reader import make_reader
+    files = [bag.path] if bag.path.is_file() else sorted(bag.path.glob("*.mcap"))
+    kinds = set()
+    for path in files:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            kinds |= {c.compression or "none" for c in (summary.chunk_indexes if summary else [])}
+    return ", ".join(sorted(kinds)) or "none"
+
+
+def info_text(bag: BagReader) -> str:
+    files = [bag.path.name] if bag.path.is_file() else sorted(p.name for p in bag.path.glob("*.mcap"))
+    lines = [f"Files:             {', '.join(files)}",
+             f"Bag size:          {_size(bag.size_bytes)}",
+             "Storage id:        mcap",
+             f"Compression:       {_chunk_compression(bag)} (MCAP chunks)",
+             f"Duration:          {bag.duration_ns / NS_PER_S:.9f}s",
+             f"Start:             {_time(bag.start_ns)}",
+             f"End:               {_time(bag.end_ns)}",
+             f"Messages:          {bag.message_count}"]
+    topics = sorted(bag.topics.values(), key=lambda t: t.name)
+    width = max((len(t.name) for t in topics), default=0)
+    for k, t in enumerate(topics):
+        qos = t.offered_qos[0] if t.offered_qos else None
+        qos_text = (f" | QoS: {qos.reliability.name.lower()}, {qos.durability.name.lower()}, depth {qos.depth}"
+                    if qos else "")
+        lines.append(f"{'Topic information: ' if k == 0 else ' ' * 19}Topic: {t.name:<{width}} | Type: "
+                     f"{t.msgtype} | Count: {t.count}{qos_text}")
+    if bag.truncated:
+        lines.append(f"TRUNCATED:         {bag.truncation}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    try:
+        if args.bag_command == "info":
+            with BagReader(args.bag) as bag:
+                print(info_text(bag))
+            return 0
+        opts = ConvertOptions(dataset=args.dataset, root=args.root, out=args.out, metadata=args.metadata,
+                              frames=parse_frames(args.frames), stride=args.stride, mode=args.mode,
+                              compression=args.compression, with_depth=args.with_depth, force=args.force,
+                              scene=args.scene, sequence=args.sequence, calibration=args.calibration)
+        summary = convert(opts, progress=not args.quiet)
+    except ValueError as err:        # BagError, DataError, MessageError: all name what is wrong
+        print(f"ca-i2p bag {args.bag_command}: error: {err}", file=sys.stderr)
+        return 2
+    counts = ", ".join(f"{t} {n}" for t, n in summary["counts"].items())
+    extra = f", map {summary['map_points']} points" if summary["map_points"] is not None else ""
+    print(f"wrote {summary['bag']} ({_size(summary['size_bytes'])}, {summary['seconds']:.1f} s{extra}): {counts}")
+    return 0
