@@ -1,0 +1,551 @@
+"""The CA-I2P localization node: a camera localized against a point cloud on live topics.
+
+    ca_i2p_localizer [--lifecycle] --ros-args -p cloud_mode:=map -r image:=/camera/color/image_raw ...
+    python -m ca_i2p_ros.localizer ...
+
+Thin over the library: messages become numpy with msg_tools, frames go through
+``LocalizerCore.process`` (which calls ``Registrar.register``), outcomes become messages. See
+config/localizer.yaml for every parameter, docs/architecture.md for the topics.
+
+Threads: the executor thread only queues messages (and pairs them by stamp); one worker thread
+converts and registers the newest synchronized frame. A frame that is replaced before the worker
+takes it is dropped and counted; frames are never queued behind a slow registration.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_ros import qos
+from ca_i2p_ros.params import LocalizerParams
+from ca_i2p_ros.processing import Frame, FrameError, LocalizerCore, Outcome
+from ca_i2p_ros.sync import ApproximateSync
+from ca_i2p_ros.tf_buffer import TransformBuffer, TransformError
+from msg_tools import camera_info as mt_camera, images as mt_images, pointcloud as mt_cloud, poses as mt_poses
+from msg_tools.errors import MessageError
+from msg_tools.typestore import NS_PER_S, stamp_to_ns
+
+try:
+    from tf2_msgs.msg import TFMessage
+except ImportError:                      # no ROS install and `make venv` could not generate it
+    TFMessage = None
+
+NODE_NAME = "ca_i2p_localizer"
+RATE_WINDOW_S = 5.0                      # input and processing rates are averaged over this window
+WARN_THROTTLE_S = 5.0
+
+
+class _Rate:
+    """Events per second over the last RATE_WINDOW_S."""
+
+    def __init__(self):
+        self._times: deque = deque()
+
+    def tick(self) -> None:
+        self._times.append(time.monotonic())
+
+    def hz(self) -> float:
+        now = time.monotonic()
+        while self._times and self._times[0] < now - RATE_WINDOW_S:
+            self._times.popleft()
+        return len(self._times) / RATE_WINDOW_S
+
+
+class _LatestSlot:
+    """Holds the newest frame for the worker; putting a frame over an untaken one drops the old one."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._item = None
+        self._closed = False
+
+    def put(self, item) -> bool:
+        with self._cond:
+            replaced = self._item is not None
+            self._item = item
+            self._cond.notify()
+            return replaced
+
+    def take(self, timeout: float = 0.5):
+        with self._cond:
+            if self._item is None and not self._closed:
+                self._cond.wait(timeout)
+            item, self._item = self._item, None
+            return item
+
+    def clear(self) -> None:
+        with self._cond:
+            self._item = None
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+
+def _rgb_of(image_msg) -> np.ndarray:
+    if isinstance(image_msg, CompressedImage):
+        array, encoding = mt_images.compressed_to_numpy(image_msg)
+        return mt_images.to_rgb(array, encoding)
+    return mt_images.image_to_rgb(image_msg)
+
+
+def _undistorted(image: np.ndarray, cam) -> np.ndarray:
+    """The model assumes a pinhole camera: remove plumb_bob / rational_polynomial distortion (K kept)."""
+    if not cam.distorted:
+        return image
+    import cv2
+    if cam.distortion_model == "equidistant":
+        return cv2.fisheye.undistortImage(image, cam.K, cam.D[:4], Knew=cam.K)
+    return cv2.undistort(image, cam.K, cam.D)
+
+
+class LocalizerLogic:
+    """What the plain and the lifecycle node share; the node classes only say when each step runs."""
+
+    # --- setup ----------------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        docs = LocalizerParams.docs()
+        for name, default in LocalizerParams.defaults().items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=docs[name]))
+        self._subs, self._pubs, self._worker = [], {}, None
+        self.core = None
+        self._warned: dict[str, float] = {}
+
+    def _read_parameters(self) -> LocalizerParams:
+        values = {name: self.get_parameter(name).value for name in LocalizerParams.defaults()}
+        return LocalizerParams(**values).validate()
+
+    def _warn(self, key: str, text: str, once: bool = False) -> None:
+        """Log a warning at most every WARN_THROTTLE_S per key (or once)."""
+        now = time.monotonic()
+        last = self._warned.get(key)
+        if last is not None and (once or now - last < WARN_THROTTLE_S):
+            return
+        self._warned[key] = now
+        self.get_logger().warning(text)
+
+    def _load_model(self, p: LocalizerParams):
+        from ca_i2p_core.registrar import Registrar
+        registrar = Registrar.from_checkpoint(p.checkpoint or None, device=p.device)
+        cfg = getattr(registrar, "config", None) or getattr(registrar, "cfg", None)
+        budget = getattr(getattr(cfg, "data", None), "max_points", None)
+        return registrar, budget
+
+    def _configure(self) -> bool:
+        try:
+            self.p = p = self._read_parameters()
+            registrar, budget = self._load_model(p)
+        except (ValueError, FileNotFoundError, OSError) as err:
+            self.get_logger().error(f"configure failed: {err}")
+            return False
+        self.core = LocalizerCore(registrar, p, budget)
+        self.tf = TransformBuffer(p.tf_cache_s)
+        self.stats = {k: 0 for k in ("frames_received", "frames_localized", "frames_failed", "frames_dropped",
+                                     "frames_bad_input")}
+        self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
+        self.latencies: deque = deque(maxlen=100)
+        self.last_outcome: Outcome | None = None
+        self.last_success_time = None
+        self.sync = ApproximateSync("image", ["camera_info"] + (["points"] if p.cloud_mode == "scan" else []),
+                                    int(p.sync_slop_s * NS_PER_S), p.sync_queue_size)
+        self._pubs = {
+            "pose": self.create_publisher(PoseStamped, "~/pose", qos.POSE),
+            "pose_cov": self.create_publisher(PoseWithCovarianceStamped, "~/pose_with_covariance",
+                                              qos.POSE_WITH_COVARIANCE),
+            "status": self.create_publisher(String, "~/status", qos.STATUS),
+            "diagnostics": self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS),
+        }
+        if p.publish_debug_matches:
+            self._pubs["debug"] = self.create_publisher(Image, "~/debug/matches", qos.DEBUG_IMAGE)
+        if TFMessage is None:
+            if p.tf_mode != "none":
+                self._warn("tf2_msgs", "tf2_msgs is not installed (no ROS install, and `make venv` could not "
+                           "generate it): publishing poses only, no /tf", once=True)
+        elif p.tf_mode != "none":
+            self._pubs["tf"] = self.create_publisher(TFMessage, "/tf", qos.TF)
+        self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
+        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        self._slot = _LatestSlot()
+        self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
+        self._worker.start()
+        self._publish_status()
+        self.get_logger().info(f"configured: cloud_mode {p.cloud_mode}, tf_mode {p.tf_mode}, input_qos "
+                               f"{p.input_qos}, image_transport {p.image_transport}, point budget "
+                               f"{self.core.point_budget or 'model default'}")
+        return True
+
+    def _activate(self) -> None:
+        p = self.p
+        sensor = qos.input_qos(p.input_qos)
+        if p.image_transport == "compressed":
+            topic = self.resolve_topic_name("image") + "/compressed"   # image_transport's naming, after remaps
+            self._subs.append(self.create_subscription(CompressedImage, topic, self._on_image, sensor))
+        else:
+            self._subs.append(self.create_subscription(Image, "image", self._on_image, sensor))
+        self._subs.append(self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, sensor))
+        if p.cloud_mode == "scan":
+            self._subs.append(self.create_subscription(PointCloud2, "points", self._on_scan, sensor))
+        else:
+            self._subs.append(self.create_subscription(PointCloud2, "points", self._on_map, qos.MAP))
+        self._subs.append(self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose,
+                                                   qos.INITIAL_POSE))
+        if p.tf_mode in ("map_base", "map_odom"):
+            if TFMessage is None:
+                self._warn("tf2_msgs_in", f"tf_mode {p.tf_mode} needs /tf, but tf2_msgs is missing: "
+                           "publishing poses only", once=True)
+            else:
+                self._subs.append(self.create_subscription(TFMessage, "/tf", self._on_tf, qos.TF))
+                self._subs.append(self.create_subscription(TFMessage, "/tf_static", self._on_tf_static,
+                                                           qos.TF_STATIC))
+        self.active = True
+        self.get_logger().info("active: subscribed to " + ", ".join(s.topic_name for s in self._subs))
+
+    def _deactivate(self) -> None:
+        self.active = False
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        self.sync.clear()
+        self._slot.clear()
+
+    def _cleanup(self) -> None:
+        self._stop_worker()
+        for pub in self._pubs.values():
+            self.destroy_publisher(pub)
+        self._pubs = {}
+        self.destroy_service(self._reset_srv)
+        self.destroy_timer(self._diag_timer)
+        self.core = None
+
+    def _stop_worker(self) -> None:
+        if self._worker is not None:
+            self._slot.close()
+            self._worker.join(timeout=30)
+            self._worker = None
+
+    # --- inputs (executor thread) ------------------------------------------------------------------
+    def _add(self, topic: str, msg) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if topic == "image":
+            self.stats["frames_received"] += 1
+            if stamp == 0:
+                self.stats["frames_bad_input"] += 1
+                self.stats["frames_failed"] += 1
+                self._warn("stamp0", "image with stamp 0 ignored: poses carry the image's capture time, so the "
+                           "image header must have one")
+                return
+        self.rates[topic].tick()
+        frame = self.sync.add(topic, stamp, msg)
+        if frame is not None:
+            if self._slot.put(frame):
+                self.stats["frames_dropped"] += 1
+        elif topic == "image" and self.sync.received["image"] > self.p.sync_queue_size:
+            missing = [t for t in self.sync.others if self.sync.received[t] == 0]
+            if missing:
+                self._warn("no_partner", f"{self.sync.received['image']} images but nothing yet on "
+                           f"{', '.join(self.resolve_topic_name(t) for t in missing)}: images are not "
+                           "processed without them")
+
+    def _on_image(self, msg) -> None:
+        self._add("image", msg)
+
+    def _on_camera_info(self, msg) -> None:
+        self._add("camera_info", msg)
+
+    def _on_scan(self, msg) -> None:
+        self._add("points", msg)
+
+    def _on_map(self, msg) -> None:
+        self.rates["points"].tick()
+        try:
+            cloud = mt_cloud.cloud_to_numpy(msg)
+            self.core.set_map(cloud.points, str(msg.header.frame_id))
+        except ValueError as err:
+            self._warn("map", f"map on {self.resolve_topic_name('points')} rejected: {err}")
+            return
+        self.get_logger().info(f"map received: {len(cloud.points)} points in frame {msg.header.frame_id!r}"
+                               + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else ""))
+
+    def _on_initial_pose(self, msg) -> None:
+        try:
+            T = mt_poses.pose_to_matrix(msg)
+            frame = str(msg.header.frame_id)
+            expected = self.p.map_frame or self.core.map_frame
+            if expected and frame and frame != expected:
+                raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")
+            if self.p.tf_mode in ("map_base", "map_odom"):        # /initialpose is the robot's pose
+                T = T @ self.tf.lookup(self.p.base_frame, self._camera_frame(""), 0)
+            self.core.set_initial_pose(T, frame)
+        except (ValueError, TransformError) as err:
+            self._warn("initialpose", f"/initialpose ignored: {err}")
+            return
+        self.get_logger().info(f"initial pose set: camera at {np.round(T[:3, 3], 3).tolist()} in {frame!r}")
+        self._publish_status()
+
+    def _on_tf_message(self, msg, static: bool) -> None:
+        for t in msg.transforms:
+            try:
+                self.tf.set(str(t.header.frame_id), str(t.child_frame_id), stamp_to_ns(t.header.stamp),
+                            mt_poses.pose_to_matrix(t), static=static)
+            except ValueError as err:
+                self._warn("tf_in", f"transform {t.header.frame_id!r} -> {t.child_frame_id!r} ignored: {err}")
+
+    def _on_tf(self, msg) -> None:
+        self._on_tf_message(msg, False)
+
+    def _on_tf_static(self, msg) -> None:
+        self._on_tf_message(msg, True)
+
+    def _on_reset(self, request, response):
+        self.core.reset()
+        self._slot.clear()
+        self._publish_status()
+        response.success, response.message = True, "prior forgotten; state not_initialized"
+        self.get_logger().info("reset: " + response.message)
+        return response
+
+    # --- processing (worker thread) --------------------------------------------------------------------
+    def _frame(self, synced: dict) -> tuple[Frame, str]:
+        image_msg, info_msg = synced["image"], synced["camera_info"]
+        cam = mt_camera.camera_info_to_model(info_msg)
+        points, cloud_frame = None, ""
+        if "points" in synced:
+            cloud_msg = synced["points"]
+            n = int(cloud_msg.width) * int(cloud_msg.height)
+            if n > self.p.max_cloud_points:      # refuse before converting a huge buffer
+                raise FrameError(f"point cloud has {n} points, more than max_cloud_points = "
+                                 f"{self.p.max_cloud_points}")
+            cloud = mt_cloud.cloud_to_numpy(cloud_msg)
+            points, cloud_frame = cloud.points, str(cloud_msg.header.frame_id)
+        image = _undistorted(_rgb_of(image_msg), cam)
+        frame = Frame(synced["stamp_ns"], image, cam.K, cam.width, cam.height, points, cloud_frame,
+                      str(image_msg.header.frame_id))
+        return frame, self._camera_frame(frame.camera_frame)
+
+    def _camera_frame(self, image_frame: str) -> str:
+        return self.p.camera_frame or image_frame or "camera_optical_frame"
+
+    def _work(self) -> None:
+        while not self._slot.closed:
+            synced = self._slot.take()
+            if synced is None:
+                continue
+            camera_frame = ""
+            try:
+                frame, camera_frame = self._frame(synced)
+            except ValueError as err:            # MessageError, FrameError
+                outcome = Outcome(synced["stamp_ns"], False, str(err), self.core.state, bad_input=True)
+            else:
+                outcome = self.core.process(frame)
+            if not getattr(self, "active", False):
+                continue
+            try:
+                self._publish_outcome(outcome, camera_frame, synced)
+            except Exception as err:             # never let one frame kill the worker
+                self.get_logger().error(f"publishing the result of frame {outcome.stamp_ns} failed: {err!r}")
+
+    def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
+        self.rates["processed"].tick()
+        self.last_outcome = out
+        latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S
+        self.latencies.append(latency)
+        if out.bad_input:
+            self.stats["frames_bad_input"] += 1
+        if not out.success:
+            self.stats["frames_failed"] += 1
+            self._warn("bad_input" if out.bad_input else "failed",
+                       f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
+            self._publish_status()
+            return
+        self.stats["frames_localized"] += 1
+        self.last_success_time = time.monotonic()
+        frame_id = self.p.map_frame or out.cloud_frame or "map"
+        self._pubs["pose"].publish(mt_poses.pose_stamped(out.T_cloud_cam, frame_id, out.stamp_ns, flavor="rclpy"))
+        self._pubs["pose_cov"].publish(mt_poses.pose_with_covariance_stamped(
+            out.T_cloud_cam, out.covariance, frame_id, out.stamp_ns, flavor="rclpy"))
+        self._publish_tf(out, frame_id, camera_frame)
+        if "debug" in self._pubs:
+            self._publish_debug(out, synced, camera_frame)
+        self._publish_status()
+
+    def _lookup_waiting(self, target: str, source: str, stamp_ns: int) -> np.ndarray:
+        """TF at the image stamp, waiting up to tf_timeout_s for it to arrive."""
+        deadline = time.monotonic() + self.p.tf_timeout_s
+        while True:
+            try:
+                return self.tf.lookup(target, source, stamp_ns)
+            except TransformError:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.005)
+
+    def _publish_tf(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
+        if "tf" not in self._pubs:
+            return
+        p, T_map_cam = self.p, out.T_cloud_cam
+        try:
+            if p.tf_mode == "map_camera":
+                T, child = T_map_cam, camera_frame
+            else:
+                T_base_cam = self._lookup_waiting(p.base_frame, camera_frame, out.stamp_ns)
+                T, child = T_map_cam @ geo.invert(T_base_cam), p.base_frame
+                if p.tf_mode == "map_odom":
+                    T_odom_base = self._lookup_waiting(p.odom_frame, p.base_frame, out.stamp_ns)
+                    T, child = T @ geo.invert(T_odom_base), p.odom_frame
+        except TransformError as err:
+            self._warn("tf_out", f"tf_mode {p.tf_mode}: no /tf published for frame {out.stamp_ns / NS_PER_S:.3f} "
+                       f"s: {err}")
+            return
+        msg = TFMessage(transforms=[mt_poses.transform_stamped(T, map_frame, child, out.stamp_ns, flavor="rclpy")])
+        self._pubs["tf"].publish(msg)
+
+    def _publish_debug(self, out: Outcome, synced: dict, camera_frame: str) -> None:
+        import cv2
+        image = np.ascontiguousarray(_rgb_of(synced["image"]))
+        if out.pixels is not None and len(out.pixels):
+            inliers = out.inlier_mask if out.inlier_mask is not None else np.ones(len(out.pixels), bool)
+            for (u, v), ok in zip(np.round(out.pixels).astype(int), inliers):
+                cv2.circle(image, (int(u), int(v)), 2, (0, 255, 0) if ok else (255, 0, 0), -1)
+        self._pubs["debug"].publish(mt_images.numpy_to_image(image, "rgb8", camera_frame, out.stamp_ns,
+                                                             flavor="rclpy"))
+
+    # --- status and diagnostics ------------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        if "status" in self._pubs and self.core is not None:
+            self._pubs["status"].publish(String(data=self.core.state))
+
+    def diagnostics_values(self) -> dict:
+        core, out = self.core, self.last_outcome
+        lat = sorted(self.latencies)
+        values = {
+            "state": core.state, "cloud_mode": self.p.cloud_mode, "prior": core.prior_source,
+            **{k: str(v) for k, v in self.stats.items()},
+            "frames_unsynced": str(self.sync.unsynced),
+            "rate_hz": f"{self.rates['processed'].hz():.2f}",
+            "image_rate_hz": f"{self.rates['image'].hz():.2f}",
+            "camera_info_rate_hz": f"{self.rates['camera_info'].hz():.2f}",
+            "points_rate_hz": f"{self.rates['points'].hz():.2f}",
+            "latency_s": f"{self.latencies[-1]:.3f}" if lat else "nan",
+            "latency_median_s": f"{lat[len(lat) // 2]:.3f}" if lat else "nan",
+            "inliers": str(out.num_inliers) if out else "0",
+            "last_success_age_s": (f"{time.monotonic() - self.last_success_time:.2f}"
+                                   if self.last_success_time else "never"),
+            "last_reason": out.reason if out and not out.success else "",
+            "last_stamp_ns": str(out.stamp_ns) if out else "0",
+        }
+        if self.p.cloud_mode == "map":
+            values["map_points"] = str(0 if core.map_points is None else len(core.map_points))
+            if core.prior is None:
+                values["search"] = "no prior: registering against a subsample of the whole map"
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        if self.core is None:
+            return
+        values = self.diagnostics_values()
+        level = DiagnosticStatus.OK if self.core.state == "tracking" else DiagnosticStatus.WARN
+        message = self.core.state + (f" ({values['search']})" if "search" in values else "")
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: localization", message=message,
+                                  hardware_id=self.get_fully_qualified_name(),
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        self._pubs["diagnostics"].publish(DiagnosticArray(header=self._header_now(), status=[status]))
+
+    def _header_now(self):
+        from std_msgs.msg import Header
+        return Header(stamp=self.get_clock().now().to_msg())
+
+
+class LocalizerNode(LocalizerLogic, Node):
+    """The plain node: configures and activates itself at start-up."""
+
+    def __init__(self, **kwargs):
+        Node.__init__(self, NODE_NAME, **kwargs)
+        self._declare_parameters()
+        if not self._configure():
+            raise SystemExit(1)
+        self._activate()
+
+    def shutdown(self) -> None:
+        self.active = False
+        self._stop_worker()
+
+
+class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
+    """Managed node: configure loads the model, activate subscribes, deactivate unsubscribes."""
+
+    def __init__(self, **kwargs):
+        LifecycleNode.__init__(self, NODE_NAME, **kwargs)
+        self._declare_parameters()
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return TransitionCallbackReturn.SUCCESS if self._configure() else TransitionCallbackReturn.FAILURE
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._activate()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.shutdown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def shutdown(self) -> None:
+        self.active = False
+        self._stop_worker()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    rclpy.init(args=argv)
+    parser = argparse.ArgumentParser(prog="ca_i2p_localizer", description=__doc__.splitlines()[0])
+    parser.add_argument("--lifecycle", action="store_true",
+                        help="run as a managed (lifecycle) node: configure loads the model, activate subscribes")
+    args = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    node = None
+    try:
+        node = LifecycleLocalizerNode() if args.lifecycle else LocalizerNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,225 @@
+"""The localizer's processing, without ROS: one synchronized frame in, one outcome out.
+
+The node converts messages into a ``Frame`` (with msg_tools) and publishes the ``Outcome``;
+``ca-i2p replay --direct`` calls the same ``LocalizerCore.process`` on frames read from a bag. The
+core keeps the tracking state (``not_initialized`` -> ``tracking`` <-> ``lost``), the prior pose and,
+in map mode, the map.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_ros.map_crop import crop_map, subsample
+from ca_i2p_ros.params import LocalizerParams
+
+# how far each parameter is nudged to propagate the covariance numerically (m, rad)
+_COV_STEP = 1e-6
+
+
+class FrameError(ValueError):
+    """Input the node cannot register (it logs the message, publishes nothing, keeps running)."""
+
+
+@dataclass
+class Frame:
+    stamp_ns: int
+    image: np.ndarray                 # (H, W, 3) uint8 RGB
+    K: np.ndarray                     # (3, 3)
+    width: int                        # camera_info's size
+    height: int
+    points: np.ndarray | None = None  # scan mode: (N, 3) in cloud_frame; map mode: None (the stored map)
+    cloud_frame: str = ""
+    camera_frame: str = ""
+
+
+@dataclass
+class Outcome:
+    stamp_ns: int
+    success: bool
+    reason: str = ""
+    state: str = "not_initialized"
+    T_cloud_cam: np.ndarray | None = None      # the camera's pose in the cloud (map) frame
+    covariance: np.ndarray | None = None       # 6x6 of that pose, in the cloud frame (ROS order)
+    cloud_frame: str = ""
+    num_inliers: int = 0
+    num_correspondences: int = 0
+    prior: str = "none"                        # none | last_pose | initialpose
+    points_used: int = 0
+    bad_input: bool = False
+    pixels: np.ndarray | None = None           # correspondences, for the debug image
+    inlier_mask: np.ndarray | None = None
+    timings: dict = field(default_factory=dict)
+
+
+def _pose_params(T_out: np.ndarray, T_ref: np.ndarray) -> np.ndarray:
+    """(x, y, z, rx, ry, rz): position, and rotation as a left perturbation of T_ref's rotation."""
+    rot = Rotation.from_matrix(T_out[:3, :3] @ T_ref[:3, :3].T).as_rotvec()
+    return np.concatenate([T_out[:3, 3], rot])
+
+
+def _perturbed(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Left perturbation: translation delta[:3] and rotation vector delta[3:] applied in T's target frame."""
+    D = geo.make_pose(Rotation.from_rotvec(delta[3:]).as_matrix(), delta[:3])
+    return D @ T
+
+
+def camera_pose_covariance(T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, floor_position: float,
+                           floor_rotation: float) -> np.ndarray:
+    """Covariance of the camera pose in the cloud frame (what PoseWithCovariance carries).
+
+    ``cov_cam_cloud`` is the registration's 6x6 covariance of T_cam_cloud, as a left perturbation
+    (x y z rx ry rz) in the camera frame. It is propagated through the inverse by a numerical
+    Jacobian; non-finite entries fall back to the floors, and each variance is at least its floor,
+    so the result is never all zero and never NaN.
+    """
+    cov = np.asarray(cov_cam_cloud, dtype=np.float64) if cov_cam_cloud is not None else np.zeros((6, 6))
+    floors = np.array([floor_position] * 3 + [floor_rotation] * 3)
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+        return np.diag(floors)
+    T_ref = geo.invert(T_cam_cloud)
+    J = np.zeros((6, 6))
+    for i in range(6):
+        step = np.zeros(6)
+        step[i] = _COV_STEP
+        plus = _pose_params(geo.invert(_perturbed(T_cam_cloud, step)), T_ref)
+        minus = _pose_params(geo.invert(_perturbed(T_cam_cloud, -step)), T_ref)
+        J[:, i] = (plus - minus) / (2 * _COV_STEP)
+    out = J @ (0.5 * (cov + cov.T)) @ J.T
+    out = 0.5 * (out + out.T)
+    idx = np.arange(6)
+    out[idx, idx] = np.maximum(out[idx, idx], floors)
+    return out
+
+
+def validate_frame(frame: Frame, params: LocalizerParams) -> None:
+    """Raise FrameError naming what is wrong with a frame before it reaches the model."""
+    img = frame.image
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise FrameError(f"image: expected (H, W, 3) uint8 RGB, got shape {img.shape} dtype {img.dtype}")
+    if (img.shape[1], img.shape[0]) != (frame.width, frame.height):
+        raise FrameError(f"image is {img.shape[1]}x{img.shape[0]} but camera_info says {frame.width}x{frame.height}; "
+                         "expected the camera_info of this image (same size)")
+    try:
+        geo.validate_intrinsics(frame.K)
+    except geo.GeometryError as err:
+        raise FrameError(f"camera_info: {err}") from None
+    if frame.points is not None:
+        pts = frame.points
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise FrameError(f"point cloud: expected (N, 3) points, got shape {pts.shape}")
+        if len(pts) == 0:
+            raise FrameError("point cloud has no finite points (empty, or every point NaN/inf); expected a scan "
+                             "of the scene")
+        if len(pts) > params.max_cloud_points:
+            raise FrameError(f"point cloud has {len(pts)} points, more than max_cloud_points = "
+                             f"{params.max_cloud_points}")
+
+
+class LocalizerCore:
+    def __init__(self, registrar, params: LocalizerParams, model_point_budget: int | None = None):
+        self.registrar = registrar
+        self.params = params.validate()
+        self.point_budget = params.max_points or model_point_budget or 0
+        self._lock = threading.Lock()
+        self._generation = 0          # bumped by reset / initial pose: results of older frames are stale
+        self.state = "not_initialized"
+        self.prior = None             # T_cam_cloud of the last good pose or /initialpose
+        self.prior_source = "none"
+        self.prior_frame = ""
+        self.failures = 0
+        self.map_points: np.ndarray | None = None
+        self.map_frame = ""
+
+    # --- inputs that change the state (executor thread) -------------------------------------------
+    def set_map(self, points: np.ndarray, frame_id: str) -> None:
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+            raise FrameError(f"map: expected (N, 3) finite points, got shape {points.shape}; the map was not "
+                             "replaced")
+        with self._lock:
+            self.map_points = np.ascontiguousarray(points, dtype=np.float64)
+            if frame_id != self.map_frame:       # a prior in another frame means nothing here
+                self.prior, self.prior_source = None, "none"
+            self.map_frame = frame_id
+
+    def set_initial_pose(self, T_cloud_cam: np.ndarray, frame_id: str) -> None:
+        T = geo.validate_pose(T_cloud_cam, atol=1e-3, what="initial pose")
+        with self._lock:
+            self._generation += 1
+            self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
+            self.failures = 0
+
+    def reset(self) -> None:
+        with self._lock:
+            self._generation += 1
+            self.state, self.prior, self.prior_source, self.prior_frame = "not_initialized", None, "none", ""
+            self.failures = 0
+
+    # --- one frame (worker thread) ------------------------------------------------------------------
+    def _inputs(self, frame: Frame) -> tuple[np.ndarray, str, np.ndarray | None, str]:
+        """The cloud to register against, its frame, the prior (T_cam_cloud) and where it came from."""
+        p = self.params
+        with self._lock:
+            prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
+            map_points, map_frame, failures = self.map_points, self.map_frame, self.failures
+        if p.cloud_mode == "scan":
+            return subsample(frame.points, self.point_budget), frame.cloud_frame, None, "none"
+        if map_points is None:
+            raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
+        if prior is not None and (prior_frame not in ("", map_frame) or failures >= p.map_global_after_failures):
+            prior, source = None, "none"
+        points = crop_map(map_points, prior, frame.K, frame.width, frame.height, p.map_max_range_m,
+                          p.map_frustum_margin, self.point_budget)
+        if len(points) == 0:
+            raise FrameError(f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
+                             f"of the prior ({source}); is the prior in the map frame {map_frame!r}?")
+        return points, map_frame, prior, source
+
+    def process(self, frame: Frame) -> Outcome:
+        start = time.perf_counter()
+        with self._lock:
+            generation = self._generation
+        try:
+            validate_frame(frame, self.params)
+            points, cloud_frame, prior, source = self._inputs(frame)
+            result = self.registrar.register(frame.image, frame.K, points, prior=prior)
+        except ValueError as err:      # FrameError, the registrar's own input errors, msg_tools errors
+            return Outcome(frame.stamp_ns, False, str(err), self.state, bad_input=True,
+                           timings={"total": time.perf_counter() - start})
+        out = Outcome(frame.stamp_ns, False, state=self.state, cloud_frame=cloud_frame, prior=source,
+                      points_used=len(points), num_inliers=int(result.num_inliers),
+                      num_correspondences=int(result.num_correspondences),
+                      pixels=getattr(result, "pixels", None), inlier_mask=getattr(result, "inliers", None),
+                      timings=dict(getattr(result, "timings", {}) or {}))
+        good = bool(result.success) and out.num_inliers >= self.params.min_inliers
+        if good:
+            try:
+                T_cam_cloud = geo.validate_pose(result.transform, atol=1e-3, what="registered pose")
+            except geo.GeometryError as err:
+                good, out.reason = False, str(err)
+        elif not result.success:
+            out.reason = str(result.reason or "registration failed")
+        else:
+            out.reason = f"{out.num_inliers} PnP inliers, fewer than min_inliers = {self.params.min_inliers}"
+        with self._lock:
+            if generation != self._generation:
+                out.reason = "reset or new initial pose while this frame was being registered; result discarded"
+                out.success, out.state = False, self.state
+            elif good:
+                self.state, self.failures = "tracking", 0
+                self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
+                out.success, out.state = True, "tracking"
+                out.T_cloud_cam = geo.invert(T_cam_cloud)
+                out.covariance = camera_pose_covariance(T_cam_cloud, getattr(result, "covariance", None),
+                                                        self.params.covariance_floor_position_m2,
+                                                        self.params.covariance_floor_rotation_rad2)
+            else:
+                self.state, self.failures = "lost", self.failures + 1
+                out.state = "lost"
+        out.timings["total"] = time.perf_counter() - start
+        return out

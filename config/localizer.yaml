@@ -1,0 +1,55 @@
+# Every parameter of ca_i2p_localizer with its default (ca_i2p_ros/params.py holds the same values).
+# Use: ca_i2p_localizer --ros-args --params-file config/localizer.yaml
+/**:
+  ros__parameters:
+    # model checkpoint file; empty = the checkpoint shipped with the package
+    checkpoint: ''
+    # torch device for the model (cpu, cuda, cuda:1, ...)
+    device: cpu
+    # scan: one cloud per image, paired by stamp; map: one prior map, kept until a new one arrives
+    cloud_mode: scan
+    # raw: sensor_msgs/Image on 'image'; compressed: sensor_msgs/CompressedImage on 'image/compressed'
+    image_transport: raw
+    # QoS of image, camera_info and scan clouds: sensor (best effort) or reliable
+    input_qos: sensor
+    # largest stamp difference between an image and its camera_info / scan cloud
+    sync_slop_s: 0.02
+    # messages kept per input topic while waiting for partners
+    sync_queue_size: 10
+    # fewest PnP inliers for a pose to be published; fewer -> no pose, state lost
+    min_inliers: 20
+    # points handed to the model; 0 = the model's own point budget
+    max_points: 0
+    # scan clouds with more points are rejected with a warning
+    max_cloud_points: 1000000
+    # map mode: farthest map point kept in the frustum crop around the prior
+    map_max_range_m: 6.0
+    # map mode: the crop's frustum is widened by this fraction of the image size on every side, for the
+    # prior's error
+    map_frustum_margin: 0.25
+    # map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is
+    # searched
+    map_global_after_failures: 3
+    # smallest published variance of x, y, z (m^2)
+    covariance_floor_position_m2: 0.0001
+    # smallest published variance of roll, pitch, yaw (rad^2)
+    covariance_floor_rotation_rad2: 0.0001
+    # what goes on /tf: map_camera (map -> camera), map_base (map -> base; needs base -> camera), map_odom
+    # (REP-105 map -> odom; needs odom -> base at the image stamp), none
+    tf_mode: map_camera
+    # frame of published poses and TF; empty = the point cloud's frame_id
+    map_frame: ''
+    # camera optical frame; empty = the image's frame_id
+    camera_frame: ''
+    # robot base frame (tf_mode map_base and map_odom)
+    base_frame: base_link
+    # odometry frame (tf_mode map_odom)
+    odom_frame: odom
+    # how long to wait for a TF lookup at the image stamp
+    tf_timeout_s: 0.2
+    # how much TF history is kept
+    tf_cache_s: 10.0
+    # publish ~/debug/matches, the image with its correspondences drawn
+    publish_debug_matches: false
+    # period of /diagnostics
+    diagnostics_period_s: 1.0

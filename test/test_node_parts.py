@@ -1,0 +1,194 @@
+"""The node's ROS-free pieces: TF buffer, approximate-time sync, map crop, covariance, parameters."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_ros.map_crop import crop_map, frustum_mask, subsample
+from ca_i2p_ros.params import LocalizerParams
+from ca_i2p_ros.processing import Frame, FrameError, camera_pose_covariance, validate_frame
+from ca_i2p_ros.sync import ApproximateSync
+from ca_i2p_ros.tf_buffer import TransformBuffer, TransformError, interpolate
+
+from conftest import REPO
+
+S = 1_000_000_000
+
+
+def _pose(rotvec, t):
+    return geo.make_pose(Rotation.from_rotvec(rotvec).as_matrix(), t)
+
+
+# --- TF buffer ---------------------------------------------------------------------------------------
+def test_tf_chain_and_inverse_through_common_parent():
+    tf = TransformBuffer()
+    T_base_cam = _pose([0.1, -0.2, 0.3], [0.2, 0.0, 0.5])
+    T_odom_base = _pose([0, 0, 0.5], [1.0, 2.0, 0.0])
+    T_base_lidar = _pose([0, 0, -0.4], [0.0, 0.1, 0.3])
+    tf.set("base_link", "camera", 0, T_base_cam, static=True)
+    tf.set("base_link", "lidar", 0, T_base_lidar, static=True)
+    tf.set("odom", "base_link", 5 * S, T_odom_base)
+    np.testing.assert_allclose(tf.lookup("odom", "camera", 5 * S), T_odom_base @ T_base_cam, atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("camera", "odom", 5 * S), geo.invert(T_odom_base @ T_base_cam), atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("lidar", "camera", 0), geo.invert(T_base_lidar) @ T_base_cam, atol=1e-12)
+
+
+def test_tf_interpolates_between_stamps_and_refuses_to_extrapolate():
+    tf = TransformBuffer()
+    T0, T1 = _pose([0, 0, 0], [0, 0, 0]), _pose([0, 0, np.pi / 2], [2.0, 0, 0])
+    tf.set("odom", "base_link", 1 * S, T0)
+    tf.set("odom", "base_link", 3 * S, T1)
+    mid = tf.lookup("odom", "base_link", 2 * S)
+    np.testing.assert_allclose(mid[:3, 3], [1.0, 0, 0], atol=1e-12)
+    assert geo.rotation_angle_deg(mid[:3, :3]) == pytest.approx(45.0, abs=1e-9)
+    with pytest.raises(TransformError, match="extrapolate into the future"):
+        tf.lookup("odom", "base_link", 4 * S)
+    with pytest.raises(TransformError, match="extrapolate into the past"):
+        tf.lookup("odom", "base_link", S // 2)
+    np.testing.assert_allclose(interpolate(T0, T1, 1.0), T1, atol=1e-12)
+
+
+def test_tf_errors_name_the_frames():
+    tf = TransformBuffer()
+    with pytest.raises(TransformError, match="nothing received"):
+        tf.lookup("map", "camera", 0)
+    tf.set("a", "b", 0, np.eye(4), static=True)
+    tf.set("c", "d", 0, np.eye(4), static=True)
+    with pytest.raises(TransformError, match="not connected"):
+        tf.lookup("a", "d", 0)
+    with pytest.raises(TransformError, match="'zz' does not exist"):
+        tf.lookup("a", "zz", 0)
+    with pytest.raises(ValueError, match="not orthonormal"):
+        tf.set("a", "e", 0, np.diag([2.0, 1, 1, 1]))
+
+
+def test_tf_cache_forgets_old_samples():
+    tf = TransformBuffer(cache_s=1.0)
+    for k in range(30):
+        tf.set("odom", "base", k * S // 10, _pose([0, 0, 0], [k, 0, 0]))
+    with pytest.raises(TransformError, match="past"):
+        tf.lookup("odom", "base", 5 * S // 10)
+    assert tf.lookup("odom", "base", 25 * S // 10)[0, 3] == pytest.approx(25.0)
+
+
+# --- approximate-time sync ------------------------------------------------------------------------------
+def test_sync_pairs_exact_stamps_at_once():
+    sync = ApproximateSync("image", ["info", "cloud"], slop_ns=S // 100)
+    assert sync.add("image", 10, "img") is None
+    assert sync.add("info", 10, "inf") is None
+    out = sync.add("cloud", 10, "pc")
+    assert out == {"image": "img", "info": "inf", "cloud": "pc", "stamp_ns": 10}
+
+
+def test_sync_waits_for_the_closest_partner_within_slop():
+    sync = ApproximateSync("image", ["cloud"], slop_ns=20)
+    sync.add("cloud", 90, "early")
+    assert sync.add("image", 100, "img") is None          # a closer cloud may still come
+    out = sync.add("cloud", 101, "close")
+    assert out["cloud"] == "close"
+    sync.add("image", 200, "img2")
+    assert sync.add("cloud", 300, "far") is None           # 100 ns away > slop: never paired
+    assert sync.unsynced == 0
+
+
+def test_sync_keeps_only_the_newest_frame_and_counts_the_rest():
+    sync = ApproximateSync("image", ["info"], slop_ns=5)
+    for k in range(4):
+        sync.add("image", 100 * k, f"img{k}")
+    out = sync.add("info", 300, "inf3")
+    assert out["image"] == "img3"
+    assert sync.unsynced == 3                               # images 0..2 can never be used now
+    assert sync.pending("image") == 0
+
+
+def test_sync_queue_overflow_counts_unsynced_images():
+    sync = ApproximateSync("image", ["info"], slop_ns=5, queue_size=3)
+    for k in range(5):
+        sync.add("image", 100 * k, k)
+    assert sync.unsynced == 2 and sync.pending("image") == 3
+
+
+# --- map crop -------------------------------------------------------------------------------------------
+def test_frustum_crop_keeps_what_the_camera_sees():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-10, 10, size=(200000, 3))
+    K = geo.intrinsics(500, 500, 320, 240)
+    T_cam_map = _pose([0, 0.3, 0], [0.5, 0, 1.0])
+    mask = frustum_mask(points, T_cam_map, K, 640, 480, max_range=6.0, margin=0.0)
+    cam = geo.transform(T_cam_map, points[mask])
+    assert mask.sum() > 1000
+    assert np.all(cam[:, 2] > 0) and np.all(cam[:, 2] <= 6.0)
+    assert np.all(geo.visible(cam, K, 640, 480, max_depth=6.0))
+    wider = frustum_mask(points, T_cam_map, K, 640, 480, max_range=6.0, margin=0.25)
+    assert wider.sum() > mask.sum() and np.all(wider[mask])
+    cropped = crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0, max_points=500)
+    assert len(cropped) == 500
+    np.testing.assert_array_equal(cropped, crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0, 500))
+    assert len(crop_map(points, None, K, 640, 480, 6.0, 0.0, 1000)) == 1000     # no prior: whole map
+
+
+def test_subsample_is_deterministic_and_keeps_small_clouds():
+    pts = np.arange(30).reshape(10, 3).astype(float)
+    assert subsample(pts, 20) is pts
+    a, b = subsample(pts, 4), subsample(pts, 4)
+    np.testing.assert_array_equal(a, b)
+    assert len(a) == 4
+
+
+# --- covariance -----------------------------------------------------------------------------------------
+def test_covariance_of_inverse_matches_sampling():
+    rng = np.random.default_rng(1)
+    T_cam_cloud = _pose([0.4, -1.2, 0.3], [0.3, -0.2, 2.0])
+    A = rng.normal(size=(6, 6)) * 0.01
+    cov = A @ A.T
+    out = camera_pose_covariance(T_cam_cloud, cov, 1e-12, 1e-12)
+    # Monte Carlo: perturb T_cam_cloud on the left, invert, express as position + left rotation perturbation
+    deltas = rng.multivariate_normal(np.zeros(6), cov, size=20000)
+    T_ref = geo.invert(T_cam_cloud)
+    samples = []
+    for d in deltas:
+        T = geo.invert(geo.make_pose(Rotation.from_rotvec(d[3:]).as_matrix(), d[:3]) @ T_cam_cloud)
+        samples.append(np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3] @ T_ref[:3, :3].T).as_rotvec()]))
+    empirical = np.cov(np.array(samples).T)
+    np.testing.assert_allclose(out, empirical, atol=3e-5)
+
+
+def test_covariance_floors_never_zero_never_nan():
+    T = _pose([0.1, 0.2, 0.3], [1, 2, 3])
+    for bad in (None, np.full((6, 6), np.nan), np.zeros((6, 6)), np.zeros((3, 3))):
+        out = camera_pose_covariance(T, bad, 1e-4, 2e-4)
+        assert np.all(np.isfinite(out))
+        np.testing.assert_allclose(np.diag(out), [1e-4] * 3 + [2e-4] * 3)
+
+
+# --- frame validation and parameters ----------------------------------------------------------------
+def test_validate_frame_names_the_problem():
+    p = LocalizerParams()
+    K = geo.intrinsics(500, 500, 320, 240)
+    img = np.zeros((480, 640, 3), np.uint8)
+    validate_frame(Frame(1, img, K, 640, 480, np.ones((10, 3))), p)
+    with pytest.raises(FrameError, match="image is 640x480 but camera_info says 320x240"):
+        validate_frame(Frame(1, img, K, 320, 240, np.ones((10, 3))), p)
+    with pytest.raises(FrameError, match="no finite points"):
+        validate_frame(Frame(1, img, K, 640, 480, np.zeros((0, 3))), p)
+    with pytest.raises(FrameError, match="max_cloud_points"):
+        validate_frame(Frame(1, img, K, 640, 480, np.ones((11, 3))), LocalizerParams(max_cloud_points=10))
+    with pytest.raises(FrameError, match="intrinsics"):
+        validate_frame(Frame(1, img, np.zeros((3, 3)), 640, 480, np.ones((10, 3))), p)
+
+
+def test_yaml_lists_every_parameter_with_its_default():
+    doc = yaml.safe_load((REPO / "config" / "localizer.yaml").read_text())
+    assert doc["/**"]["ros__parameters"] == LocalizerParams.defaults()
+
+
+def test_bad_parameter_values_are_named():
+    with pytest.raises(ValueError, match="tf_mode: 'odom' is not one of"):
+        LocalizerParams(tf_mode="odom").validate()
+    with pytest.raises(ValueError, match="sync_queue_size: must be > 0"):
+        LocalizerParams(sync_queue_size=0).validate()
+    with pytest.raises(ValueError, match="covariance_floor"):
+        LocalizerParams(covariance_floor_position_m2=0.0).validate()
