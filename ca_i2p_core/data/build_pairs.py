@@ -90,7 +90,9 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
     else:
         raise DataError(f"unknown dataset {opts.dataset!r}; expected one of {DATASETS}")
     if missing and opts.scenes:
-        print(f"build-pairs: not under {root}, skipped: {', '.join(missing)}", file=sys.stderr)
+        shown = ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
+        print(f"build-pairs: {len(missing)} folders of split {opts.split!r} not under {root}, skipped ({shown})",
+              file=sys.stderr)
     if not found:
         raise DataError(f"{root}: none of the {opts.dataset} folders of split {opts.split!r} found "
                         f"(looked for {', '.join(missing) or 'any scene'})")
