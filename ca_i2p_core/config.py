@@ -71,7 +71,10 @@ class PointBackboneConfig:
     widths: tuple = (64, 128, 256, 512, 1024)
     fine_dim: int = 128
     neighbor_limits: tuple = (32, 32, 32, 32)  # calibrated on training data
-    input_voxel: float = 0.025                # level-0 voxel of the input cloud before the backbone
+    kernel_shell: float = 0.66                # kernel points: centre + a sphere of this x radius
+    norm_groups: int = 32
+    min_group_channels: int = 8
+    leaky_slope: float = 0.1
 
 
 @dataclass
@@ -94,6 +97,10 @@ class CAAConfig:
     pce_mode: str = "channel"                 # "channel": C x C attention (paper text); "point": N x N
     cmcf_iterations: int = 1
     cmcf_groups: int = 3
+    cmcf_kmeans_iterations: int = 10
+    cmcf_eps: float = 1e-5                    # the paper's "small perturbation" in the variance
+    fusion_init: tuple = (1.0, 1.0)           # (alpha, beta) / (lambda, mu) of F <- a F + b F'
+    cmcf_fusion_init: tuple = (1.0, 1.0)      # original and filtered features
 
 
 @dataclass
@@ -107,6 +114,7 @@ class GOSConfig:
 
 @dataclass
 class MatchingConfig:
+    patch_pixel_stride: int = 2               # full-res pixel lattice of 2D patches (multiple of data.pixel_stride)
     patch_max_points: int = 128
     patch_min_points: int = 5
     coarse_topk: int = 3
@@ -252,7 +260,8 @@ def compact() -> Config:
     cfg.image.input_scale = 0.5
     cfg.point.widths = (32, 64, 128, 256, 256)
     cfg.point.fine_dim = 64
-    cfg.point.input_voxel = 0.03
+    cfg.point.neighbor_limits = (20, 28, 32, 32)   # ~85th percentile at 8000 points a fragment
+    cfg.matching.patch_pixel_stride = 4       # the fine map is at 1/4 of full resolution here
     cfg.transformer.d_model = 128
     cfg.transformer.ffn_dim = 256
     cfg.data.max_points = 8000

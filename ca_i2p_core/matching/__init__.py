@@ -1,0 +1,1 @@
+"""Coarse (mutual top-k or GOS optimal transport) and fine matching."""

@@ -1,0 +1,83 @@
+"""ResNet-style image encoder with an FPN decoder (Conv -> GroupNorm -> LeakyReLU throughout).
+
+Encoder: 7x7 stride-2 stem (1/2), then three stages of basic blocks at widths base, 2*base, 4*base
+(1/2, 1/4, 1/8). Decoder: 1x1 lateral convolutions on concatenated, bilinearly upsampled
+(align_corners=True) maps. Outputs:
+- ``coarse`` (1, coarse_dim, H/8, W/8), resized to the token grid by the network;
+- ``fine`` (1, fine_dim, H/2, W/2): the last layer is a 1x1 convolution, which commutes with bilinear
+  upsampling, so the full-resolution fine map is obtained exactly by bilinear sampling of this map
+  (``sample_fine``) at any pixel, without materialising an H x W x C tensor.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ca_i2p_core.model.layers import group_norm
+
+
+class ConvNormAct(nn.Sequential):
+    def __init__(self, cfg, in_dim, out_dim, kernel, stride=1, act=True):
+        layers = [nn.Conv2d(in_dim, out_dim, kernel, stride, kernel // 2, bias=False),
+                  group_norm(out_dim, cfg.norm_groups, cfg.min_group_channels)]
+        if act:
+            layers.append(nn.LeakyReLU(cfg.leaky_slope))
+        super().__init__(*layers)
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cfg, in_dim, out_dim, stride):
+        super().__init__()
+        self.conv1 = ConvNormAct(cfg, in_dim, out_dim, 3, stride)
+        self.conv2 = ConvNormAct(cfg, out_dim, out_dim, 3, act=False)
+        self.shortcut = (nn.Identity() if stride == 1 and in_dim == out_dim
+                         else ConvNormAct(cfg, in_dim, out_dim, 1, stride, act=False))
+        self.act = nn.LeakyReLU(cfg.leaky_slope)
+
+    def forward(self, x):
+        return self.act(self.conv2(self.conv1(x)) + self.shortcut(x))
+
+
+def _stage(cfg, in_dim, out_dim, blocks, stride):
+    return nn.Sequential(*[BasicBlock(cfg, in_dim if i == 0 else out_dim, out_dim, stride if i == 0 else 1)
+                           for i in range(blocks)])
+
+
+def _up(x, like):
+    return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=True)
+
+
+class ImageBackbone(nn.Module):
+    def __init__(self, cfg):
+        super().__init__()
+        b = cfg.base_width
+        self.stem = ConvNormAct(cfg, cfg.in_channels, b, 7, stride=2)
+        self.layer1 = _stage(cfg, b, b, cfg.num_blocks[0], 1)
+        self.layer2 = _stage(cfg, b, 2 * b, cfg.num_blocks[1], 2)
+        self.layer3 = _stage(cfg, 2 * b, 4 * b, cfg.num_blocks[2], 2)
+        self.coarse = nn.Conv2d(4 * b, cfg.coarse_dim, 1)
+        self.lateral2 = ConvNormAct(cfg, 4 * b + 2 * b, 2 * b, 1)
+        self.lateral1 = ConvNormAct(cfg, 2 * b + b, b, 1)
+        self.fine = nn.Conv2d(b, cfg.fine_dim, 1)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x1 = self.layer1(self.stem(image))
+        x2 = self.layer2(x1)
+        x3 = self.layer3(x2)
+        y2 = self.lateral2(torch.cat([_up(x3, x2), x2], 1))
+        y1 = self.lateral1(torch.cat([_up(y2, x1), x1], 1))
+        return self.coarse(x3), self.fine(y1)
+
+
+def sample_fine(fine: torch.Tensor, pixels: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+    """Features (M, C) of the full-resolution fine map at full-resolution pixels (M, 2) (u, v).
+
+    Equals upsampling ``fine`` to ``image_size`` with bilinear align_corners=True and reading the
+    pixels, because align_corners maps pixel 0 and pixel W-1 onto the map's first and last column.
+    """
+    height, width = image_size
+    grid = torch.stack([2.0 * pixels[:, 0] / max(width - 1, 1) - 1.0,
+                        2.0 * pixels[:, 1] / max(height - 1, 1) - 1.0], dim=-1).to(fine.dtype)
+    out = F.grid_sample(fine, grid[None, None], mode="bilinear", align_corners=True)   # (1, C, 1, M)
+    return out[0, :, 0].t()

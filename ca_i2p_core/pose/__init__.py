@@ -1,0 +1,1 @@
+"""Pose from 2D-3D correspondences."""

@@ -1,0 +1,179 @@
+"""One call for inference: image + intrinsics + cloud -> cloud-to-camera pose. No depth.
+
+    reg = Registrar.from_checkpoint(path=None, device="cpu")
+    res = reg.register(image, K, points)
+
+Wrong argument types (an image that is not HxW / HxWx3 uint8, a K that is not an invertible 3x3
+intrinsics matrix, points that are not Nx3) raise ``RegistrationInputError`` (a ValueError) naming
+the argument. Conditions of the data itself (an empty cloud, a cloud that is all NaN, too few
+matches) give ``success=False`` with a ``reason``. Non-finite points are dropped and counted; clouds
+above ``data.max_points`` are subsampled deterministically.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ca_i2p_core.config import Config, get_config
+from ca_i2p_core.geometry import GeometryError, validate_intrinsics, validate_pose
+from ca_i2p_core.model import CAI2P, prepare_inputs
+from ca_i2p_core.model.inputs import inputs_to
+from ca_i2p_core.pose.pnp import solve_pnp
+
+SUBSAMPLE_SEED = 0
+
+
+class RegistrationInputError(ValueError):
+    """An argument of ``Registrar.register`` is not what it must be."""
+
+
+@dataclass
+class RegistrationResult:
+    transform: np.ndarray                 # (4, 4) T_cam_cloud; identity when success is False
+    success: bool
+    reason: str                           # "" on success, else why it failed
+    num_correspondences: int
+    num_inliers: int
+    pixels: np.ndarray                    # (M, 2) full-resolution (u, v)
+    points: np.ndarray                    # (M, 3) cloud frame
+    inliers: np.ndarray                   # (M,) bool, PnP inliers
+    scores: np.ndarray                    # (M,) fine matching scores
+    covariance: np.ndarray                # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
+    timings: dict = field(default_factory=dict)   # stage -> seconds
+    dropped_points: int = 0               # non-finite input points removed
+    used_points: int = 0                  # points that went into the network
+    warnings: list = field(default_factory=list)
+
+
+def _failed(reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=()) -> RegistrationResult:
+    return RegistrationResult(np.eye(4), False, reason, 0, 0, np.zeros((0, 2)), np.zeros((0, 3)),
+                              np.zeros(0, dtype=bool), np.zeros(0), np.full((6, 6), np.nan), timings,
+                              dropped, used, list(notes))
+
+
+def check_image(image, cfg: Config) -> np.ndarray:
+    if not isinstance(image, np.ndarray):
+        raise RegistrationInputError(f"image: expected a numpy array (HxW or HxWx3 uint8), got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise RegistrationInputError(f"image: expected dtype uint8, got {image.dtype}")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise RegistrationInputError(f"image: expected shape HxW or HxWx3, got {image.shape}")
+    gh, gw = cfg.transformer.token_grid
+    stride = cfg.matching.patch_pixel_stride
+    min_h, min_w = gh * stride, gw * stride
+    if image.shape[0] < min_h or image.shape[1] < min_w:
+        raise RegistrationInputError(f"image: {image.shape[1]}x{image.shape[0]} is smaller than the "
+                                     f"{min_w}x{min_h} this model needs")
+    return image
+
+
+def check_points(points) -> np.ndarray:
+    try:
+        arr = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise RegistrationInputError(f"points: expected an Nx3 float array: {err}") from err
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise RegistrationInputError(f"points: expected shape Nx3, got {arr.shape}")
+    return arr
+
+
+class Registrar:
+    def __init__(self, model: CAI2P, cfg: Config, device="cpu", warning: str = ""):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.warning = warning
+
+    @classmethod
+    def from_checkpoint(cls, path=None, device="cpu") -> "Registrar":
+        """Load a checkpoint (None = the shipped one). With no path and no shipped checkpoint yet, an
+        untrained compact model is built (seeded) and every result carries that warning."""
+        from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, load_into_model
+
+        if path is None and not DEFAULT_CHECKPOINT.exists():
+            cfg = get_config("compact")
+            torch.manual_seed(cfg.train.seed)
+            note = (f"no shipped checkpoint at {DEFAULT_CHECKPOINT}: using an UNTRAINED compact model "
+                    f"(random weights); poses will be wrong")
+            warnings.warn(note, stacklevel=2)
+            return cls(CAI2P(cfg), cfg, device, warning=note)
+        state, cfg, _ = load_checkpoint(path, map_location="cpu")
+        model = CAI2P(cfg)
+        load_into_model(model, state, cfg, cfg, source=str(path or DEFAULT_CHECKPOINT))
+        return cls(model, cfg, device)
+
+    # ------------------------------------------------------------------------------------------ inputs
+    def _clean_points(self, points: np.ndarray) -> tuple[np.ndarray, int]:
+        finite = np.isfinite(points).all(1)
+        points = points[finite]
+        cap = self.cfg.data.max_points
+        if len(points) > cap:
+            keep = np.sort(np.random.default_rng(SUBSAMPLE_SEED).choice(len(points), cap, replace=False))
+            points = points[keep]
+        return points.astype(np.float32), int((~finite).sum())
+
+    def _prepare(self, image, K, points, timings):
+        check_image(image, self.cfg)
+        try:
+            K = validate_intrinsics(K)
+        except GeometryError as err:
+            raise RegistrationInputError(f"K: {err}") from err
+        points, dropped = self._clean_points(check_points(points))
+        notes = [self.warning] if self.warning else []
+        if dropped:
+            notes.append(f"dropped {dropped} non-finite points")
+        start = time.perf_counter()
+        inputs = None
+        if len(points) >= self.cfg.pnp.min_correspondences:
+            inputs = inputs_to(prepare_inputs(image, K, points, self.cfg), self.device)
+        timings["prepare"] = time.perf_counter() - start
+        return K, points, dropped, notes, inputs
+
+    # ------------------------------------------------------------------------------------------ calls
+    def register(self, image: np.ndarray, K: np.ndarray, points: np.ndarray, prior: np.ndarray | None = None
+                 ) -> RegistrationResult:
+        """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
+
+        ``prior`` (a 4x4 T_cam_cloud guess) is validated; the matcher is global and does not need it.
+        """
+        start = time.perf_counter()
+        timings: dict = {}
+        if prior is not None:
+            try:
+                validate_pose(prior, what="prior")
+            except GeometryError as err:
+                raise RegistrationInputError(str(err)) from err
+        K, points, dropped, notes, inputs = self._prepare(image, K, points, timings)
+        if inputs is None:
+            timings["total"] = time.perf_counter() - start
+            what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
+            return _failed(f"point cloud is {what} after dropping {dropped} non-finite points", timings,
+                           dropped, len(points), notes)
+        if not bool(inputs["node_valid"].any()):
+            timings["total"] = time.perf_counter() - start
+            return _failed(f"no point patch has more than {self.cfg.matching.patch_min_points} points: the "
+                           f"{len(points)}-point cloud is too sparse", timings, dropped, len(points), notes)
+        with torch.inference_mode():
+            out = self.model(inputs)
+            matches = self.model.match(out)
+        timings.update(out["timings"])
+        t0 = time.perf_counter()
+        pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp)
+        timings["pnp"] = time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - start
+        return RegistrationResult(pnp.transform, pnp.success, pnp.reason, len(matches), pnp.num_inliers,
+                                  matches.pixels, matches.points, pnp.inliers, matches.scores, pnp.covariance,
+                                  timings, dropped, len(points), notes)
+
+    def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
+        """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
+        _, points, _, _, inputs = self._prepare(image, K, points, {})
+        if inputs is None:
+            raise RegistrationInputError("points: no finite points to compute features of")
+        with torch.inference_mode():
+            out = self.model(inputs)
+        valid = out["node_valid"]
+        return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
