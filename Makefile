@@ -24,5 +24,17 @@ demo: $(STAMP)
 	$(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
 		--scenes redkitchen --frames 0:700 --frames-per-fragment 25 --image-stride 10 --out work/demo_pairs
 
+# Sample bags (bags/README.md): 7-Scenes redkitchen frames 600-699, pairs mode and map mode, with depth.
+# Deterministic: rebuilding them gives the same bytes. `make demo` and the node tests read them.
+.PHONY: bags
+BAG_7S := $(VPY) -m ca_i2p_core.cli bag convert --dataset 7scenes --root $(SHARED)/data/7scenes \
+	--scene redkitchen --sequence seq-01 --frames 600:700 --with-depth --quiet --force
+
+bags: $(STAMP)
+	$(BAG_7S) --mode pairs --stride 25 --out bags/redkitchen_pairs
+	$(BAG_7S) --mode map --stride 20 --out bags/redkitchen_map
+	$(VPY) -m ca_i2p_core.cli bag info bags/redkitchen_pairs
+	$(VPY) -m ca_i2p_core.cli bag info bags/redkitchen_map
+
 clean-venv:
 	rm -rf $(VENV)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+import zstandard
 from rosbags.rosbag2 import Reader, ReaderError
 
 from msg_tools.errors import BagError, BagTruncatedError, MessageError, MissingTopicError
@@ -20,6 +21,8 @@ from msg_tools.typestore import deserialize
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+OP_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message", 0x06: "chunk",
+            0x07: "message index", 0x08: "chunk index", 0x0B: "statistics", 0x0C: "metadata"}
 
 
 @dataclass
@@ -48,7 +51,11 @@ def _mcap_file(path: Path) -> Path:
 
 
 class _Cut(Exception):
-    """Internal: the scan reached the end of the data inside a record."""
+    """Internal: the data ends inside a record; ``op`` and ``partial`` are that record's opcode and bytes."""
+
+    def __init__(self, text: str, op: int | None = None, partial: bytes = b""):
+        super().__init__(text)
+        self.op, self.partial = op, partial
 
 
 def _records(stream, where: str) -> Iterator[tuple[int, bytes]]:
@@ -64,7 +71,7 @@ def _records(stream, where: str) -> Iterator[tuple[int, bytes]]:
         body = stream.read(length)
         if len(body) < length:
             raise _Cut(f"{where} ends {length - len(body)} bytes short of the end of the {length}-byte "
-                       f"record (opcode 0x{op:02x}) at byte {pos}")
+                       f"{OP_NAMES.get(op, f'0x{op:02x}')} record at byte {pos}", op, body)
         yield op, body
 
 
@@ -73,13 +80,22 @@ def _string(body: bytes, pos: int) -> tuple[str, int]:
     return body[pos + 4:pos + 4 + n].decode(), pos + 4 + n
 
 
-def _decompress(compression: str, data: bytes, size: int, where: str) -> bytes:
+def _decompress(compression: str, data: bytes, size: int, where: str, partial: bool = False) -> bytes:
+    """A chunk's records; ``partial``: the chunk is cut short, return what its bytes decode to."""
     if compression == "":
         return data
     if compression == "zstd":
-        import zstandard
+        if partial:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     raise BagError(f"{where}: chunk compression {compression!r} is not supported; expected zstd or none")
+
+
+def _chunk_records(body: bytes, where: str, partial: bool = False) -> bytes:
+    usize = struct.unpack_from("<QQQI", body, 0)[2]
+    compression, pos = _string(body, 28)
+    (csize,) = struct.unpack_from("<Q", body, pos)
+    return _decompress(compression, body[pos + 8:pos + 8 + csize], usize, where, partial)
 
 
 def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, str, int, bytes]]:
@@ -94,6 +110,20 @@ def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, s
     count = 0
 
     def messages(stream, where: str):
+        nonlocal count
+        try:
+            footer = yield from records(stream, where)
+        except _Cut as cut:
+            # the messages of a chunk cut short are still before the cut: read what it holds
+            if cut.op == OP_CHUNK and len(cut.partial) > 40:
+                try:
+                    yield from records(io.BytesIO(_chunk_records(cut.partial, where, partial=True)), where)
+                except (_Cut, struct.error, UnicodeDecodeError, zstandard.ZstdError):
+                    pass
+            raise
+        return footer
+
+    def records(stream, where: str):
         nonlocal count
         for op, body in _records(stream, where):
             if op == OP_FOOTER:
@@ -110,11 +140,7 @@ def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, s
                 count += 1
                 yield topic, msgtype, log_time, body[22:]
             elif op == OP_CHUNK:
-                usize = struct.unpack_from("<QQQI", body, 0)[2]
-                compression, pos = _string(body, 28)
-                (csize,) = struct.unpack_from("<Q", body, pos)
-                raw = _decompress(compression, body[pos + 8:pos + 8 + csize], usize, where)
-                yield from messages(io.BytesIO(raw), f"{where}: a chunk of it")
+                yield from records(io.BytesIO(_chunk_records(body, where)), f"{where}: a chunk of it")
         return False
 
     with open(path, "rb") as f:

@@ -61,7 +61,7 @@ def _size(n: int) -> str:
 
 def _chunk_compression(bag: BagReader) -> str:
     if bag.truncated:
-        return "unknown (truncated)"
+        return "unknown, the file is truncated"
     from mcap.reader import make_reader
     files = [bag.path] if bag.path.is_file() else sorted(bag.path.glob("*.mcap"))
     kinds = set()
@@ -77,7 +77,7 @@ def info_text(bag: BagReader) -> str:
     lines = [f"Files:             {', '.join(files)}",
              f"Bag size:          {_size(bag.size_bytes)}",
              "Storage id:        mcap",
-             f"Compression:       {_chunk_compression(bag)} (MCAP chunks)",
+             f"Chunk compression: {_chunk_compression(bag)}",
              f"Duration:          {bag.duration_ns / NS_PER_S:.9f}s",
              f"Start:             {_time(bag.start_ns)}",
              f"End:               {_time(bag.end_ns)}",

@@ -52,10 +52,12 @@ def numpy_to_image(array: np.ndarray, encoding: str, frame_id: str = "", stamp_n
     what = f"image for encoding {encoding!r}"
     dtype, channels = _encoding(encoding, what)
     array = np.asarray(array)
+    shape = array.shape
     if array.ndim == 2:
         array = array[:, :, None]
     if array.ndim != 3 or array.shape[2] != channels:
-        raise MessageError(f"{what}: array shape {array.shape}, expected (H, W) or (H, W, {channels})")
+        raise MessageError(f"{what}: array shape {shape}, expected (H, W, {channels})"
+                           + (" or (H, W)" if channels == 1 else ""))
     if array.dtype != dtype:
         raise MessageError(f"{what}: array dtype {array.dtype}, expected {dtype}")
     h, w = array.shape[:2]
