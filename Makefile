@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 SHARED  ?= $(abspath ../shared)
 export CA_I2P_SHARED := $(SHARED)
 
-.PHONY: venv test demo clean-venv
+.PHONY: venv test demo clean-venv train-pairs train-compact
 
 venv: $(STAMP)
 
@@ -23,6 +23,29 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
 		--scenes redkitchen --frames 0:700 --frames-per-fragment 25 --image-stride 10 --out work/demo_pairs
+
+# Training recipe of the shipped checkpoint (docs/training.md): pairs from redkitchen seq-01,
+# train images/fragments from frames 0-599, validation from 600-699 (no frame in both).
+PAIRS      ?= work/pairs_redkitchen
+ABLATION   ?= M8
+RUN        ?= runs/compact_$(shell echo $(ABLATION) | tr A-Z a-z)
+TRAIN_ARGS ?= --max-steps 1500 --val-every 250 --val-pairs 40 --num-workers 1
+BUILD_7S   := $(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
+	--scenes redkitchen --frames-per-fragment 25 --image-stride 5 --quiet --out $(PAIRS)
+
+$(PAIRS)/metadata/train.pkl: | $(STAMP)
+	$(BUILD_7S) --frames 0:600 --name train
+
+$(PAIRS)/metadata/val.pkl: | $(STAMP)
+	$(BUILD_7S) --frames 600:700 --name val
+
+train-pairs: $(PAIRS)/metadata/train.pkl $(PAIRS)/metadata/val.pkl
+
+# Resumable: run it again after an interrupt and it continues from $(RUN)/last.pt.
+train-compact: $(STAMP) train-pairs
+	$(VPY) -m ca_i2p_core.cli train --config compact --ablation $(ABLATION) --data-root $(PAIRS)/data \
+		--metadata $(PAIRS)/metadata/train.pkl --val-metadata $(PAIRS)/metadata/val.pkl --out $(RUN) \
+		--resume $(TRAIN_ARGS)
 
 # Sample bags (bags/README.md): 7-Scenes redkitchen frames 600-699, pairs mode and map mode, with depth.
 # Deterministic: rebuilding them gives the same bytes. `make demo` and the node tests read them.

@@ -116,9 +116,9 @@ def training_curves(path, train_csv, val_csv) -> Path:
         steps = [float(r["step"]) for r in val]
         for key in ("RR", "IR", "FMR"):
             if key in val[0]:
-                b.plot(steps, [100 * float(r[key]) for r in val], marker="o", label=f"val {key}")
+                b.plot(steps, [float(r[key]) if r[key] else np.nan for r in val], marker="o", label=f"val {key}")
     b.set_xlabel("step")
-    b.set_ylabel("%")
+    b.set_ylabel("%  (metrics are in percent)")
     b.set_ylim(0, 100)
     b.legend(loc="best")
     b.grid(alpha=0.3)

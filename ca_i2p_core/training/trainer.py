@@ -14,6 +14,7 @@ Run directory layout (``--out``):
 from __future__ import annotations
 
 import math
+import platform
 import random
 import signal
 import sys
@@ -24,12 +25,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Sampler
+from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
-from ca_i2p_core.checkpoint import read_checkpoint, save_checkpoint
+from ca_i2p_core.checkpoint import load_into_model, read_checkpoint, save_checkpoint
 from ca_i2p_core.config import ABLATIONS, Config
 from ca_i2p_core.data import read_metadata
+from ca_i2p_core.data.dataset import PairDataset
+from ca_i2p_core.figures import training_curves
+from ca_i2p_core.model import CAI2P
+from ca_i2p_core.model.inputs import inputs_to, training_item
+from ca_i2p_core.registrar import Registrar
 from ca_i2p_core.training import distributed
 from ca_i2p_core.training.evaluation import evaluate_records, spread_subset
 from ca_i2p_core.training.log import CsvLog
@@ -89,14 +95,18 @@ def _seed_worker(worker_id: int) -> None:
     random.seed(seed)
 
 
-def to_device(obj, device):
-    if isinstance(obj, torch.Tensor):
-        return obj.to(device, non_blocking=True)
-    if isinstance(obj, dict):
-        return {k: to_device(v, device) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(to_device(v, device) for v in obj)
-    return obj
+class TrainingItems(Dataset):
+    """PairDataset samples turned into network inputs + loss ground truth inside the DataLoader workers,
+    so the point pyramid (neighbour search, subsampling) is built beside the training step."""
+
+    def __init__(self, samples, cfg: Config):
+        self.samples, self.cfg = samples, cfg
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> dict:
+        return training_item(self.samples[index], self.cfg)
 
 
 def _rng_state() -> dict:
@@ -133,9 +143,6 @@ def describe_data(records: list[dict], metadata_path: str, data_root: str) -> di
 
 class Trainer:
     def __init__(self, cfg: Config, opts: TrainOptions):
-        from ca_i2p_core.data.dataset import PairDataset
-        from ca_i2p_core.model import CAI2P
-
         self.cfg, self.opts = cfg, opts
         self.dist, self.device = distributed.setup(opts.device)
         self.out = Path(opts.out)
@@ -152,7 +159,7 @@ class Trainer:
         if not self.train_records:
             raise ValueError(f"{opts.metadata}: no training pairs")
         self.val_records = read_metadata(opts.val_metadata) if opts.val_metadata else []
-        self.dataset = PairDataset(opts.data_root, self.train_records, cfg, train=True)
+        self.dataset = TrainingItems(PairDataset(opts.data_root, self.train_records, cfg, train=True), cfg)
         self.steps_per_epoch = steps_per_epoch(len(self.dataset), cfg.train.batch_size, self.dist.world_size)
         if self.steps_per_epoch == 0:
             raise ValueError(f"{len(self.dataset)} pairs over {self.dist.world_size} processes make no batch of "
@@ -192,7 +199,6 @@ class Trainer:
     def _resume(self) -> None:
         path = self.out / "last.pt"
         payload = read_checkpoint(path, map_location=self.device)
-        from ca_i2p_core.checkpoint import load_into_model
         load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
         state = payload.get("training_state")
         if state is None:
@@ -212,9 +218,11 @@ class Trainer:
     def _loader(self) -> DataLoader:
         skip = self.step_in_epoch * self.cfg.train.batch_size
         sampler = EpochSampler(len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip)
+        # its own generator: creating the loader must not draw from the global RNG, or a resumed run's
+        # random stream (augmentation, loss sampling) would be shifted against an uninterrupted one
+        generator = torch.Generator().manual_seed(self.seed * 7919 + self.epoch * 31 + self.dist.rank)
         return DataLoader(self.dataset, batch_size=None, sampler=sampler, num_workers=self.opts.num_workers,
-                          worker_init_fn=_seed_worker, pin_memory=self.device.type == "cuda",
-                          persistent_workers=False)
+                          worker_init_fn=_seed_worker, generator=generator, pin_memory=self.device.type == "cuda")
 
     # ----------------------------------------------------------------------------------------- loop
     def train(self) -> dict:
@@ -301,7 +309,7 @@ class Trainer:
         return totals
 
     def _losses(self, item) -> dict:
-        inputs, gt = to_device(item["inputs"], self.device), to_device(item["gt"], self.device)
+        inputs, gt = inputs_to(item["inputs"], self.device), item["gt"]       # gt stays numpy (CAI2P.loss)
         with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp):
             out = self.net(inputs)
             return self.model.loss(out, gt)
@@ -315,10 +323,10 @@ class Trainer:
                                   "skipped": self.skipped, **{f"loss_{k}": v for k, v in losses.items()}})
 
     def _end_epoch(self) -> None:
+        self._validate_all_ranks()
         self.epoch += 1
         self.step_in_epoch = 0
         self.scheduler.step()
-        self._validate_all_ranks()
         if self.dist.is_main:
             save_checkpoint(self.out / f"epoch_{self.epoch:03d}.pt", self.model, self.cfg, self._metadata())
         self._save_last()
@@ -334,8 +342,6 @@ class Trainer:
         distributed.barrier(self.dist)
 
     def _validate(self) -> dict:
-        from ca_i2p_core.registrar import Registrar
-
         records = spread_subset(self.val_records, self.opts.val_pairs)
         registrar = Registrar(self.model, self.cfg, device=self.device)
         report, _ = evaluate_records(registrar, self.opts.val_data_root or self.opts.data_root, records,
@@ -343,7 +349,7 @@ class Trainer:
         self.model.train()
         mean = report["mean"]
         self.last_val, self.last_val_step = {k: mean.get(k) for k in VAL_KEYS}, self.step
-        self.val_log.write({"step": self.step, "epoch": self.epoch, "pairs": len(records), **self.last_val,
+        self.val_log.write({"step": self.step, "epoch": self.epoch + 1, "pairs": len(records), **self.last_val,
                             "latency_median_s": report["latency_s"]["median"]})
         score = (float(mean.get("RR") or 0.0), float(mean.get("IR") or 0.0))
         if score > self.best:
@@ -353,7 +359,6 @@ class Trainer:
         return report
 
     def _draw_curves(self) -> None:
-        from ca_i2p_core.figures import training_curves
         training_curves(self.out / "curves.png", self.out / "train_log.csv", self.out / "val_log.csv")
 
     # ----------------------------------------------------------------------------------------- checkpoints
@@ -397,7 +402,6 @@ def ablation_of(cfg: Config) -> str | None:
 def _device_name(device: torch.device) -> str:
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
-    import platform
     return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
 
 

@@ -1,0 +1,122 @@
+"""The trainer on real 7-Scenes pairs: checkpoints, CSV logs, validation / best.pt, resume (after a clean
+stop and after SIGINT), curves, and DDP with two CPU processes (gloo) through torchrun."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from _tiny_pairs import build_tiny_pairs
+
+from ca_i2p_core.checkpoint import load_checkpoint, read_checkpoint
+from ca_i2p_core.cli import main as cli
+from ca_i2p_core.training.log import CsvLog
+from ca_i2p_core.training.trainer import EpochSampler
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module")
+def pairs(sevenscenes_root, tmp_path_factory):
+    return build_tiny_pairs(sevenscenes_root, tmp_path_factory.mktemp("pairs"))
+
+
+def _train_args(pairs, out, *extra):
+    return ["train", "--config", "compact", "--ablation", "M8", "--data-root", str(pairs / "data"),
+            "--metadata", str(pairs / "metadata" / "train.pkl"), "--val-metadata", str(pairs / "metadata" / "val.pkl"),
+            "--out", str(out), "--val-pairs", "1", "--num-workers", "0", "--no-progress", "--threads", "1", *extra]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_epoch_sampler_splits_ranks_and_skips_seen_items():
+    full = EpochSampler(10, seed=3, epoch=0).indices
+    assert sorted(full) == list(range(10))
+    assert EpochSampler(10, seed=3, epoch=1).indices != full            # a new order every epoch
+    assert EpochSampler(10, seed=3, epoch=0, skip=4).indices == full[4:]
+    r0, r1 = (EpochSampler(10, 3, 0, rank=r, world_size=2).indices for r in (0, 1))
+    assert len(r0) == len(r1) == 5 and sorted(r0 + r1) == list(range(10))
+    odd = [EpochSampler(7, 3, 0, rank=r, world_size=2).indices for r in (0, 1)]
+    assert len(odd[0]) == len(odd[1]) == 4 and set(odd[0] + odd[1]) == set(range(7))   # padded
+
+
+def test_csv_log_drops_rows_after_the_resumed_step(tmp_path):
+    log = CsvLog(tmp_path / "log.csv", ["step", "loss"])
+    for step in range(1, 6):
+        log.write({"step": step, "loss": 1.0 / step})
+    CsvLog(tmp_path / "log.csv", ["step", "loss"], resume_step=3).write({"step": 4, "loss": 9.0})
+    assert [(r["step"], r["loss"]) for r in _rows(tmp_path / "log.csv")] == \
+        [("1", "1"), ("2", "0.5"), ("3", "0.333333"), ("4", "9")]
+
+
+def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
+    out = tmp_path / "run"
+    assert cli(_train_args(pairs, out, "--epochs", "1", "--max-steps", "2", "--val-every", "2",
+                           "--save-every", "1")) == 0
+    last = read_checkpoint(out / "last.pt")
+    assert last["training_state"]["step"] == 2 and last["training_state"]["step_in_epoch"] == 2
+    assert (out / "best.pt").is_file() and (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    val = _rows(out / "val_log.csv")
+    assert [r["step"] for r in val] == ["2"] and val[0]["pairs"] == "1" and val[0]["RR"] != ""
+    weights_at_2 = last["state_dict"]
+
+    # resume: 4 training pairs = 4 steps an epoch, so it runs steps 3 and 4, then closes the epoch
+    assert cli(_train_args(pairs, out, "--resume", "--epochs", "1")) == 0
+    assert [r["step"] for r in _rows(out / "train_log.csv")] == ["1", "2", "3", "4"]
+    state = read_checkpoint(out / "last.pt")
+    ts = state["training_state"]
+    assert (ts["step"], ts["epoch"], ts["step_in_epoch"]) == (4, 1, 0)
+    adam_steps = {float(s["step"]) for s in ts["optimizer"]["state"].values()}
+    assert adam_steps == {4.0}, "Adam moments were not carried over the resume"
+    assert ts["scheduler"]["last_epoch"] == 1
+    assert state["config"].caa.ice and state["config"].gos.enabled
+    moved = [k for k, v in weights_at_2.items() if v.is_floating_point() and not torch.equal(v, state["state_dict"][k])]
+    assert moved, "steps 3-4 did not change the weights"
+
+    weights, cfg, meta = load_checkpoint(out / "epoch_001.pt")
+    assert meta["training"]["ablation"] == "M8" and meta["training"]["step"] == 4
+    assert meta["data"]["train"]["pairs"] == 4 and meta["data"]["train"]["image_frames"] == [0, 30]
+    assert meta["data"]["val"]["image_frames"][0] >= 600 and "7-Scenes" in meta["data"]["train"]["attribution"]
+    assert meta["metrics"]["val_step"] == 4 and set(meta["metrics"]["val"]) >= {"RR", "IR", "FMR"}
+
+
+def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--epochs", "50",
+                                                                                   "--save-every", "1000")],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log, deadline = out / "train_log.csv", time.time() + 120
+    while not (log.is_file() and _rows(log)):          # interrupt once the first step is logged
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()[1][-2000:]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "continue with --resume" in err
+    step = read_checkpoint(out / "last.pt")["training_state"]["step"]
+    assert step >= 1
+    assert cli(_train_args(pairs, out, "--resume", "--max-steps", str(step + 1))) == 0
+    assert [int(r["step"]) for r in _rows(out / "train_log.csv")] == list(range(1, step + 2))
+
+
+def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--max-steps", "2")]
+    done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    state = read_checkpoint(out / "last.pt")
+    assert state["training_state"]["step"] == 2 and state["training_state"]["world_size"] == 2
+    assert len(state["training_state"]["rng"]) == 2
+    assert state["metadata"]["training"]["world_size"] == 2
+    # 4 pairs over 2 ranks = 2 steps an epoch: the epoch closed, so epoch_001.pt exists
+    assert (out / "epoch_001.pt").is_file()
+    assert [r["step"] for r in _rows(out / "train_log.csv")] == ["1", "2"]
