@@ -20,9 +20,12 @@ $(STAMP): requirements.txt setup.py tools/gen_tf2_msgs.sh
 test: $(STAMP)
 	$(VPY) -m pytest -q test
 
+# The README's main command: the pairs-mode sample bag played to a real localizer process over DDS
+# (shipped checkpoint), scored against the bag's ground truth.
+DEMO_BAG ?= bags/redkitchen_pairs
 demo: $(STAMP)
-	$(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
-		--scenes redkitchen --frames 0:700 --frames-per-fragment 25 --image-stride 10 --out work/demo_pairs
+	mkdir -p work
+	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --json work/demo_replay.json
 
 # Training recipe of the shipped checkpoint (docs/training.md): pairs from redkitchen seq-01,
 # train images/fragments from frames 0-599, validation from 600-699 (no frame in both).

@@ -23,6 +23,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -34,7 +35,7 @@ from std_srvs.srv import Trigger
 from ca_i2p_core import geometry as geo
 from ca_i2p_ros import qos
 from ca_i2p_ros.params import LocalizerParams
-from ca_i2p_ros.processing import Frame, FrameError, LocalizerCore, Outcome
+from ca_i2p_ros.processing import Frame, FrameError, LocalizerCore, Outcome, undistort
 from ca_i2p_ros.sync import ApproximateSync
 from ca_i2p_ros.tf_buffer import TransformBuffer, TransformError
 from msg_tools import camera_info as mt_camera, images as mt_images, pointcloud as mt_cloud, poses as mt_poses
@@ -110,16 +111,6 @@ def _rgb_of(image_msg) -> np.ndarray:
     return mt_images.image_to_rgb(image_msg)
 
 
-def _undistorted(image: np.ndarray, cam) -> np.ndarray:
-    """The model assumes a pinhole camera: remove plumb_bob / rational_polynomial distortion (K kept)."""
-    if not cam.distorted:
-        return image
-    import cv2
-    if cam.distortion_model == "equidistant":
-        return cv2.fisheye.undistortImage(image, cam.K, cam.D[:4], Knew=cam.K)
-    return cv2.undistort(image, cam.K, cam.D)
-
-
 class LocalizerLogic:
     """What the plain and the lifecycle node share; the node classes only say when each step runs."""
 
@@ -185,7 +176,9 @@ class LocalizerLogic:
         elif p.tf_mode != "none":
             self._pubs["tf"] = self.create_publisher(TFMessage, "/tf", qos.TF)
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
-        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        # wall-clock timer: with use_sim_time a paused bag must not stop the diagnostics
+        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._slot = _LatestSlot()
         self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
         self._worker.start()
@@ -338,7 +331,7 @@ class LocalizerLogic:
                                  f"{self.p.max_cloud_points}")
             cloud = mt_cloud.cloud_to_numpy(cloud_msg)
             points, cloud_frame = cloud.points, str(cloud_msg.header.frame_id)
-        image = _undistorted(_rgb_of(image_msg), cam)
+        image = undistort(_rgb_of(image_msg), cam)
         frame = Frame(synced["stamp_ns"], image, cam.K, cam.width, cam.height, points, cloud_frame,
                       str(image_msg.header.frame_id))
         return frame, self._camera_frame(frame.camera_frame)
@@ -367,19 +360,20 @@ class LocalizerLogic:
 
     def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
         self.rates["processed"].tick()
-        self.last_outcome = out
         latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S
         self.latencies.append(latency)
         if out.bad_input:
             self.stats["frames_bad_input"] += 1
         if not out.success:
             self.stats["frames_failed"] += 1
+            self.last_outcome = out          # after the counters: diagnostics never show a stamp ahead of them
             self._warn("bad_input" if out.bad_input else "failed",
                        f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
             self._publish_status()
             return
         self.stats["frames_localized"] += 1
         self.last_success_time = time.monotonic()
+        self.last_outcome = out
         frame_id = self.p.map_frame or out.cloud_frame or "map"
         self._pubs["pose"].publish(mt_poses.pose_stamped(out.T_cloud_cam, frame_id, out.stamp_ns, flavor="rclpy"))
         self._pubs["pose_cov"].publish(mt_poses.pose_with_covariance_stamped(

@@ -97,6 +97,16 @@ def camera_pose_covariance(T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, f
     return out
 
 
+def undistort(image: np.ndarray, cam) -> np.ndarray:
+    """The model assumes a pinhole camera: remove the distortion of a msg_tools CameraModel (K kept)."""
+    if not cam.distorted:
+        return image
+    import cv2
+    if cam.distortion_model == "equidistant":
+        return cv2.fisheye.undistortImage(image, cam.K, cam.D[:4], Knew=cam.K)
+    return cv2.undistort(image, cam.K, cam.D)
+
+
 def validate_frame(frame: Frame, params: LocalizerParams) -> None:
     """Raise FrameError naming what is wrong with a frame before it reaches the model."""
     img = frame.image
