@@ -55,7 +55,7 @@ class ConvertOptions:
     out: str
     metadata: str | None = None        # --dataset pairs: the build-pairs metadata .pkl
     frames: tuple | None = None        # [A, B) frame indices (records for --dataset pairs)
-    stride: int | None = None          # every K-th frame an image; None: DataConfig.image_stride (pairs), 1 (map)
+    stride: int | None = None          # an image at frames A, A+K, ...; None: DataConfig.image_stride (pairs), 1 (map)
     mode: str = "pairs"
     compression: str = "zstd"
     with_depth: bool = False
@@ -87,12 +87,16 @@ def open_sequence(opts: ConvertOptions, data_cfg: DataConfig):
     return RGBDScenesV2(opts.root, opts.scene or 1, data_cfg)
 
 
-def select(indices: list[int], frames: tuple | None, stride: int) -> list[int]:
+def select(indices: list[int], frames: tuple | None, stride: int) -> tuple[list[int], list[int]]:
+    """(every existing frame in [A, B), the image frames: those at A, A + K, A + 2K, ... that exist)."""
     lo, hi = frames if frames else (indices[0], indices[-1] + 1)
-    chosen = [i for i in indices if lo <= i < hi]
-    if not chosen:
+    pool = [i for i in indices if lo <= i < hi]
+    if not pool:
         raise BagError(f"no frames in --frames {lo}:{hi} (the source has {indices[0]}..{indices[-1]})")
-    return chosen[::stride]
+    chosen = [i for i in pool if (i - lo) % stride == 0]
+    if not chosen:
+        raise BagError(f"no frame at {lo} + k x {stride} in --frames {lo}:{hi}; frames there: {pool[:10]}...")
+    return pool, chosen
 
 
 def depth_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -169,13 +173,13 @@ def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataCo
         cloud_frame, source_text = FRAGMENT_FRAME, f"pairs {opts.metadata}"
     else:
         source = open_sequence(opts, data_cfg)
-        pool = select(source.indices, opts.frames, 1)
-        chosen = pool[::stride]
+        pool, chosen = select(source.indices, opts.frames, stride)
         map_cloud = fuse_map(source, pool, cfg, progress) if opts.mode == "map" else None
         views, n_views = sequence_views(source, chosen, pool, opts.mode, opts.with_depth, data_cfg, cfg), len(chosen)
         cloud_frame = MAP_FRAME if opts.mode == "map" else WORLD_FRAME
+        calibration = getattr(source, "calibration", "registered")
         source_text = (f"{opts.dataset} {source.scene}/{getattr(source, 'sequence', '')} frames "
-                       f"{pool[0]}:{pool[-1] + 1} stride {stride} calibration {getattr(source, 'calibration', 'registered')}")
+                       f"{pool[0]}:{pool[-1] + 1} stride {stride} calibration {calibration}")
     custom = {"ca_i2p.source": f"{source_text}, mode {opts.mode}", "ca_i2p.command": "ca-i2p bag convert",
               "ca_i2p.attribution": ATTRIBUTION.get(opts.dataset, "see the pairs' source dataset")}
     sensor = qos(depth=cfg.sensor_qos_depth)

@@ -184,6 +184,20 @@ def test_ground_truth_lands_where_the_dataset_depth_says(bags, sevenscenes_root)
             assert np.median(err) > 0.02 and np.median(nn) > 0.02
 
 
+
+def test_rgbd_scenes_v2_bag(tmp_path, rgbdv2_root):
+    """The second dataset: frames 0, 50, ..., 200 exist; stride 25 counts frame numbers, so all five are images."""
+    from ca_i2p_core.data import RGBDScenesV2
+    summary = convert(ConvertOptions(dataset="rgbdv2", root=str(rgbdv2_root), out=str(tmp_path / "v2"),
+                                     stride=25, with_depth=True), progress=False)
+    assert summary["counts"][IMAGE_TOPIC] == 5
+    scene = RGBDScenesV2(rgbdv2_root, 1)
+    for s in SampleSync(tmp_path / "v2", depth_topic=DEPTH_TOPIC):
+        frame = scene.frame(frame_of(s.stamp_ns))
+        np.testing.assert_allclose(s.T_cloud_cam, frame.pose, atol=1e-9)
+        err, nn = _projection_errors(s, frame.depth_in_color(), s.T_cloud_cam)
+        assert np.median(err) < 0.02 and np.median(nn) < 0.02
+
 def test_pairs_metadata_bag_uses_the_records_ground_truth(tmp_path, sevenscenes_root):
     out = tmp_path / "built"
     records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(out),

@@ -19,7 +19,8 @@ def hand_cloud(records: np.ndarray, fields, height=1, row_pad=0, big_endian=Fals
     rows = records.view(np.uint8).reshape(height, width * records.dtype.itemsize)
     data = np.concatenate([rows, np.zeros((height, row_pad), np.uint8)], axis=1).reshape(-1)
     return make("sensor_msgs/msg/PointCloud2", header=header("lidar", 42), height=height, width=width,
-                fields=[make("sensor_msgs/msg/PointField", name=n, offset=o, datatype=d, count=1) for n, o, d in fields],
+                fields=[make("sensor_msgs/msg/PointField", name=n, offset=o, datatype=d, count=1)
+                        for n, o, d in fields],
                 is_bigendian=big_endian, point_step=point_step, row_step=width * point_step + row_pad,
                 data=data, is_dense=False)
 
