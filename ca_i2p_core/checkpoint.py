@@ -99,6 +99,18 @@ def load_checkpoint(path=None, map_location="cpu") -> tuple[dict, Config, dict]:
     return payload["state_dict"], payload["config"], payload["metadata"]
 
 
+def export_checkpoint(src, dst, metrics: dict | None = None, half: bool = True) -> Path:
+    """A shipping copy of ``src``: weights only (no optimizer state), float16 by default, its metadata kept
+    and ``metrics`` (e.g. an evaluation report) added under metadata["metrics"]["eval"]."""
+    payload = read_checkpoint(src)
+    metadata = dict(payload["metadata"])
+    metadata.pop("storage_dtype", None)
+    metadata["exported_from"] = str(src)
+    if metrics is not None:
+        metadata["metrics"] = {**metadata.get("metrics", {}), "eval": metrics}
+    return save_checkpoint(dst, payload["state_dict"], payload["config"], metadata, half=half)
+
+
 def config_differences(a: Config, b: Config) -> list[str]:
     """'section.key: a != b' for every field that differs (the run name is ignored)."""
     da, db = a.to_dict(), b.to_dict()

@@ -7,7 +7,7 @@ import pytest
 import torch
 from _tiny_pairs import build_tiny_pairs
 
-from ca_i2p_core.checkpoint import save_checkpoint
+from ca_i2p_core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from ca_i2p_core.cli import main as cli
 from ca_i2p_core.config import get_config
 from ca_i2p_core.figures import mmd
@@ -29,7 +29,7 @@ def test_eval_table_json_and_figures(setup, capsys):
     tmp, pairs = setup["tmp"], setup["pairs"]
     rc = cli(["eval", "--checkpoint", str(setup["ckpt"]), "--data-root", str(pairs / "data"), "--metadata",
               str(pairs / "metadata" / "val.pkl"), "--max-pairs", "2", "--json", str(tmp / "m.json"),
-              "--figures", str(tmp / "fig"), "--no-progress"])
+              "--figures", str(tmp / "fig"), "--export", str(tmp / "shipped.pt"), "--no-progress"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "RR (%)" in printed and "redkitchen" in printed and "latency per registration" in printed
@@ -40,6 +40,11 @@ def test_eval_table_json_and_figures(setup, capsys):
     overlays = sorted(p.name for p in (tmp / "fig").glob("*.png") if not p.name.startswith("tsne"))
     assert len(overlays) == 2 and all(n.startswith(("ok_", "fail_")) for n in overlays)
     assert len(list((tmp / "fig").glob("tsne_*.png"))) == 1 and report["mmd"] > 0
+    # the export is the shipping form: fp16, weights only, the evaluation embedded
+    state, cfg, meta = load_checkpoint(tmp / "shipped.pt")
+    assert meta["storage_dtype"] == "float16" and "training_state" not in read_checkpoint(tmp / "shipped.pt")
+    assert meta["metrics"]["eval"]["mean"] == report["mean"] and meta["metrics"]["eval"]["data"]["pairs"] == 2
+    assert (tmp / "shipped.pt").stat().st_size < 0.6 * setup["ckpt"].stat().st_size
 
 
 def test_mmd_separates_shifted_features():

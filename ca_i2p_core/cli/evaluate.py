@@ -25,6 +25,9 @@ def add_arguments(p) -> None:
     p.add_argument("--figures", default=None, help="write correspondence overlays and a feature t-SNE here")
     p.add_argument("--max-figures", type=int, default=12, help="at most this many overlays (failures first)")
     p.add_argument("--max-pairs", type=int, default=0, help="evaluate at most N pairs, evenly spread (0 = all)")
+    p.add_argument("--export", default=None,
+                   help="also write an fp16 weights-only copy of the checkpoint with this report embedded "
+                        "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true")
@@ -93,4 +96,12 @@ def run(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2))
+    if args.export:
+        from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, export_checkpoint
+        from ca_i2p_core.training.trainer import describe_data
+
+        embedded = {**report, "data": describe_data(records, args.metadata, args.data_root),
+                    "device": args.device}
+        path = export_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, args.export, embedded)
+        print(f"exported {path} ({path.stat().st_size / 2 ** 20:.1f} MiB, float16)")
     return 0
