@@ -76,3 +76,20 @@ def test_mismatch_names_the_differences(tmp_path):
         load_into_model(_net(8), state, a, a)
     with pytest.raises(CheckpointError, match="missing"):
         load_into_model(_net(), {k: v for k, v in list(state.items())[1:]}, a, a)
+
+
+def test_real_network_from_another_config_is_refused(tmp_path):
+    from ca_i2p_core.model import CAI2P
+
+    m1, m8 = get_config("compact", "M1"), get_config("compact", "M8")
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "m1.pt", CAI2P(m1), m1, half=True)
+    state, cfg, _ = load_checkpoint(path)
+    model = CAI2P(m8)
+    with pytest.raises(CheckpointError, match=r"another architecture.*caa\.ice: False != True"):
+        load_into_model(model, state, cfg, m8, source=str(path))
+    with pytest.raises(CheckpointError, match="does not fit the model.*missing"):
+        load_into_model(model, state, cfg)               # no config to compare: the weights tell
+    same = CAI2P(m1)
+    load_into_model(same, state, cfg, m1)
+    assert all(torch.equal(same.state_dict()[k], v) for k, v in state.items())
