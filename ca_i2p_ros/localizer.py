@@ -367,8 +367,9 @@ class LocalizerLogic:
         if not out.success:
             self.stats["frames_failed"] += 1
             self.last_outcome = out          # after the counters: diagnostics never show a stamp ahead of them
-            self._warn("bad_input" if out.bad_input else "failed",
-                       f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
+            # throttled per kind of reason: a stream of one bad input does not flood, a new problem shows
+            kind = "".join(c for c in out.reason[:48] if not c.isdigit())
+            self._warn(f"no_pose:{kind}", f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
             self._publish_status()
             return
         self.stats["frames_localized"] += 1
