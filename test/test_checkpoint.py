@@ -93,3 +93,39 @@ def test_real_network_from_another_config_is_refused(tmp_path):
     same = CAI2P(m1)
     load_into_model(same, state, cfg, m1)
     assert all(torch.equal(same.state_dict()[k], v) for k, v in state.items())
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    if not DEFAULT_CHECKPOINT.is_file():
+        pytest.skip(f"no shipped checkpoint at {DEFAULT_CHECKPOINT} yet (make train-compact, then eval --export)")
+    return DEFAULT_CHECKPOINT
+
+
+def test_shipped_checkpoint_is_small_fp16_and_self_describing(shipped):
+    assert shipped.stat().st_size <= 25 * 2 ** 20
+    _, cfg, meta = load_checkpoint()
+    assert cfg.name == "compact" and (cfg.caa.ice, cfg.caa.pce, cfg.caa.cmcf, cfg.gos.enabled) == (True,) * 4
+    assert meta["storage_dtype"] == "float16"
+    assert "7-Scenes" in meta["data"]["train"]["attribution"] and meta["metrics"]["eval"]["mean"]["RR"] is not None
+    assert (shipped.parent / "README.md").read_text().count("7-Scenes") >= 1
+
+
+def test_shipped_checkpoint_registers_medium_overlap_validation_pairs(shipped, sevenscenes_root, tmp_path):
+    from ca_i2p_core.data import load_pair
+    from ca_i2p_core.data.build_pairs import BuildOptions, build
+    from ca_i2p_core.metrics.registration import registration_rmse
+    from ca_i2p_core.registrar import Registrar
+
+    records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(tmp_path),
+                                    scenes=["redkitchen"], frames=(600, 700), frames_per_fragment=25,
+                                    image_stride=5, name="val"), progress=False)
+    medium = sorted((r for r in records if 0.6 <= r["overlap"] < 0.8), key=lambda r: abs(r["overlap"] - 0.7))[:2]
+    assert len(medium) == 2
+    registrar = Registrar.from_checkpoint()
+    for record in medium:
+        pair = load_pair(tmp_path / "data", record)
+        res = registrar.register(pair.image, pair.K, pair.points)
+        assert res.success, f"{pair.pair_id} (overlap {pair.overlap:.2f}): {res.reason}"
+        rmse = registration_rmse(pair.points, pair.cloud_to_image, res.transform)
+        assert rmse < 0.10, f"{pair.pair_id} (overlap {pair.overlap:.2f}): RMSE {rmse:.3f} m"
