@@ -109,7 +109,7 @@ def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):
 
 def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--max-steps", "2")]
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
