@@ -30,10 +30,11 @@ def correspondence_figure(path, image: np.ndarray, K: np.ndarray, cloud: np.ndar
     keep = geometry.visible(cam, K, w, h)
     uv, z = geometry.project(cam[keep], K)
     far_first = np.argsort(-z)
-    fig, ax = plt.subplots(figsize=(12.8, 4.8), dpi=100)
+    fig = plt.figure(figsize=(12.8, 5.2), dpi=100)
+    ax = fig.add_axes((0.0, 0.0, 1.0, 0.93))
     ax.imshow(image, cmap=None if image.ndim == 3 else "gray", extent=(0, w, h, 0))
     ax.add_patch(plt.Rectangle((w, 0), w, h, color="black"))
-    ax.scatter(uv[far_first, 0] + w, uv[far_first, 1], c=z[far_first], s=0.3, cmap="viridis", linewidths=0)
+    ax.scatter(uv[far_first, 0] + w, uv[far_first, 1], c=z[far_first], s=0.6, cmap="turbo", linewidths=0)
     pixels, points, inliers = np.asarray(pixels), np.asarray(points), np.asarray(inliers, dtype=bool)
     if len(pixels):
         pick = np.random.default_rng(seed).permutation(len(pixels))[:max_lines]
