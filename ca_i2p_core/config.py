@@ -59,6 +59,7 @@ class ImageBackboneConfig:
     norm_groups: int = 32
     min_group_channels: int = 8
     leaky_slope: float = 0.2
+    decoder_convs: int = 2         # 3x3 convs a decoder level (2D3D-MATR); 0 = one 1x1 conv
     input_scale: float = 1.0       # compact presets may downscale the image internally
 
 
@@ -132,6 +133,9 @@ class PnPConfig:
     confidence: float = 0.99
     min_correspondences: int = 4
     refine: bool = True                       # Levenberg-Marquardt on the inliers
+    refine_iterations: int = 100              # OpenCV's default (20) stops short of the optimum
+    refine_eps: float = 1e-10
+    refine_rounds: int = 5                    # LM -> re-select inliers under the refined pose -> LM ...
 
 
 @dataclass
@@ -258,6 +262,7 @@ def compact() -> Config:
     cfg.image.coarse_dim = 128
     cfg.image.fine_dim = 64
     cfg.image.input_scale = 0.5
+    cfg.image.decoder_convs = 0
     cfg.point.widths = (32, 64, 128, 256, 256)
     cfg.point.fine_dim = 64
     cfg.point.neighbor_limits = (20, 28, 32, 32)   # ~85th percentile at 8000 points a fragment

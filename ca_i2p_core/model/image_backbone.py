@@ -1,12 +1,14 @@
 """ResNet-style image encoder with an FPN decoder (Conv -> GroupNorm -> LeakyReLU throughout).
 
 Encoder: 7x7 stride-2 stem (1/2), then three stages of basic blocks at widths base, 2*base, 4*base
-(1/2, 1/4, 1/8). Decoder: 1x1 lateral convolutions on concatenated, bilinearly upsampled
-(align_corners=True) maps. Outputs:
+(1/2, 1/4, 1/8). Decoder (2D3D-MATR's layout): 1x1 lateral convolutions added to the bilinearly
+upsampled (align_corners=True) coarser level, then ``decoder_convs`` 3x3 convolutions a level (0: one
+1x1, the compact preset). Outputs:
 - ``coarse`` (1, coarse_dim, H/8, W/8), resized to the token grid by the network;
 - ``fine`` (1, fine_dim, H/2, W/2): the last layer is a 1x1 convolution, which commutes with bilinear
   upsampling, so the full-resolution fine map is obtained exactly by bilinear sampling of this map
-  (``sample_fine``) at any pixel, without materialising an H x W x C tensor.
+  (``sample_fine``) at any pixel, without materialising an H x W x C tensor. (2D3D-MATR runs its last
+  two 3x3 convolutions after upsampling to full resolution; here they run at 1/2, which costs 1/4.)
 """
 from __future__ import annotations
 
@@ -27,12 +29,14 @@ class ConvNormAct(nn.Sequential):
 
 
 class BasicBlock(nn.Module):
+    """Two 3x3 convolutions with a residual; the shortcut is a strided 3x3 convolution when strided."""
+
     def __init__(self, cfg, in_dim, out_dim, stride):
         super().__init__()
         self.conv1 = ConvNormAct(cfg, in_dim, out_dim, 3, stride)
         self.conv2 = ConvNormAct(cfg, out_dim, out_dim, 3, act=False)
         self.shortcut = (nn.Identity() if stride == 1 and in_dim == out_dim
-                         else ConvNormAct(cfg, in_dim, out_dim, 1, stride, act=False))
+                         else ConvNormAct(cfg, in_dim, out_dim, 3, stride, act=False))
         self.act = nn.LeakyReLU(cfg.leaky_slope)
 
     def forward(self, x):
@@ -44,6 +48,14 @@ def _stage(cfg, in_dim, out_dim, blocks, stride):
                            for i in range(blocks)])
 
 
+def _smooth(cfg, in_dim, out_dim):
+    """Decoder head of one level: ``decoder_convs`` 3x3 convolutions (the last plain), or one 1x1."""
+    if cfg.decoder_convs == 0:
+        return nn.Conv2d(in_dim, out_dim, 1)
+    layers = [ConvNormAct(cfg, in_dim, in_dim, 3) for _ in range(cfg.decoder_convs - 1)]
+    return nn.Sequential(*layers, nn.Conv2d(in_dim, out_dim, 3, padding=1))
+
+
 def _up(x, like):
     return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=True)
 
@@ -51,23 +63,42 @@ def _up(x, like):
 class ImageBackbone(nn.Module):
     def __init__(self, cfg):
         super().__init__()
-        b = cfg.base_width
+        b, c = cfg.base_width, cfg.coarse_dim
         self.stem = ConvNormAct(cfg, cfg.in_channels, b, 7, stride=2)
         self.layer1 = _stage(cfg, b, b, cfg.num_blocks[0], 1)
         self.layer2 = _stage(cfg, b, 2 * b, cfg.num_blocks[1], 2)
         self.layer3 = _stage(cfg, 2 * b, 4 * b, cfg.num_blocks[2], 2)
-        self.coarse = nn.Conv2d(4 * b, cfg.coarse_dim, 1)
-        self.lateral2 = ConvNormAct(cfg, 4 * b + 2 * b, 2 * b, 1)
-        self.lateral1 = ConvNormAct(cfg, 2 * b + b, b, 1)
+        self.lateral3 = nn.Conv2d(4 * b, c, 1)
+        self.lateral2 = nn.Conv2d(2 * b, c, 1)
+        self.smooth2 = _smooth(cfg, c, 2 * b)
+        self.lateral1 = nn.Conv2d(b, 2 * b, 1)
+        self.smooth1 = _smooth(cfg, 2 * b, b)
         self.fine = nn.Conv2d(b, cfg.fine_dim, 1)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x1 = self.layer1(self.stem(image))
-        x2 = self.layer2(x1)
-        x3 = self.layer3(x2)
-        y2 = self.lateral2(torch.cat([_up(x3, x2), x2], 1))
-        y1 = self.lateral1(torch.cat([_up(y2, x1), x1], 1))
-        return self.coarse(x3), self.fine(y1)
+        x1 = self.layer1(self.stem(image))          # 1/2
+        x2 = self.layer2(x1)                        # 1/4
+        x3 = self.layer3(x2)                        # 1/8
+        coarse = self.lateral3(x3)
+        y2 = self.smooth2(self.lateral2(x2) + _up(coarse, x2))
+        y1 = self.smooth1(self.lateral1(x1) + _up(y2, x1))
+        return coarse, self.fine(y1)
+
+
+class FeaturePyramid(nn.Module):
+    """Image patch features of every pyramid level from the (1, d, gh, gw) fused tokens: level l + 1
+    is a strided basic block of level l; each level has its own 1x1 output projection."""
+
+    def __init__(self, cfg_image, d_model: int, levels: int):
+        super().__init__()
+        self.down = nn.ModuleList([BasicBlock(cfg_image, d_model, d_model, 2) for _ in range(levels - 1)])
+        self.out = nn.ModuleList([nn.Conv2d(d_model, d_model, 1) for _ in range(levels)])
+
+    def forward(self, grid: torch.Tensor) -> list[torch.Tensor]:
+        maps = [grid]
+        for down in self.down:
+            maps.append(down(maps[-1]))
+        return [proj(m) for proj, m in zip(self.out, maps)]
 
 
 def sample_fine(fine: torch.Tensor, pixels: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:

@@ -15,7 +15,7 @@ from torch import nn
 from ca_i2p_core.matching.coarse import coarse_match
 from ca_i2p_core.matching.fine import Matches, fine_match
 from ca_i2p_core.model.caa import CMCF, ICE, PCE, WeightedSum
-from ca_i2p_core.model.image_backbone import ImageBackbone
+from ca_i2p_core.model.image_backbone import FeaturePyramid, ImageBackbone
 from ca_i2p_core.model.losses import coarse_loss, fine_loss
 from ca_i2p_core.model.point_backbone import PointBackbone
 from ca_i2p_core.model.transformer import FourierPosition, FusionTransformer
@@ -51,7 +51,7 @@ class CAI2P(nn.Module):
         self.pce = PCE(d, c.pce_mode) if c.pce else None
         self.pce_fusion = WeightedSum(c.fusion_init) if c.pce else None
         self.cmcf = CMCF(c) if c.cmcf else None
-        self.image_out = nn.Linear(d, d)
+        self.pyramid = FeaturePyramid(cfg.image, d, t.pyramid_levels)
         self.point_out = nn.Linear(d, d)
 
     @staticmethod
@@ -90,12 +90,8 @@ class CAI2P(nn.Module):
             image, points, cmcf_loss = self.cmcf(image, points)
         timer.lap("caa")
 
-        grid = image.t().reshape(1, -1, gh, gw)
-        levels = [grid]
-        for _ in range(1, self.cfg.transformer.pyramid_levels):
-            levels.append(F.avg_pool2d(levels[-1], 2))
-        patches = torch.cat([lvl[0].flatten(1).t() for lvl in levels])
-        patch_feats = F.normalize(self.image_out(patches), dim=1)
+        levels = self.pyramid(image.t().reshape(1, -1, gh, gw))
+        patch_feats = F.normalize(torch.cat([lvl[0].flatten(1).t() for lvl in levels]), dim=1)
         node_feats = F.normalize(self.point_out(points), dim=1)
         timer.lap("caa")
         return {"patch_feats": patch_feats, "node_feats": node_feats, "image_fine": image_fine,

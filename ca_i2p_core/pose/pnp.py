@@ -65,6 +65,20 @@ def pose_covariance(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, T: np
         return np.full((6, 6), np.nan)
 
 
+def _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp):
+    """LM on the inliers, then re-select inliers under the refined pose and repeat until the set is
+    stable: RANSAC's minimal-sample pose misses inliers near the threshold, which biases the fit."""
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, cfg_pnp.refine_iterations, cfg_pnp.refine_eps)
+    for _ in range(cfg_pnp.refine_rounds):
+        rvec, tvec = cv2.solvePnPRefineLM(points[mask], pixels[mask], K, None, rvec, tvec, criteria)
+        proj = cv2.projectPoints(points, rvec, tvec, K, None)[0].reshape(-1, 2)
+        updated = np.linalg.norm(proj - pixels, axis=1) < cfg_pnp.reprojection_error
+        if updated.sum() < 4 or np.array_equal(updated, mask):
+            break
+        mask = updated
+    return rvec, tvec, mask
+
+
 def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp) -> PnPResult:
     """PnP-RANSAC on (M, 2) full-resolution pixels (u, v) and (M, 3) cloud points, zero distortion."""
     pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
@@ -83,6 +97,6 @@ def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp) ->
     mask = np.zeros(n, dtype=bool)
     mask[inliers.reshape(-1)] = True
     if cfg_pnp.refine:
-        rvec, tvec = cv2.solvePnPRefineLM(points[mask], pixels[mask], K, None, rvec, tvec)
+        rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
     T = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
     return PnPResult(True, T, mask, pose_covariance(pixels[mask], points[mask], K, T))

@@ -1,0 +1,112 @@
+"""PnP-RANSAC, LM refinement and the pose covariance, on correspondences from a real 7-Scenes frame."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.config import get_config
+from ca_i2p_core.data.sevenscenes import SevenScenes
+from ca_i2p_core.pose.pnp import pose_covariance, reprojection_jacobian, solve_pnp
+
+
+@pytest.fixture(scope="module")
+def scene(sevenscenes_root):
+    """Real geometry: frame 0's depth points in the world frame, seen by frame 0's camera."""
+    frame = SevenScenes(sevenscenes_root, scene="redkitchen", sequence="seq-01", calibration="none").frame(0)
+    cam_points = frame.points(8)
+    world = geo.transform(frame.pose, cam_points)
+    T = geo.invert(frame.pose)                           # world (cloud) -> camera
+    pixels, _ = geo.project(cam_points, frame.K)
+    return world, pixels, frame.K, T
+
+
+def _errors(T_est, T):
+    return geo.rotation_angle_deg(T_est[:3, :3] @ T[:3, :3].T), float(np.linalg.norm(T_est[:3, 3] - T[:3, 3]))
+
+
+def test_pnp_recovers_pose_with_outliers(scene):
+    world, pixels, K, T = scene
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(world), 400, replace=False)
+    pts, pix = world[idx], pixels[idx] + rng.normal(0, 0.5, (400, 2))
+    outliers = rng.choice(400, 160, replace=False)                  # 40 % outliers
+    pix[outliers] = rng.uniform([0, 0], [640, 480], (160, 2))
+    res = solve_pnp(pix, pts, K, get_config("compact").pnp)
+    assert res.success and res.reason == ""
+    rre, rte = _errors(res.transform, T)
+    assert rre < 0.5 and rte < 0.02
+    truth = np.ones(400, dtype=bool)
+    truth[outliers] = False
+    assert (res.inliers & truth).sum() > 0.95 * truth.sum() and (res.inliers & ~truth).sum() < 10
+    assert res.num_inliers == int(res.inliers.sum())
+
+
+def test_refinement_does_not_hurt(scene):
+    world, pixels, K, T = scene
+    rng = np.random.default_rng(1)
+    idx = rng.choice(len(world), 300, replace=False)
+    pix = pixels[idx] + rng.normal(0, 1.0, (300, 2))
+    cfg = get_config("compact").pnp
+    errors = {}
+    for refine in (False, True):
+        cfg.refine = refine
+        errors[refine] = _errors(solve_pnp(pix, world[idx], K, cfg).transform, T)[1]
+    assert errors[True] <= errors[False] + 1e-3
+
+
+def test_covariance_matches_the_spread_of_estimates(scene):
+    """Sigma (x y z rx ry rz, left perturbation) predicts the scatter of poses over noise draws."""
+    world, pixels, K, T = scene
+    rng = np.random.default_rng(2)
+    idx = rng.choice(len(world), 200, replace=False)
+    cfg = get_config("compact").pnp
+    deltas, covs = [], []
+    for _ in range(40):
+        res = solve_pnp(pixels[idx] + rng.normal(0, 2.0, (200, 2)), world[idx], K, cfg)
+        R_d = res.transform[:3, :3] @ T[:3, :3].T
+        omega = cv2.Rodrigues(R_d)[0].ravel()
+        dt = res.transform[:3, 3] - R_d @ T[:3, 3]
+        deltas.append(np.concatenate([dt, omega]))
+        covs.append(res.covariance)
+    empirical = np.cov(np.array(deltas).T)
+    predicted = np.mean(covs, axis=0)
+    assert np.allclose(predicted, predicted.T)
+    assert np.all(np.linalg.eigvalsh(predicted) > 0)
+    ratio = np.sqrt(np.diag(empirical) / np.diag(predicted))
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+
+
+def test_covariance_grows_with_noise_and_jacobian_is_numerical(scene):
+    world, pixels, K, T = scene
+    idx = np.arange(0, len(world), max(1, len(world) // 150))
+    pts = world[idx]
+    rng = np.random.default_rng(3)
+    small = pose_covariance(pixels[idx] + rng.normal(0, 0.5, (len(idx), 2)), pts, K, T)
+    large = pose_covariance(pixels[idx] + rng.normal(0, 3.0, (len(idx), 2)), pts, K, T)
+    assert np.trace(large[:3, :3]) > 10 * np.trace(small[:3, :3])
+    cam = geo.transform(T, pts[:5])
+    J = reprojection_jacobian(cam, K)
+    eps = 1e-6
+    for j in range(6):                                   # finite differences of the left perturbation
+        delta = np.zeros(6)
+        delta[j] = eps
+        R_d = cv2.Rodrigues(delta[3:])[0]
+        moved = cam @ R_d.T + delta[:3]
+        diff = (geo.project(moved, K)[0] - geo.project(cam, K)[0]).reshape(-1) / eps
+        np.testing.assert_allclose(J[:, j], diff, rtol=1e-3, atol=1e-2)
+
+
+def test_too_few_or_degenerate_correspondences_fail_with_reason(scene):
+    world, pixels, K, _ = scene
+    cfg = get_config("compact").pnp
+    res = solve_pnp(pixels[:3], world[:3], K, cfg)
+    assert not res.success and "3 correspondences" in res.reason
+    assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
+    rng = np.random.default_rng(4)
+    junk = solve_pnp(rng.uniform(0, 640, (50, 2)), rng.normal(0, 1, (50, 3)) + [0, 0, 3], K, cfg)
+    assert junk.num_inliers < 25
+    cfg.method = "P5P"
+    with pytest.raises(ValueError, match="pnp.method"):
+        solve_pnp(pixels[:10], world[:10], K, cfg)

@@ -1,0 +1,126 @@
+"""Registrar: the one inference call, its result fields, and its handling of bad input."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from _model_pair import real_pair
+
+from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, CheckpointError, save_checkpoint
+from ca_i2p_core.config import get_config
+from ca_i2p_core.model import CAI2P
+from ca_i2p_core.registrar import Registrar, RegistrationInputError
+
+STAGES = {"prepare", "image_backbone", "point_backbone", "transformer", "caa", "coarse_matching",
+          "fine_matching", "pnp", "total"}
+
+
+@pytest.fixture(scope="module")
+def registrar():
+    cfg = get_config("compact")
+    torch.manual_seed(0)
+    return Registrar(CAI2P(cfg), cfg)
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory, sevenscenes_root):
+    return real_pair(tmp_path_factory, sevenscenes_root, get_config("compact"))[1]
+
+
+def test_result_fields_of_an_untrained_model(registrar, pair):
+    res = registrar.register(pair.image, pair.K, pair.points)
+    assert res.transform.shape == (4, 4) and res.covariance.shape == (6, 6)
+    assert set(res.timings) == STAGES and all(v >= 0 for v in res.timings.values())
+    m = res.num_correspondences
+    assert res.pixels.shape == (m, 2) and res.points.shape == (m, 3) and res.inliers.shape == (m,)
+    assert res.scores.shape == (m,) and res.num_inliers == int(res.inliers.sum())
+    assert res.success == (res.reason == "")
+    if not res.success:
+        assert np.array_equal(res.transform, np.eye(4))
+    assert res.used_points == min(len(pair.points), registrar.cfg.data.max_points) and res.dropped_points == 0
+
+
+def test_from_checkpoint_without_a_shipped_one_warns(recwarn):
+    reg = Registrar.from_checkpoint(None)
+    if DEFAULT_CHECKPOINT.exists():
+        assert reg.warning == ""
+    else:
+        assert "UNTRAINED" in reg.warning and any("UNTRAINED" in str(w.message) for w in recwarn)
+        assert reg.cfg.name == "compact"
+
+
+def test_gray_and_rgb_images_register_the_same(registrar, pair):
+    gray = np.round(pair.image.astype(np.float64) @ [0.2125, 0.7154, 0.0721]).clip(0, 255).astype(np.uint8)
+    a = registrar.coarse_features(gray, pair.K, pair.points)[0]
+    b = registrar.coarse_features(np.repeat(gray[..., None], 3, axis=2), pair.K, pair.points)[0]
+    np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_non_finite_points_are_dropped_and_counted(registrar, pair):
+    points = pair.points[:6000].astype(np.float64)
+    dirty = points.copy()
+    dirty[::100] = np.nan
+    dirty[1::250, 1] = np.inf
+    clean = dirty[np.isfinite(dirty).all(1)]
+    a, b = registrar.register(pair.image, pair.K, dirty), registrar.register(pair.image, pair.K, clean)
+    assert a.dropped_points == len(dirty) - len(clean) > 0 and a.used_points == len(clean)
+    assert any("non-finite" in w for w in a.warnings)
+    np.testing.assert_array_equal(a.pixels, b.pixels)
+    np.testing.assert_array_equal(a.transform, b.transform)
+
+
+def test_large_clouds_are_subsampled_deterministically(registrar, pair):
+    rng = np.random.default_rng(0)
+    big = np.concatenate([pair.points, pair.points + rng.normal(0, 0.005, pair.points.shape)])
+    big = np.concatenate([big, big + rng.normal(0, 0.005, big.shape)])          # > 30k points
+    a, b = registrar.register(pair.image, pair.K, big), registrar.register(pair.image, pair.K, big)
+    assert a.used_points == registrar.cfg.data.max_points < len(big)
+    np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_empty_all_nan_and_too_sparse_clouds_fail_with_reason(registrar, pair):
+    res = registrar.register(pair.image, pair.K, np.zeros((0, 3)))
+    assert not res.success and "empty" in res.reason
+    res = registrar.register(pair.image, pair.K, np.full((50, 3), np.nan))
+    assert not res.success and "empty" in res.reason and res.dropped_points == 50
+    sparse = pair.points[:: len(pair.points) // 20][:20]
+    res = registrar.register(pair.image, pair.K, sparse)
+    assert not res.success and "sparse" in res.reason
+
+
+@pytest.mark.parametrize("image, message", [
+    (np.zeros((480, 640), np.float32), "dtype uint8"),
+    (np.zeros((480, 640, 4), np.uint8), "HxW or HxWx3"),
+    (np.zeros((40, 60), np.uint8), "smaller than"),
+    ([[0, 1], [2, 3]], "numpy array"),
+])
+def test_bad_images_raise_clear_errors(registrar, pair, image, message):
+    with pytest.raises(RegistrationInputError, match=message):
+        registrar.register(image, pair.K, pair.points)
+
+
+def test_bad_intrinsics_points_and_prior_raise_clear_errors(registrar, pair):
+    with pytest.raises(RegistrationInputError, match="K: .*not invertible"):
+        registrar.register(pair.image, np.zeros((3, 3)), pair.points)
+    with pytest.raises(RegistrationInputError, match="K: .*3x3"):
+        registrar.register(pair.image, np.eye(4), pair.points)
+    with pytest.raises(RegistrationInputError, match="points: expected shape Nx3"):
+        registrar.register(pair.image, pair.K, pair.points[:, :2])
+    with pytest.raises(RegistrationInputError, match="points: expected an Nx3"):
+        registrar.register(pair.image, pair.K, [["a", "b", "c"]])
+    with pytest.raises(RegistrationInputError, match="prior"):
+        registrar.register(pair.image, pair.K, pair.points, prior=np.ones((4, 4)))
+    assert issubclass(RegistrationInputError, ValueError)
+
+
+def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path):
+    torch.manual_seed(0)
+    baseline = CAI2P(get_config("compact", "M1"))
+    path = save_checkpoint(tmp_path / "mixed.pt", baseline, get_config("compact", "M8"))   # weights != config
+    with pytest.raises(CheckpointError, match="does not fit"):
+        Registrar.from_checkpoint(path)
+    good = save_checkpoint(tmp_path / "m1.pt", baseline, get_config("compact", "M1"))
+    reg = Registrar.from_checkpoint(good)
+    assert reg.cfg.caa.ice is False and reg.model.ice is None
