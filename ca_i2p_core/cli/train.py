@@ -35,7 +35,8 @@ def add_arguments(p) -> None:
     p.add_argument("--save-every", type=int, default=50, help="write OUT/last.pt every N steps")
     p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
     p.add_argument("--lr", type=float, default=None, help="learning rate (default: the config's train.lr)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads of the main process")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads of the main process (CPU default: cores per process minus --num-workers)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars (logs still written)")
 
 

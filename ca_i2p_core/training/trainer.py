@@ -14,6 +14,7 @@ Run directory layout (``--out``):
 from __future__ import annotations
 
 import math
+import os
 import platform
 import random
 import signal
@@ -63,7 +64,7 @@ class TrainOptions:
     val_pairs: int = 30                    # cap on validation pairs (evenly spread)
     save_every: int = 50                   # steps between last.pt writes
     seed: int | None = None                # default cfg.train.seed
-    threads: int | None = None             # torch intra-op threads of the main process
+    threads: int | None = None             # torch intra-op threads of the main process (default_threads)
     progress: bool = True
 
 
@@ -86,6 +87,13 @@ class EpochSampler(Sampler):
 
 def steps_per_epoch(n_pairs: int, batch_size: int, world_size: int) -> int:
     return math.ceil(n_pairs / world_size) // batch_size
+
+
+def default_threads(num_workers: int, world_size: int = 1) -> int:
+    """Intra-op threads of a CPU training process: the cores its share leaves after its DataLoader workers.
+    More threads than free cores make OpenMP spin-wait: on the 2-core machine 2 threads beside one busy
+    core took 10 s a step where 1 thread took 0.9 s."""
+    return max(1, (os.cpu_count() or 1) // world_size - num_workers)
 
 
 def _seed_worker(worker_id: int) -> None:
@@ -149,8 +157,8 @@ class Trainer:
         self.seed = cfg.train.seed if opts.seed is None else opts.seed
         self.cfg.train.seed = self.seed
         self.epochs = cfg.train.epochs if opts.epochs is None else opts.epochs
-        if opts.threads:
-            torch.set_num_threads(opts.threads)
+        if self.device.type == "cpu" or opts.threads:
+            torch.set_num_threads(opts.threads or default_threads(opts.num_workers, self.dist.world_size))
         self._seed_everything(self.seed + self.dist.rank)
         self.amp = self.device.type == "cuda" if opts.amp is None else opts.amp and self.device.type == "cuda"
         self.amp_dtype = torch.bfloat16 if self.amp and torch.cuda.is_bf16_supported() else torch.float16
