@@ -120,3 +120,12 @@ def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
     # 4 pairs over 2 ranks = 2 steps an epoch: the epoch closed, so epoch_001.pt exists
     assert (out / "epoch_001.pt").is_file()
     assert [r["step"] for r in _rows(out / "train_log.csv")] == ["1", "2"]
+
+
+def test_bad_inputs_exit_2_with_reason(pairs, tmp_path, capsys):
+    assert cli(_train_args(pairs, tmp_path / "a", "--metadata", str(tmp_path / "none.pkl"))) == 2
+    assert "none.pkl" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "last.pt").write_bytes(b"PK\x03\x04 cut short")
+    assert cli(_train_args(pairs, tmp_path / "b", "--resume")) == 2
+    assert "truncated or corrupt" in capsys.readouterr().err

@@ -64,14 +64,22 @@ def resolve_config(args):
 def run(args) -> int:
     from ca_i2p_core.training.trainer import Trainer, TrainOptions
 
-    cfg = resolve_config(args)
+    try:
+        cfg = resolve_config(args)
+    except ValueError as err:                    # CheckpointError: a damaged last.pt
+        print(f"ca-i2p train: {err}", file=sys.stderr)
+        return 2
     opts = TrainOptions(data_root=args.data_root, metadata=args.metadata, out=args.out,
                         val_metadata=args.val_metadata, val_data_root=args.val_data_root, epochs=args.epochs,
                         max_steps=args.max_steps, resume=args.resume, device=args.device, amp=args.amp,
                         num_workers=args.num_workers, val_every=args.val_every, val_pairs=args.val_pairs,
                         save_every=args.save_every, seed=args.seed, threads=args.threads,
                         progress=not args.no_progress)
-    trainer = Trainer(cfg, opts)
+    try:
+        trainer = Trainer(cfg, opts)
+    except ValueError as err:                    # missing / bad metadata, no pairs, bad --device, bad last.pt
+        print(f"ca-i2p train: {err}", file=sys.stderr)
+        return 2
     try:
         summary = trainer.train()
     except KeyboardInterrupt:
