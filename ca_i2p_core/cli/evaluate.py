@@ -65,6 +65,7 @@ def write_tsne(registrar, pair, folder: Path) -> float:
 def run(args) -> int:
     import torch
 
+    from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT
     from ca_i2p_core.data import read_metadata
     from ca_i2p_core.metrics import format_table
     from ca_i2p_core.registrar import Registrar
@@ -74,7 +75,8 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     try:
         records = spread_subset(read_metadata(args.metadata), args.max_pairs)
-        registrar = Registrar.from_checkpoint(args.checkpoint, device=args.device)
+        # metrics of random weights would be misleading: unlike Registrar, eval has no untrained fallback
+        registrar = Registrar.from_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, device=args.device)
     except ValueError as err:
         print(f"ca-i2p eval: {err}", file=sys.stderr)
         return 2
@@ -97,7 +99,7 @@ def run(args) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2))
     if args.export:
-        from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, export_checkpoint
+        from ca_i2p_core.checkpoint import export_checkpoint
         from ca_i2p_core.training.trainer import describe_data
 
         embedded = {**report, "data": describe_data(records, args.metadata, args.data_root),

@@ -29,7 +29,7 @@ def result_to_dict(res) -> dict:
     out = {"success": bool(res.success), "reason": res.reason, "transform": T.tolist(),
            "num_correspondences": int(res.num_correspondences), "num_inliers": int(res.num_inliers),
            "inlier_ratio": float(res.num_inliers / res.num_correspondences) if res.num_correspondences else 0.0,
-           "timings_s": {k: float(v) for k, v in res.timings.items()}}
+           "timings_s": {k: float(v) for k, v in res.timings.items()}, "warnings": list(res.warnings)}
     if res.success:
         out["translation"] = T[:3, 3].tolist()
         out["quaternion_wxyz"] = geometry.matrix_to_quat(T[:3, :3]).tolist()
@@ -57,6 +57,8 @@ def print_result(d: dict) -> None:
             print(f"1-sigma: position {np.round(d['sigma_translation_m'], 4).tolist()} m, rotation "
                   f"{np.round(d['sigma_rotation_deg'], 3).tolist()} deg")
     print("timings (s): " + ", ".join(f"{k} {v:.3f}" for k, v in d["timings_s"].items()))
+    for note in d["warnings"]:
+        print(f"warning: {note}")
 
 
 def run(args) -> int:
