@@ -11,7 +11,7 @@ import torch.nn.functional as F
 
 from ca_i2p_core.data.dataset import image_tensor
 from ca_i2p_core.model.kpconv import build_pyramid
-from ca_i2p_core.model.patches import image_patches, node_patches
+from ca_i2p_core.model.patches import image_patches, node_patches, patch_overlaps
 
 def prepare_image(image, cfg) -> torch.Tensor:
     """Image -> (1, C, h, w) float32 at ``image.input_scale``.
@@ -62,10 +62,19 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
 
 
 def training_item(sample: dict, cfg) -> dict:
-    """A ``PairDataset`` sample -> {"inputs": prepare_inputs(...), "gt": the keys ``CAI2P.loss`` reads}."""
+    """A ``PairDataset`` sample -> {"inputs": prepare_inputs(...), "gt": the keys ``CAI2P.loss`` reads}.
+
+    The patch overlaps of the coarse loss depend on geometry only, so they are computed here (in the
+    DataLoader worker) as gt["overlap_2d"], gt["overlap_3d"] (P, Nn) tensors."""
     inputs = prepare_inputs(sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg)
-    gt = {k: np.asarray(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
+    gt = {k: _numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
+    gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"],
+                                                        cfg.matching.patch_pixel_stride)
     return {"inputs": inputs, "gt": gt}
+
+
+def _numpy(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
 def inputs_to(inputs: dict, device) -> dict:

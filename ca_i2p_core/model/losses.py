@@ -48,8 +48,11 @@ def coarse_loss(out: dict, gt: dict, cfg) -> torch.Tensor:
     """Circle loss over image patches x valid nodes: positive at overlap > 0.3 (both sides),
     negative when the larger of the two overlaps is < 0.2; positives weighted by sqrt(overlap)."""
     inputs = out["inputs"]
-    o2d, o3d = patch_overlaps(inputs, _numpy(gt["corr_pixels"]), _numpy(gt["corr_points"]), _numpy(gt["depth"]),
-                              cfg.matching.patch_pixel_stride)
+    if "overlap_2d" in gt:                                    # precomputed by training_item
+        o2d, o3d = gt["overlap_2d"].cpu(), gt["overlap_3d"].cpu()
+    else:
+        o2d, o3d = patch_overlaps(inputs, _numpy(gt["corr_pixels"]), _numpy(gt["corr_points"]), _numpy(gt["depth"]),
+                                  cfg.matching.patch_pixel_stride)
     valid = inputs["node_valid"].cpu()
     o2d, o3d = o2d[:, valid], o3d[:, valid]
     low, high = torch.minimum(o2d, o3d), torch.maximum(o2d, o3d)

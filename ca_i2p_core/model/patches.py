@@ -94,14 +94,15 @@ def patch_overlaps(inputs: dict, corr_pixels: np.ndarray, corr_points: np.ndarra
     node = point_node[pts]
     ok = (node >= 0) & valid_pixel[lat]
     lat, pts, node = lat[ok], pts[ok], node[ok]
-    o2d = np.zeros((num_patches, num_nodes))
-    o3d = np.zeros((num_patches, num_nodes))
+    o2d = np.zeros(num_patches * num_nodes)
+    o3d = np.zeros(num_patches * num_nodes)
     for level in range(lattice_patch.shape[1]):
-        patch = lattice_patch[lat, level]
-        pixel_keys = np.unique(np.stack([patch, node, lat], 1), axis=0)       # distinct pixels per pair
-        np.add.at(o2d, (pixel_keys[:, 0], pixel_keys[:, 1]), 1.0)
-        point_keys = np.unique(np.stack([patch, node, pts], 1), axis=0)       # distinct points per pair
-        np.add.at(o3d, (point_keys[:, 0], point_keys[:, 1]), 1.0)
+        pair = lattice_patch[lat, level] * num_nodes + node                   # flat (patch, node)
+        pixel_keys = np.unique(pair * len(lattice) + lat)                      # distinct pixels per pair
+        o2d += np.bincount(pixel_keys // len(lattice), minlength=len(o2d))
+        point_keys = np.unique(pair * len(point_node) + pts)                   # distinct points per pair
+        o3d += np.bincount(point_keys // len(point_node), minlength=len(o3d))
+    o2d, o3d = o2d.reshape(num_patches, num_nodes), o3d.reshape(num_patches, num_nodes)
     o2d /= np.maximum(pixel_total, 1.0)[:, None]
     o3d /= np.maximum(node_counts, 1)[None, :]
     return torch.from_numpy(o2d).float(), torch.from_numpy(o3d).float()
