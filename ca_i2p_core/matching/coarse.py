@@ -78,7 +78,7 @@ def coarse_match(image_feats, point_feats, point_valid, cfg) -> tuple[torch.Tens
     valid_idx = point_valid.nonzero()[:, 0]
     if len(valid_idx) == 0 or len(image_feats) == 0:
         return torch.zeros((0, 2), dtype=torch.long, device=image_feats.device), image_feats.new_zeros(0)
-    scores = similarity(image_feats, point_feats[valid_idx])
+    scores = similarity(image_feats.float(), point_feats[valid_idx].float())      # float32 also under AMP
     if cfg.gos.enabled:
         pairs, pair_scores, _ = gos(scores, cfg.gos, cfg.matching)
     else:

@@ -35,7 +35,7 @@ def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -
     inputs, mc = out["inputs"], cfg.matching
     lattice = inputs["lattice"]
     points = inputs["points"][0]
-    point_fine = F.normalize(out["point_fine"], dim=1)
+    point_fine = F.normalize(out["point_fine"].float(), dim=1)                        # float32 also under AMP
     point_fine = torch.cat([point_fine, point_fine.new_zeros(1, point_fine.shape[1])])
     found_pix, found_pts, found_scores = [], [], []
     for level in torch.unique(inputs["patch_level"]).tolist():
@@ -48,7 +48,7 @@ def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -
         pt_idx = inputs["node_points"][sel[:, 1]]                                      # (B, Q) into points
         pix_valid, pt_valid = pix_idx < len(lattice), pt_idx < len(points)
         needed, local = torch.unique(pix_idx[pix_valid], return_inverse=True)
-        feats = F.normalize(sample_fine(out["image_fine"], lattice[needed].float(), inputs["image_size"]), dim=1)
+        feats = F.normalize(sample_fine(out["image_fine"].float(), lattice[needed].float(), inputs["image_size"]), dim=1)
         pix_feats = feats.new_zeros(*pix_idx.shape, feats.shape[1])
         pix_feats[pix_valid] = feats[local]
         sim = (1.0 + pix_feats @ point_fine[pt_idx].transpose(1, 2)) / 2.0             # (B, P, Q)
@@ -61,7 +61,8 @@ def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -
     if found_pix:
         pix, pts, scores = torch.cat(found_pix), torch.cat(found_pts), torch.cat(found_scores)
         key = pix * (len(points) + 1) + pts
-        key, first = np.unique(key.cpu().numpy(), return_index=True)
+        _, first = np.unique(key.cpu().numpy(), return_index=True)
+        first = torch.from_numpy(first).to(pix.device)
         pix, pts, scores = pix[first], pts[first], scores[first]
     else:
         pix = pts = torch.zeros(0, dtype=torch.long)
@@ -71,4 +72,4 @@ def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -
                    point_indices=pts.cpu().numpy().astype(np.int64),
                    scores=scores.detach().cpu().numpy().astype(np.float64),
                    patch_pairs=pairs.cpu().numpy().astype(np.int64),
-                   patch_scores=pair_scores.detach().cpu().numpy().astype(np.float64))
+                   patch_scores=pair_scores.detach().float().cpu().numpy().astype(np.float64))

@@ -113,6 +113,7 @@ def kmeans_1d(values: torch.Tensor, groups: int, iterations: int) -> torch.Tenso
 @torch.no_grad()
 def sensitive_mask(cov_image: torch.Tensor, cov_points: torch.Tensor, groups: int, iterations: int) -> torch.Tensor:
     """Strict-upper-triangle mask of the covariance entries whose cross-modal variance is in the top group."""
+    cov_image, cov_points = cov_image.float(), cov_points.float()
     mean = (cov_image + cov_points) / 2
     variance = ((cov_image - mean) ** 2 + (cov_points - mean) ** 2) / 2
     channels = variance.shape[0]
@@ -134,6 +135,7 @@ class CMCF(nn.Module):
     def forward(self, image: torch.Tensor, points: torch.Tensor):
         """(HW, C), (N, C) -> filtered (HW, C), (N, C) and L_f."""
         cfg, losses = self.cfg, []
+        image, points = image.float(), points.float()      # statistics in float32 also under AMP
         for image_fusion, point_fusion in zip(self.image_fusion, self.point_fusion):
             image_n, points_n = instance_norm(image, cfg.cmcf_eps), instance_norm(points, cfg.cmcf_eps)
             cov_image = image_n.t() @ image_n / len(image_n)

@@ -22,8 +22,8 @@ def _numpy(x) -> np.ndarray:
 
 
 def feature_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """L2 distances (M, N) of L2-normalised features."""
-    return torch.sqrt(torch.clamp(2.0 - 2.0 * a @ b.t(), min=1e-12))
+    """L2 distances (M, N) of L2-normalised features, in float32 (the circle loss's -1e5 masks need it)."""
+    return torch.sqrt(torch.clamp(2.0 - 2.0 * a.float() @ b.float().t(), min=1e-12))
 
 
 def _circle_side(dist, pos, neg, pos_scale, cfg, gamma):

@@ -103,9 +103,10 @@ class CAI2P(nn.Module):
         """Coarse pairs (GOS or mutual top-k), then fine matches inside them; stage times go to
         out["timings"] as coarse_matching / fine_matching."""
         timer = _Timer(out["timings"])
-        pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], out["node_valid"], self.cfg)
-        timer.lap("coarse_matching")
-        matches = fine_match(out, pairs, scores, self.cfg)
+        with torch.autocast(out["patch_feats"].device.type, enabled=False):   # Sinkhorn and scores in float32
+            pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], out["node_valid"], self.cfg)
+            timer.lap("coarse_matching")
+            matches = fine_match(out, pairs, scores, self.cfg)
         timer.lap("fine_matching")
         return matches
 
