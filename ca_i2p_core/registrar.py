@@ -42,6 +42,7 @@ class RegistrationResult:
     points: np.ndarray                    # (M, 3) cloud frame
     inliers: np.ndarray                   # (M,) bool, PnP inliers
     scores: np.ndarray                    # (M,) fine matching scores
+    patch_pairs: np.ndarray               # (K, 2) coarse [image patch, node] pairs (for PIR)
     covariance: np.ndarray                # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
     timings: dict = field(default_factory=dict)   # stage -> seconds
     dropped_points: int = 0               # non-finite input points removed
@@ -51,8 +52,8 @@ class RegistrationResult:
 
 def _failed(reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=()) -> RegistrationResult:
     return RegistrationResult(np.eye(4), False, reason, 0, 0, np.zeros((0, 2)), np.zeros((0, 3)),
-                              np.zeros(0, dtype=bool), np.zeros(0), np.full((6, 6), np.nan), timings,
-                              dropped, used, list(notes))
+                              np.zeros(0, dtype=bool), np.zeros(0), np.zeros((0, 2), dtype=np.int64),
+                              np.full((6, 6), np.nan), timings, dropped, used, list(notes))
 
 
 def check_image(image, cfg: Config) -> np.ndarray:
@@ -165,8 +166,8 @@ class Registrar:
         timings["pnp"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
         return RegistrationResult(pnp.transform, pnp.success, pnp.reason, len(matches), pnp.num_inliers,
-                                  matches.pixels, matches.points, pnp.inliers, matches.scores, pnp.covariance,
-                                  timings, dropped, len(points), notes)
+                                  matches.pixels, matches.points, pnp.inliers, matches.scores, matches.patch_pairs,
+                                  pnp.covariance, timings, dropped, len(points), notes)
 
     def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
         """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
@@ -177,3 +178,19 @@ class Registrar:
             out = self.model(inputs)
         valid = out["node_valid"]
         return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
+
+    def patch_overlap(self, image, K, points, depth, cloud_to_image) -> np.ndarray:
+        """Ground-truth overlap (P, Nn) of the patches ``register`` builds for these inputs (evaluation
+        only: it needs depth and the true pose). ``res.patch_pairs`` index it; PIR counts overlap > 0."""
+        from ca_i2p_core.data.ground_truth import correspondences
+        from ca_i2p_core.model.patches import patch_overlaps, pyramid_grids
+
+        _, points, _, _, inputs = self._prepare(image, K, points, {})
+        if inputs is None:
+            t = self.cfg.transformer
+            return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))
+        d, stride = self.cfg.data, self.cfg.matching.patch_pixel_stride
+        pixels, idx = correspondences(np.asarray(depth), np.asarray(K, dtype=np.float64), points,
+                                      np.asarray(cloud_to_image, dtype=np.float64), d.gt_dist_3d, d.gt_dist_2d, stride)
+        o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
+        return torch.minimum(o2d, o3d).numpy()

@@ -124,3 +124,17 @@ def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path):
     good = save_checkpoint(tmp_path / "m1.pt", baseline, get_config("compact", "M1"))
     reg = Registrar.from_checkpoint(good)
     assert reg.cfg.caa.ice is False and reg.model.ice is None
+
+
+def test_patch_overlap_for_pir(registrar, pair):
+    res = registrar.register(pair.image, pair.K, pair.points)
+    overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+    assert overlap.shape[0] == 1008 and overlap.min() >= 0 and overlap.max() <= 1
+    assert (overlap > 0).sum() > 500                        # this pair overlaps almost fully
+    assert res.patch_pairs.shape[1] == 2 and res.patch_pairs[:, 1].max() < overlap.shape[1]
+    again = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+    np.testing.assert_array_equal(again, overlap)           # deterministic: the same patches each call
+    shifted = pair.cloud_to_image.copy()
+    shifted[0, 3] += 0.5                                    # a wrong pose overlaps much less
+    moved = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, shifted)
+    assert (moved > 0.3).sum() < 0.5 * (overlap > 0.3).sum()
