@@ -1,7 +1,6 @@
 """Registrar: the one inference call, its result fields, and its handling of bad input."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
