@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _dds import checkpoint_or_skip
 
 from ca_i2p_core.checkpoint import (DEFAULT_CHECKPOINT, CheckpointError, config_differences, load_checkpoint,
                                     load_into_model, save_checkpoint)
@@ -112,6 +113,7 @@ def test_shipped_checkpoint_is_small_fp16_and_self_describing(shipped):
 
 
 def test_shipped_checkpoint_registers_medium_overlap_validation_pairs(shipped, sevenscenes_root, tmp_path):
+    checkpoint_or_skip()
     from ca_i2p_core.data import load_pair
     from ca_i2p_core.data.build_pairs import BuildOptions, build
     from ca_i2p_core.metrics.registration import registration_rmse

@@ -36,6 +36,7 @@ def test_eval_table_json_and_figures(setup, capsys):
     report = json.loads((tmp / "m.json").read_text())
     assert report["pairs"] == 2 and set(report["mean"]) == {"IR", "FMR", "RR", "PIR", "RRE", "RTE"}
     assert report["per_scene"]["redkitchen"]["pairs"] == 2
+    assert 0 <= report["mean"]["PIR"] <= 100          # scored from the registration's own patch pairs
     assert 0 < report["latency_s"]["median"] <= report["latency_s"]["p90"]
     overlays = sorted(p.name for p in (tmp / "fig").glob("*.png") if not p.name.startswith("tsne"))
     assert len(overlays) == 2 and all(n.startswith(("ok_", "fail_")) for n in overlays)

@@ -36,8 +36,10 @@ def evaluate_records(registrar, data_root, records: list, metric_cfg, progress: 
         start = time.perf_counter()
         result = registrar.register(pair.image, pair.K, pair.points)
         latency = time.perf_counter() - start
+        # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
+        overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
         metrics = evaluate_pair(result.pixels, result.points, result.transform if result.success else None,
-                                pair, metric_cfg)
+                                pair, metric_cfg, patch_pairs=result.patch_pairs, patch_overlap=overlap)
         outcome = PairOutcome(pair, result, metrics, latency)
         outcomes.append(outcome)
         if on_pair is not None:
