@@ -32,7 +32,7 @@ demo: $(STAMP)
 PAIRS      ?= work/pairs_redkitchen
 ABLATION   ?= M8
 RUN        ?= runs/compact_$(shell echo $(ABLATION) | tr A-Z a-z)
-TRAIN_ARGS ?= --max-steps 4000 --val-every 500 --val-pairs 40 --num-workers 1
+TRAIN_ARGS ?= --max-steps 3500 --val-every 500 --val-pairs 40 --num-workers 0 --threads 1 --lr 5e-4
 BUILD_7S   := $(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
 	--scenes redkitchen --frames-per-fragment 25 --image-stride 5 --quiet --out $(PAIRS)
 
