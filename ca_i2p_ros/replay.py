@@ -259,8 +259,10 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
     col = None
     try:
         col = _Collector(rclpy, bag_path, layout, record=bool(args.record))
-        col.wait(lambda: col.player.matched() and col.node.count_publishers(f"{NODE}/pose") > 0, args.timeout,
-                 "the localizer to start and subscribe (discovery)", proc)
+        # the latched startup state must be in before playback, or --fast would take it for a frame's result
+        col.wait(lambda: col.player.matched() and col.node.count_publishers(f"{NODE}/pose") > 0
+                 and col.status_count > 0, args.timeout, "the localizer to start, subscribe and publish its state",
+                 proc)
 
         def after_frame(stamp: int) -> None:          # --fast: wait for this frame's result
             before = col.status_count
