@@ -33,8 +33,10 @@ from ca_i2p_ros.params import LocalizerParams
 from msg_tools.bag_reader import BagReader
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
 
-REPO = Path(__file__).resolve().parents[1]
-PROFILE = REPO / "config" / "fastdds_profile.xml"
+# the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/
+_SOURCE_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds_profile.xml"
+_INSTALLED_PROFILE = Path(sys.prefix) / "share" / "ca_i2p_ros" / "config" / "fastdds_profile.xml"
+PROFILE = _SOURCE_PROFILE if _SOURCE_PROFILE.is_file() else _INSTALLED_PROFILE
 NODE = "/ca_i2p_localizer"
 NS_PER_S = 1_000_000_000
 
