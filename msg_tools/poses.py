@@ -57,28 +57,27 @@ def stamp_of(msg) -> int:
     return stamp_to_ns(msg.header.stamp)
 
 
-def _validated(T) -> tuple[np.ndarray, np.ndarray]:
+def _validated(T, flavor: str):
+    """Translation (x, y, z) and a Quaternion message of a validated 4x4 rigid transform."""
     try:
         T = geo.validate_pose(T, atol=1e-3)
     except geo.GeometryError as err:
         raise MessageError(str(err)) from None
-    return T[:3, 3], geo.matrix_to_quat(T[:3, :3])
+    w, x, y, z = geo.matrix_to_quat(T[:3, :3])
+    q = make("geometry_msgs/msg/Quaternion", flavor, x=float(x), y=float(y), z=float(z), w=float(w))
+    return {k: float(v) for k, v in zip("xyz", T[:3, 3])}, q
 
 
 def matrix_to_pose(T, flavor: str = "rosbags"):
-    t, (w, x, y, z) = _validated(T)
-    return make("geometry_msgs/msg/Pose", flavor,
-                position=make("geometry_msgs/msg/Point", flavor, x=float(t[0]), y=float(t[1]), z=float(t[2])),
-                orientation=make("geometry_msgs/msg/Quaternion", flavor, x=float(x), y=float(y), z=float(z),
-                                 w=float(w)))
+    t, q = _validated(T, flavor)
+    return make("geometry_msgs/msg/Pose", flavor, position=make("geometry_msgs/msg/Point", flavor, **t),
+                orientation=q)
 
 
 def matrix_to_transform(T, flavor: str = "rosbags"):
-    t, (w, x, y, z) = _validated(T)
-    return make("geometry_msgs/msg/Transform", flavor,
-                translation=make("geometry_msgs/msg/Vector3", flavor, x=float(t[0]), y=float(t[1]), z=float(t[2])),
-                rotation=make("geometry_msgs/msg/Quaternion", flavor, x=float(x), y=float(y), z=float(z),
-                              w=float(w)))
+    t, q = _validated(T, flavor)
+    return make("geometry_msgs/msg/Transform", flavor, translation=make("geometry_msgs/msg/Vector3", flavor, **t),
+                rotation=q)
 
 
 def pose_stamped(T, frame_id: str, stamp_ns: int, flavor: str = "rosbags"):

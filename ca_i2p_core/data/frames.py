@@ -79,25 +79,27 @@ def check_pose(T: np.ndarray, path) -> np.ndarray:
     return geo.make_pose(geo.nearest_rotation(T[:3, :3]), T[:3, 3])
 
 
+def _read_text_matrix(path: Path, what: str, shape: tuple) -> tuple[Path, np.ndarray]:
+    """A whitespace-separated numeric text matrix of the given shape, or a DataError naming the file."""
+    path = require_file(path, what)
+    try:
+        M = np.loadtxt(path, dtype=np.float64)
+    except ValueError as err:
+        raise DataError(f"{path}: not a {shape[0]}x{shape[1]} numeric matrix ({err})") from None
+    if M.shape != shape:
+        raise DataError(f"{path}: {what} has shape {M.shape}, expected a {shape[0]}x{shape[1]} matrix")
+    return path, M
+
+
 def read_pose_matrix(path: Path) -> np.ndarray:
     """A 4x4 whitespace-separated text matrix (7-Scenes ``frame-NNNNNN.pose.txt``)."""
-    path = require_file(path, "pose file")
-    try:
-        T = np.loadtxt(path, dtype=np.float64)
-    except ValueError as err:
-        raise DataError(f"{path}: not a 4x4 numeric matrix ({err})") from None
-    if T.shape != (4, 4):
-        raise DataError(f"{path}: pose has shape {T.shape}, expected a 4x4 matrix")
+    path, T = _read_text_matrix(path, "pose file", (4, 4))
     return check_pose(T, path)
 
 
 def read_intrinsics_txt(path: Path) -> np.ndarray:
     """A 3x3 text matrix (``camera-intrinsics.txt`` of 7-Scenes and of the 2D3D-MATR release)."""
-    path = require_file(path, "camera intrinsics file")
-    try:
-        K = np.loadtxt(path, dtype=np.float64)
-    except ValueError as err:
-        raise DataError(f"{path}: not a 3x3 numeric matrix ({err})") from None
+    path, K = _read_text_matrix(path, "camera intrinsics file", (3, 3))
     try:
         return geo.validate_intrinsics(K)
     except geo.GeometryError as err:
