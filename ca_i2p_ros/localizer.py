@@ -247,6 +247,7 @@ class LocalizerLogic:
                 self.stats["frames_failed"] += 1
                 self._warn("stamp0", "image with stamp 0 ignored: poses carry the image's capture time, so the "
                            "image header must have one")
+                self._publish_status()          # one state per image handled, as for a processed frame
                 return
         self.rates[topic].tick()
         frame = self.sync.add(topic, stamp, msg)

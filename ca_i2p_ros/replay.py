@@ -266,9 +266,14 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
                  and col.status_count > 0, args.timeout, "the localizer to start, subscribe and publish its state",
                  proc)
 
-        def after_frame(stamp: int) -> None:          # --fast: wait for this frame's result
-            before = col.status_count
-            col.wait(lambda: col.status_count > before or stamp in col.poses, args.timeout,
+        # --fast: the node publishes one state per processed frame, success or not, after its pose. Frame k's
+        # result is the k-th state since startup; counting from the last wait instead would let frame k-1's
+        # late state release frame k+1 early, and frame k+1 would then supersede frame k in the node.
+        expected = [col.status_count]
+
+        def after_frame(stamp: int) -> None:
+            expected[0] += 1
+            col.wait(lambda: col.status_count >= expected[0], args.timeout,
                      f"the result of the frame stamped {stamp}", proc)
 
         def sent(stamp: int) -> None:                 # when each image left, for the latency
