@@ -109,19 +109,19 @@ def training_curves(path, train_csv, val_csv) -> Path:
         for key in [k for k in train[0] if k.startswith("loss")]:
             vals = np.array([float(r[key]) if r[key] not in ("", "nan") else np.nan for r in train])
             a.plot(steps, _smooth(vals), label=key.replace("loss_", ""), lw=1)
+        a.legend(loc="best")
     a.set_xlabel("step")
     a.set_ylabel("loss (moving average)")
-    a.legend(loc="best")
     a.grid(alpha=0.3)
     if val:
         steps = [float(r["step"]) for r in val]
         for key in ("RR", "IR", "FMR"):
             if key in val[0]:
                 b.plot(steps, [float(r[key]) if r[key] else np.nan for r in val], marker="o", label=f"val {key}")
+        b.legend(loc="best")
     b.set_xlabel("step")
     b.set_ylabel("%  (metrics are in percent)")
     b.set_ylim(0, 100)
-    b.legend(loc="best")
     b.grid(alpha=0.3)
     fig.tight_layout()
     return _save(fig, path)

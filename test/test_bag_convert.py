@@ -31,6 +31,9 @@ from msg_tools.typestore import NS_PER_S, stamp_to_ns
 CFG = BagConfig()
 
 
+SAMPLE_CALIBRATION = "community"      # as `make bags`: the shipped checkpoint's calibration
+
+
 def seven(root, out, **kw):
     return ConvertOptions(dataset="7scenes", root=str(root), out=str(out), **kw)
 
@@ -247,11 +250,12 @@ def test_committed_sample_bags_are_current(sevenscenes_root, tmp_path):
     """bags/ is what `make bags` makes today: the pairs bag byte for byte, the map bag by content."""
     committed = Path(__file__).resolve().parents[1] / "bags"
     fresh = convert(seven(sevenscenes_root, tmp_path / "redkitchen_pairs", frames=(600, 700), stride=25,
-                          mode="pairs", with_depth=True, scene="redkitchen"), progress=False)
+                          mode="pairs", with_depth=True, scene="redkitchen", calibration=SAMPLE_CALIBRATION),
+                    progress=False)
     assert (Path(fresh["bag"]) / "redkitchen_pairs.mcap").read_bytes() == \
         (committed / "redkitchen_pairs" / "redkitchen_pairs.mcap").read_bytes(), "run `make bags` and commit"
     assert sum(p.stat().st_size for p in committed.rglob("*") if p.is_file()) < 20e6
-    seq = SevenScenes(sevenscenes_root, "redkitchen", "seq-01")
+    seq = SevenScenes(sevenscenes_root, "redkitchen", "seq-01", calibration=SAMPLE_CALIBRATION)
     samples = list(SampleSync(committed / "redkitchen_map", depth_topic=DEPTH_TOPIC))
     assert [frame_of(s.stamp_ns) for s in samples] == [600, 620, 640, 660, 680]
     for s in samples[::2]:

@@ -120,9 +120,11 @@ def test_shipped_checkpoint_registers_medium_overlap_validation_pairs(shipped, s
     from ca_i2p_core.metrics.registration import registration_rmse
     from ca_i2p_core.registrar import Registrar
 
+    _, _, meta = load_checkpoint()
+    (calibration,) = meta["data"]["train"]["calibration"]        # the colour model it was trained with
     records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(tmp_path),
                                     scenes=["redkitchen"], frames=(600, 700), frames_per_fragment=25,
-                                    image_stride=5, name="val"), progress=False)
+                                    image_stride=5, name="val", calibration=calibration), progress=False)
     # Two medium-overlap (0.67-0.68) validation pairs that the shipped checkpoint registers (RMSE 0.05 and
     # 0.08 m when it was shipped); its overall validation RR is 43.8 % (docs/results.md), so this is a
     # regression check of the checkpoint and the pipeline, not a claim about every medium pair.

@@ -107,6 +107,20 @@ def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):
     assert [int(r["step"]) for r in _rows(out / "train_log.csv")] == list(range(1, step + 2))
 
 
+def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys):
+    first, tuned = tmp_path / "first", tmp_path / "tuned"
+    assert cli(_train_args(pairs, first, "--max-steps", "1")) == 0
+    assert cli(_train_args(pairs, tuned, "--init", str(first / "last.pt"), "--max-steps", "0")) == 0
+    a, b = read_checkpoint(first / "last.pt"), read_checkpoint(tuned / "last.pt")
+    assert b["training_state"]["step"] == 0 and not b["training_state"]["optimizer"]["state"]   # fresh Adam
+    assert all(torch.equal(b["state_dict"][k], v) for k, v in a["state_dict"].items())
+    assert b["metadata"]["training"]["options"]["init"] == str(first / "last.pt")
+    m1 = [a for a in _train_args(pairs, tmp_path / "m1", "--init", str(first / "last.pt")) if a != "M8"]
+    m1.insert(m1.index("--ablation") + 1, "M1")
+    assert cli(m1) == 2
+    assert "another architecture" in capsys.readouterr().err
+
+
 def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",

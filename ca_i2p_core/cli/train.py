@@ -27,6 +27,9 @@ def add_arguments(p) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/last.pt with its config (starts fresh when there is none)")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="start from this checkpoint's weights (fine-tuning: new optimizer, step 0; ignored with a "
+                        "--resume that finds OUT/last.pt)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (under torchrun: cuda = cuda:LOCAL_RANK)")
     p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision (default: on for CUDA only)")
     p.add_argument("--num-workers", type=int, default=1, help="DataLoader workers preparing point pyramids")
@@ -71,7 +74,8 @@ def run(args) -> int:
         return 2
     opts = TrainOptions(data_root=args.data_root, metadata=args.metadata, out=args.out,
                         val_metadata=args.val_metadata, val_data_root=args.val_data_root, epochs=args.epochs,
-                        max_steps=args.max_steps, resume=args.resume, device=args.device, amp=args.amp,
+                        max_steps=args.max_steps, resume=args.resume,
+                        init=args.init, device=args.device, amp=args.amp,
                         num_workers=args.num_workers, val_every=args.val_every, val_pairs=args.val_pairs,
                         save_every=args.save_every, seed=args.seed, threads=args.threads,
                         progress=not args.no_progress)

@@ -57,6 +57,7 @@ class TrainOptions:
     epochs: int | None = None              # default cfg.train.epochs
     max_steps: int | None = None           # stop after this many optimizer steps in total
     resume: bool = False
+    init: str | None = None                # start from these weights (fresh optimizer, step 0); not with resume
     device: str = "cpu"
     amp: bool | None = None                # default: on for CUDA
     num_workers: int = 1
@@ -184,6 +185,8 @@ class Trainer:
         self.last_val, self.last_val_step = None, None     # metrics of the latest validation
         if opts.resume:
             self._resume()
+        elif opts.init:
+            self._init_from(opts.init)
         self.net = self.model
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
@@ -221,6 +224,14 @@ class Trainer:
             _set_rng_state(state["rng"][self.dist.rank] if self.dist.rank < len(state["rng"]) else state["rng"][0])
         if self.dist.is_main:
             print(f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
+                  file=sys.stderr)
+
+    def _init_from(self, path: str) -> None:
+        """Fine-tuning: the weights of another run, nothing of its training state."""
+        payload = read_checkpoint(path, map_location=self.device)
+        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
+        if self.dist.is_main:
+            print(f"initialised from {path} (step {payload.get('metadata', {}).get('training', {}).get('step')})",
                   file=sys.stderr)
 
     def _loader(self) -> DataLoader:
