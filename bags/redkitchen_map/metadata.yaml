@@ -6,7 +6,7 @@ rosbag2_bagfile_information:
       Microsoft Research non-commercial research licence
     ca_i2p.command: ca-i2p bag convert
     ca_i2p.source: 7scenes redkitchen/seq-01 frames 600:700 stride 20 
-      calibration none, mode map
+      calibration community, mode map
   duration:
     nanoseconds: 2666666667
   files:

@@ -6,7 +6,7 @@ rosbag2_bagfile_information:
       Microsoft Research non-commercial research licence
     ca_i2p.command: ca-i2p bag convert
     ca_i2p.source: 7scenes redkitchen/seq-01 frames 600:700 stride 25 
-      calibration none, mode pairs
+      calibration community, mode pairs
   duration:
     nanoseconds: 2500000000
   files:
