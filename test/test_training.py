@@ -115,6 +115,9 @@ def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys
     assert b["training_state"]["step"] == 0 and not b["training_state"]["optimizer"]["state"]   # fresh Adam
     assert all(torch.equal(b["state_dict"][k], v) for k, v in a["state_dict"].items())
     assert b["metadata"]["training"]["options"]["init"] == str(first / "last.pt")
+    assert b["metadata"]["training"]["init"]["training"]["step"] == 1          # provenance of the start
+    assert cli(_train_args(pairs, tuned, "--resume", "--max-steps", "0")) == 0
+    assert read_checkpoint(tuned / "last.pt")["metadata"]["training"]["init"]["path"] == str(first / "last.pt")
     m1 = [a for a in _train_args(pairs, tmp_path / "m1", "--init", str(first / "last.pt")) if a != "M8"]
     m1.insert(m1.index("--ablation") + 1, "M1")
     assert cli(m1) == 2

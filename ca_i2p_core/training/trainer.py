@@ -183,6 +183,7 @@ class Trainer:
         self.skipped = 0                  # steps dropped for a non-finite loss or gradient
         self.elapsed = 0.0
         self.last_val, self.last_val_step = None, None     # metrics of the latest validation
+        self.init_info = None             # --init: where the starting weights came from
         if opts.resume:
             self._resume()
         elif opts.init:
@@ -220,6 +221,7 @@ class Trainer:
         self.step, self.epoch, self.step_in_epoch = state["step"], state["epoch"], state["step_in_epoch"]
         self.best, self.skipped, self.elapsed = tuple(state["best"]), state["skipped"], state["elapsed_s"]
         self.last_val, self.last_val_step = state["last_val"], state["last_val_step"]
+        self.init_info = payload.get("metadata", {}).get("training", {}).get("init")
         if state["world_size"] == self.dist.world_size:
             _set_rng_state(state["rng"][self.dist.rank] if self.dist.rank < len(state["rng"]) else state["rng"][0])
         if self.dist.is_main:
@@ -230,9 +232,11 @@ class Trainer:
         """Fine-tuning: the weights of another run, nothing of its training state."""
         payload = read_checkpoint(path, map_location=self.device)
         load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
+        meta = payload.get("metadata", {})
+        # the provenance of the starting weights goes into every checkpoint of this run
+        self.init_info = {"path": str(path), "training": meta.get("training"), "data": meta.get("data")}
         if self.dist.is_main:
-            print(f"initialised from {path} (step {payload.get('metadata', {}).get('training', {}).get('step')})",
-                  file=sys.stderr)
+            print(f"initialised from {path} (step {(meta.get('training') or {}).get('step')})", file=sys.stderr)
 
     def _loader(self) -> DataLoader:
         skip = self.step_in_epoch * self.cfg.train.batch_size
@@ -387,7 +391,7 @@ class Trainer:
                          "device": str(self.device), "device_name": _device_name(self.device),
                          "world_size": self.dist.world_size, "amp": self.amp, "lr": self._lr(),
                          "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
-                         "options": asdict(self.opts), "command": " ".join(sys.argv)},
+                         "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info},
             "data": {"train": describe_data(self.train_records, self.opts.metadata, self.opts.data_root),
                      "val": describe_data(self.val_records, self.opts.val_metadata, self.opts.val_data_root
                                           or self.opts.data_root) if self.val_records else None},
