@@ -2,6 +2,7 @@
 subprocess (stopped with SIGINT), a test-side rclpy node, and waiting for conditions (never sleeps)."""
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import signal
@@ -137,6 +138,20 @@ def stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def position_error(pose_msg, gt_msg) -> float:
-    p, g = pose_msg.pose.position, gt_msg.pose.position
-    return float(np.linalg.norm([p.x - g.x, p.y - g.y, p.z - g.z]))
+@functools.lru_cache(maxsize=None)
+def _truth(name: str) -> dict:
+    from ca_i2p_ros.replay import bag_layout, ground_truth
+    return ground_truth(BAGS / name, bag_layout(BAGS / name))
+
+
+def pose_error(pose_msg, bag: str, image_stamp: int) -> tuple[float, float]:
+    """(RMSE over the frame's cloud, camera position error) in metres, against the bag's ground truth for
+    the image stamped ``image_stamp`` in the bag. "Within 10 cm" is the RMSE, the paper's registration
+    criterion and ``ca-i2p replay``'s RR (the same cloud: the scan, or the map seen from the true pose)."""
+    from ca_i2p_core import geometry as geo
+    from ca_i2p_core.metrics.registration import registration_rmse
+    from msg_tools.poses import pose_to_matrix
+    T_gt, cloud, _ = _truth(bag)[image_stamp]
+    T = pose_to_matrix(pose_msg)
+    return (registration_rmse(cloud, geo.invert(T_gt), geo.invert(T)),
+            float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3])))

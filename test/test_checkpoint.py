@@ -95,7 +95,7 @@ def test_real_network_from_another_config_is_refused(tmp_path):
     assert all(torch.equal(same.state_dict()[k], v) for k, v in state.items())
 
 
-MEDIUM_PAIRS = ("redkitchen/seq-01/000615/000650-025f", "redkitchen/seq-01/000605/000650-025f")
+MEDIUM_PAIRS = ("redkitchen/seq-01/000620/000675-025f", "redkitchen/seq-01/000600/000650-025f")
 
 
 @pytest.fixture(scope="module")
@@ -125,9 +125,8 @@ def test_shipped_checkpoint_registers_medium_overlap_validation_pairs(shipped, s
     records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(tmp_path),
                                     scenes=["redkitchen"], frames=(600, 700), frames_per_fragment=25,
                                     image_stride=5, name="val", calibration=calibration), progress=False)
-    # Two medium-overlap (0.67-0.68) validation pairs that the shipped checkpoint registers (RMSE 0.05 and
-    # 0.08 m when it was shipped); its overall validation RR is 43.8 % (docs/results.md), so this is a
-    # regression check of the checkpoint and the pipeline, not a claim about every medium pair.
+    # The two lowest-overlap (0.64, 0.67) of the 12 medium validation pairs (overlap 0.6-0.8), all of which
+    # the shipped checkpoint registers (RMSE 0.031 and 0.012 m when it was shipped; docs/results.md).
     medium = [r for r in records if r["pair_id"] in MEDIUM_PAIRS]
     assert len(medium) == 2 and all(0.6 <= r["overlap"] < 0.8 for r in medium)
     registrar = Registrar.from_checkpoint()

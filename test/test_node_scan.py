@@ -11,9 +11,9 @@ import copy
 import numpy as np
 import pytest
 
-from _dds import NodeProcess, Peer, bag_frames, checkpoint_or_skip, new_domain, position_error, stamp_ns, wait_until
+from _dds import NodeProcess, Peer, bag_frames, checkpoint_or_skip, new_domain, pose_error, stamp_ns, wait_until
 
-IMAGE, INFO, CLOUD, GT = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points", "/ground_truth/pose"
+IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
 S = 1_000_000_000
 BASE_STAMP = 1_800_000_000 * S           # test frames get fresh stamps from here on
@@ -206,8 +206,8 @@ def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(
         pose = next((p for p in got["pose"] if stamp_ns(p) == stamp), None)
         assert pose is not None, f"no pose for frame {k}"
         assert pose.header.frame_id == msgs[CLOUD].header.frame_id
-        errors.append(position_error(pose, msgs[GT]))
-    assert max(errors) < 0.10, errors
+        errors.append(pose_error(pose, "redkitchen_pairs", stamp_ns(frame[IMAGE])))
+    assert max(rmse for rmse, _ in errors) < 0.10, f"(RMSE, camera position error) per frame: {errors}"
     wait_until(lambda: any(t.transforms[0].child_frame_id == "camera_color_optical_frame" for t in tfs), 10,
                "/tf map_camera", peer.spin)
     late = []
