@@ -178,6 +178,14 @@ def backproject(depth: np.ndarray, K: np.ndarray, pixels: np.ndarray | None = No
     return np.stack([x, y, z], axis=1), np.stack([u, v], axis=1)
 
 
+def random_subset(n: int, cap: int, rng=0) -> np.ndarray:
+    """Sorted indices of ``cap`` of ``n`` items drawn without replacement (all ``n`` when n <= cap).
+    ``rng``: a seed (the same seed picks the same items every time) or a numpy Generator."""
+    if n <= cap:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(rng).choice(n, cap, replace=False))
+
+
 def voxel_downsample(points: np.ndarray, voxel: float, *extra: np.ndarray):
     """Grid subsampling: one point per occupied voxel, the mean of its points (deterministic).
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ca_i2p_core.config import Config, get_config
-from ca_i2p_core.geometry import GeometryError, validate_intrinsics, validate_pose
+from ca_i2p_core.geometry import GeometryError, random_subset, validate_intrinsics, validate_pose
 from ca_i2p_core.model import CAI2P, prepare_inputs
 from ca_i2p_core.model.inputs import inputs_to
 from ca_i2p_core.pose.pnp import solve_pnp
@@ -112,8 +112,7 @@ class Registrar:
         points = points[finite]
         cap = self.cfg.data.max_points
         if len(points) > cap:
-            keep = np.sort(np.random.default_rng(SUBSAMPLE_SEED).choice(len(points), cap, replace=False))
-            points = points[keep]
+            points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
         return points.astype(np.float32), int((~finite).sum())
 
     def _prepare(self, image, K, points, timings):

@@ -136,21 +136,15 @@ class LocalizerLogic:
         self._warned[key] = now
         self.get_logger().warning(text)
 
-    def _load_model(self, p: LocalizerParams):
-        from ca_i2p_core.registrar import Registrar
-        registrar = Registrar.from_checkpoint(p.checkpoint or None, device=p.device)
-        cfg = getattr(registrar, "config", None) or getattr(registrar, "cfg", None)
-        budget = getattr(getattr(cfg, "data", None), "max_points", None)
-        return registrar, budget
-
     def _configure(self) -> bool:
         try:
             self.p = p = self._read_parameters()
-            registrar, budget = self._load_model(p)
+            from ca_i2p_core.registrar import Registrar
+            registrar = Registrar.from_checkpoint(p.checkpoint or None, device=p.device)
         except (ValueError, FileNotFoundError, OSError) as err:
             self.get_logger().error(f"configure failed: {err}")
             return False
-        self.core = LocalizerCore(registrar, p, budget)
+        self.core = LocalizerCore(registrar, p)
         self.tf = TransformBuffer(p.tf_cache_s)
         self.stats = {k: 0 for k in ("frames_received", "frames_localized", "frames_failed", "frames_dropped",
                                      "frames_bad_input")}
@@ -185,7 +179,7 @@ class LocalizerLogic:
         self._publish_status()
         self.get_logger().info(f"configured: cloud_mode {p.cloud_mode}, tf_mode {p.tf_mode}, input_qos "
                                f"{p.input_qos}, image_transport {p.image_transport}, point budget "
-                               f"{self.core.point_budget or 'model default'}")
+                               f"{self.core.point_budget}")
         return True
 
     def _activate(self) -> None:

@@ -15,8 +15,7 @@ def subsample(points: np.ndarray, max_points: int, seed: int = 0) -> np.ndarray:
     """At most ``max_points`` of ``points``, the same ones every time for the same input (order kept)."""
     if max_points <= 0 or len(points) <= max_points:
         return points
-    keep = np.random.default_rng(seed).choice(len(points), size=max_points, replace=False)
-    return points[np.sort(keep)]
+    return points[geo.random_subset(len(points), max_points, seed)]
 
 
 def frustum_mask(points_map: np.ndarray, T_cam_map: np.ndarray, K: np.ndarray, width: int, height: int,

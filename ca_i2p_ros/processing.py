@@ -132,10 +132,10 @@ def validate_frame(frame: Frame, params: LocalizerParams) -> None:
 
 
 class LocalizerCore:
-    def __init__(self, registrar, params: LocalizerParams, model_point_budget: int | None = None):
+    def __init__(self, registrar, params: LocalizerParams):
         self.registrar = registrar
         self.params = params.validate()
-        self.point_budget = params.max_points or model_point_budget or 0
+        self.point_budget = params.max_points or registrar.cfg.data.max_points
         self._lock = threading.Lock()
         self._generation = 0          # bumped by reset / initial pose: results of older frames are stale
         self.state = "not_initialized"

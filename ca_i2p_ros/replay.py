@@ -146,8 +146,7 @@ def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, i
     from msg_tools.sync import SampleSync
     from ca_i2p_ros.processing import Frame, LocalizerCore, undistort
     registrar = Registrar.from_checkpoint(params.checkpoint or None, device=params.device)
-    budget = getattr(getattr(registrar, "cfg", None), "data", None)
-    core = LocalizerCore(registrar, params, getattr(budget, "max_points", None))
+    core = LocalizerCore(registrar, params)
     results, failed, played, outcomes, current_map = {}, 0, 0, [], None
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"]):
         played += 1

@@ -56,3 +56,11 @@ def test_voxel_downsample_means_per_voxel():
     assert np.allclose(dcol[3], colors[inv == 3].mean(axis=0))
     with pytest.raises(ValueError):
         geo.voxel_downsample(pts, 0.0)
+
+
+def test_random_subset_is_sorted_unique_and_seeded():
+    a = geo.random_subset(1000, 100, 7)
+    assert len(a) == 100 and len(np.unique(a)) == 100 and np.all(np.diff(a) > 0)
+    assert np.array_equal(a, geo.random_subset(1000, 100, 7))
+    assert not np.array_equal(a, geo.random_subset(1000, 100, 8))
+    assert np.array_equal(geo.random_subset(5, 100, 7), np.arange(5))

@@ -92,8 +92,7 @@ class PairDataset(Dataset):
         cap = self.cfg.data.max_points
         if n <= cap:
             return None
-        chooser = rng if rng is not None else np.random.default_rng(_pair_seed(pair_id))
-        return np.sort(chooser.choice(n, cap, replace=False))
+        return geo.random_subset(n, cap, rng if rng is not None else _pair_seed(pair_id))
 
     def __getitem__(self, index: int) -> dict:
         record = self.records[index]

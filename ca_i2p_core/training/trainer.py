@@ -210,8 +210,7 @@ class Trainer:
 
     def _resume(self) -> None:
         path = self.out / "last.pt"
-        payload = read_checkpoint(path, map_location=self.device)
-        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
+        payload = self._load_weights(path)
         state = payload.get("training_state")
         if state is None:
             raise ValueError(f"{path} has no training state (optimizer, step); it cannot be resumed")
@@ -228,11 +227,15 @@ class Trainer:
             print(f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
                   file=sys.stderr)
 
-    def _init_from(self, path: str) -> None:
-        """Fine-tuning: the weights of another run, nothing of its training state."""
+    def _load_weights(self, path) -> dict:
+        """Load a checkpoint's weights into the model (its architecture must match); the raw checkpoint."""
         payload = read_checkpoint(path, map_location=self.device)
         load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
-        meta = payload.get("metadata", {})
+        return payload
+
+    def _init_from(self, path: str) -> None:
+        """Fine-tuning: the weights of another run, nothing of its training state."""
+        meta = self._load_weights(path).get("metadata", {})
         # the provenance of the starting weights goes into every checkpoint of this run
         self.init_info = {"path": str(path), "training": meta.get("training"), "data": meta.get("data")}
         if self.dist.is_main:
