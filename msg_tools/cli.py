@@ -37,8 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="pairs: each image with its own fragment; map: one fused map, then the images")
     c.add_argument("--compression", choices=COMPRESSIONS, default="zstd", help="MCAP chunk compression")
     c.add_argument("--with-depth", action="store_true", help="also write /camera/depth/image_raw (16UC1 mm)")
-    c.add_argument("--scene", help="7scenes scene (default redkitchen) or rgbdv2 scene number (default 1)")
-    c.add_argument("--sequence", default="seq-01", help="7scenes sequence folder")
+    c.add_argument("--scene", help="7scenes scene (default redkitchen), rgbdv2 scene number (default 1) or "
+                   "frames-layout scene folder (required)")
+    c.add_argument("--sequence", default=None, help="sequence folder (7scenes default seq-01; frames: the "
+                   "scene's only sequence)")
+    c.add_argument("--depth-scale", type=float, default=None,
+                   help="frames layout: depth PNG units a metre (default 1000, millimetres)")
     c.add_argument("--calibration", default="none", choices=("none", "community"), help="7scenes colour model")
     c.add_argument("--force", action="store_true", help="replace an existing bag at --out")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -104,7 +108,8 @@ def run(args) -> int:
         opts = ConvertOptions(dataset=args.dataset, root=args.root, out=args.out, metadata=args.metadata,
                               frames=parse_frames(args.frames), stride=args.stride, mode=args.mode,
                               compression=args.compression, with_depth=args.with_depth, force=args.force,
-                              scene=args.scene, sequence=args.sequence, calibration=args.calibration)
+                              scene=args.scene, sequence=args.sequence, calibration=args.calibration,
+                              depth_scale=args.depth_scale)
         summary = convert(opts, progress=not args.quiet)
     except ValueError as err:        # BagError, DataError, MessageError: all name what is wrong
         print(f"ca-i2p bag {args.bag_command}: error: {err}", file=sys.stderr)

@@ -6,7 +6,7 @@ info), the cloud, and ``/ground_truth/pose`` (PoseStamped: the camera optical fr
 i.e. the inverse of ``cloud_to_image``).
 
 Clouds:
-- ``--mode pairs`` on a sequence (7scenes, rgbdv2): each image's own fragment on ``/cloud/points``,
+- ``--mode pairs`` on a sequence (7scenes, rgbdv2, frames): each image's own fragment on ``/cloud/points``,
   fused on the fly from the image's frame and the frames following it (``DataConfig.fragment_frames``
   frames inside ``--frames``, every ``fragment_pixel_stride``-th depth pixel, ``fragment_voxel`` grid;
   ``build_pairs.fuse_fragment``), in the dataset's world frame (frame id ``world``);
@@ -30,6 +30,8 @@ from tqdm import tqdm
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import BagConfig, DataConfig
+from ca_i2p_core.data.attribution import attribution, attributions
+from ca_i2p_core.data.pairs import read_metadata
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, make_camera_info
 from msg_tools.errors import BagError
@@ -40,12 +42,8 @@ from msg_tools.topics import (CAMERA_FRAME, CLOUD_TOPIC, DEPTH_TOPIC, FRAGMENT_F
                               INFO_TOPIC, MAP_FRAME, MAP_TOPIC, TOPIC_TYPES, WORLD_FRAME)
 from msg_tools.typestore import NS_PER_S
 
-DATASETS = ("7scenes", "rgbdv2", "pairs")
+DATASETS = ("7scenes", "rgbdv2", "frames", "pairs")
 MODES = ("pairs", "map")
-ATTRIBUTION = {
-    "7scenes": "Microsoft 7-Scenes (Shotton et al., CVPR 2013), Microsoft Research non-commercial research licence",
-    "rgbdv2": "University of Washington RGB-D Scenes Dataset v2 (Lai, Bo, Fox, ICRA 2014), research use",
-}
 
 
 @dataclass
@@ -60,9 +58,10 @@ class ConvertOptions:
     compression: str = "zstd"
     with_depth: bool = False
     force: bool = False
-    scene: str | None = None           # 7scenes: redkitchen; rgbdv2: 1
-    sequence: str = "seq-01"
+    scene: str | None = None           # 7scenes: redkitchen; rgbdv2: 1; frames: required
+    sequence: str | None = None        # 7scenes: seq-01; frames: the scene's only sequence
     calibration: str = "none"          # 7scenes colour calibration (see SevenScenes)
+    depth_scale: float | None = None   # frames: depth PNG units a metre (None: DataConfig.frames_depth_scale)
 
 
 @dataclass
@@ -81,10 +80,21 @@ def stamp_ns(index: int, cfg: BagConfig) -> int:
 
 
 def open_sequence(opts: ConvertOptions, data_cfg: DataConfig):
-    from ca_i2p_core.data import RGBDScenesV2, SevenScenes
+    from ca_i2p_core.data import FramesSequence, RGBDScenesV2, SevenScenes
+    from ca_i2p_core.data.frames_layout import scene_sequences
     if opts.dataset == "7scenes":
-        return SevenScenes(opts.root, opts.scene or "redkitchen", opts.sequence, opts.calibration, data_cfg)
-    return RGBDScenesV2(opts.root, opts.scene or 1, data_cfg)
+        return SevenScenes(opts.root, opts.scene or "redkitchen", opts.sequence or "seq-01", opts.calibration, data_cfg)
+    if opts.dataset == "rgbdv2":
+        return RGBDScenesV2(opts.root, opts.scene or 1, data_cfg)
+    if not opts.scene:
+        raise BagError("--dataset frames needs --scene (a folder of --root with camera-intrinsics.txt)")
+    sequence = opts.sequence
+    if sequence is None:
+        seqs = [q for _, q in scene_sequences(opts.root, [opts.scene])]
+        if len(seqs) != 1:
+            raise BagError(f"{opts.root}/{opts.scene} has sequences {seqs}: name one with --sequence")
+        sequence = seqs[0]
+    return FramesSequence(opts.root, opts.scene, sequence, data_cfg, opts.depth_scale)
 
 
 def select(indices: list[int], frames: tuple | None, stride: int) -> tuple[list[int], list[int]]:
@@ -137,7 +147,7 @@ def sequence_views(source, chosen: list[int], pool: list[int], mode: str, with_d
 
 
 def pair_views(opts: ConvertOptions, cfg: BagConfig):
-    from ca_i2p_core.data import load_pair, read_metadata
+    from ca_i2p_core.data import load_pair
     if not opts.metadata:
         raise BagError("--dataset pairs needs --metadata PAIRS.pkl (written by ca-i2p build-pairs)")
     records = read_metadata(opts.metadata)
@@ -163,13 +173,14 @@ def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataCo
     if opts.mode not in MODES:
         raise BagError(f"unknown mode {opts.mode!r}; expected one of {MODES}")
     if opts.dataset == "pairs" and opts.mode == "map":
-        raise BagError("--mode map fuses a sequence's frames: use --dataset 7scenes or rgbdv2")
+        raise BagError("--mode map fuses a sequence's frames: use --dataset 7scenes, rgbdv2 or frames")
     stride = opts.stride or (data_cfg.image_stride if opts.mode == "pairs" else 1)
     if stride < 1:
         raise BagError(f"--stride must be >= 1, got {stride}")
     started = time.perf_counter()
     if opts.dataset == "pairs":
         views, n_views, map_cloud = pair_views(opts, cfg), None, None
+        source_attribution = "; ".join(attributions(read_metadata(opts.metadata))) if opts.metadata else ""
         cloud_frame, source_text = FRAGMENT_FRAME, f"pairs {opts.metadata}"
     else:
         source = open_sequence(opts, data_cfg)
@@ -178,10 +189,11 @@ def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataCo
         views, n_views = sequence_views(source, chosen, pool, opts.mode, opts.with_depth, data_cfg, cfg), len(chosen)
         cloud_frame = MAP_FRAME if opts.mode == "map" else WORLD_FRAME
         calibration = getattr(source, "calibration", "registered")
+        source_attribution = attribution(opts.dataset, source.scene)
         source_text = (f"{opts.dataset} {source.scene}/{getattr(source, 'sequence', '')} frames "
                        f"{pool[0]}:{pool[-1] + 1} stride {stride} calibration {calibration}")
     custom = {"ca_i2p.source": f"{source_text}, mode {opts.mode}", "ca_i2p.command": "ca-i2p bag convert",
-              "ca_i2p.attribution": ATTRIBUTION.get(opts.dataset, "see the pairs' source dataset")}
+              "ca_i2p.attribution": source_attribution}
     sensor = qos(depth=cfg.sensor_qos_depth)
     with BagWriter(opts.out, opts.compression, opts.force, custom) as bag:
         bag.add_topic(IMAGE_TOPIC, TOPIC_TYPES[IMAGE_TOPIC], sensor)

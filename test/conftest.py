@@ -10,6 +10,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CA_I2P_SHARED", REPO.parent / "shared"))
 SEVENSCENES_ROOT = SHARED / "data" / "7scenes"
 RGBDV2_ROOT = SHARED / "data" / "rgbd-scenes-v2"
+FRAMES_ROOT = SHARED / "data"          # frames layout: hololens/, bundlefusion-apt0/
 
 
 def _require(path: Path) -> Path:
@@ -31,6 +32,12 @@ def sevenscenes_root() -> Path:
 @pytest.fixture(scope="session")
 def rgbdv2_root() -> Path:
     return _require(RGBDV2_ROOT)
+
+
+@pytest.fixture(scope="session")
+def frames_root() -> Path:
+    _require(FRAMES_ROOT / "hololens" / "camera-intrinsics.txt")
+    return _require(FRAMES_ROOT / "bundlefusion-apt0" / "camera-intrinsics.txt").parents[1]
 
 
 @pytest.fixture(scope="session")

@@ -20,6 +20,7 @@ from ca_i2p_core.data.build_pairs import BuildOptions, build
 from msg_tools.bag_reader import BagReader
 from msg_tools.camera_info import camera_info_to_model
 from msg_tools.convert import ConvertOptions, convert
+from msg_tools.errors import BagError
 from msg_tools.images import image_to_numpy
 from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix
@@ -200,6 +201,27 @@ def test_rgbd_scenes_v2_bag(tmp_path, rgbdv2_root):
         np.testing.assert_allclose(s.T_cloud_cam, frame.pose, atol=1e-9)
         err, nn = _projection_errors(s, frame.depth_in_color(), s.T_cloud_cam)
         assert np.median(err) < 0.02 and np.median(nn) < 0.02
+
+def test_frames_layout_bag(tmp_path, frames_root):
+    """HoloLens frames 3.. (540x360, its own K): the bag's camera and ground truth match the frames."""
+    from ca_i2p_core.data import FramesSequence
+    summary = convert(ConvertOptions(dataset="frames", root=str(frames_root), scene="hololens",
+                                     out=str(tmp_path / "holo"), frames=(3, 30), stride=12, with_depth=True),
+                      progress=False)
+    assert summary["counts"][IMAGE_TOPIC] == 3
+    custom = yaml.safe_load((tmp_path / "holo" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert "DeepVideoMVS" in custom["custom_data"]["ca_i2p.attribution"]
+    seq = FramesSequence(frames_root, "hololens", "seq-000")
+    for s in SampleSync(tmp_path / "holo", depth_topic=DEPTH_TOPIC):
+        frame = seq.frame(frame_of(s.stamp_ns))
+        assert s.image.shape == (360, 540, 3) and (s.camera.width, s.camera.height) == (540, 360)
+        np.testing.assert_allclose(s.K, frame.K)
+        np.testing.assert_allclose(s.T_cloud_cam, frame.pose, atol=1e-9)
+        err, nn = _projection_errors(s, frame.depth, s.T_cloud_cam)
+        assert np.median(err) < 0.02 and np.median(nn) < 0.02
+    with pytest.raises(BagError, match="needs --scene"):
+        convert(ConvertOptions(dataset="frames", root=str(frames_root), out=str(tmp_path / "x")), progress=False)
+
 
 def test_pairs_metadata_bag_uses_the_records_ground_truth(tmp_path, sevenscenes_root):
     out = tmp_path / "built"

@@ -7,7 +7,8 @@ import pytest
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
-from ca_i2p_core.data import DataError, RGBDScenesV2, SevenScenes, load_pair, read_metadata, write_metadata
+from ca_i2p_core.data import (DataError, FramesSequence, RGBDScenesV2, SevenScenes, load_pair, read_metadata,
+                              write_metadata)
 from ca_i2p_core.data.sevenscenes import SCENES, split_sequences
 
 
@@ -70,6 +71,41 @@ def test_rgbdv2_wrong_depth_scale_breaks_reprojection(rgbdv2_root):
     # max depth raised so that the 10x too far depth is not simply dropped
     scene = RGBDScenesV2(rgbdv2_root, 1, cfg=DataConfig(max_depth=100.0), depth_scale=1000.0)
     assert reprojection_error(scene.frame(0), scene.frame(50)) > 0.05
+
+
+@pytest.mark.parametrize("scene, sequence, shape, fx, first", [
+    ("hololens", "seq-000", (360, 540), 495.5677570093, 3),
+    ("bundlefusion-apt0", "seq-01", (480, 640), 582.871, 0),
+])
+def test_frames_layout_loader_shapes_units_and_reprojection(frames_root, scene, sequence, shape, fx, first):
+    seq = FramesSequence(frames_root, scene, sequence)
+    assert seq.indices[0] == first and seq.calibration == "registered"
+    assert abs(seq.K[0, 0] - fx) < 1e-6                  # read from the scene's camera-intrinsics.txt
+    fa, fb = seq.frame(seq.indices[10]), seq.frame(seq.indices[11])
+    assert fa.color.shape == shape + (3,) and fa.depth.shape == shape and fa.depth.dtype == np.float32
+    assert 0.3 < np.median(fa.depth[fa.depth > 0]) < 4.0 and fa.dataset == "frames"
+    assert np.array_equal(fa.K, fa.K_depth) and np.array_equal(fa.depth_in_color(), fa.depth)   # registered
+    assert reprojection_error(fa, fb) < 0.02
+    # the check can fail: neighbouring frames' ground truth with 5 cm along the optical axis is off
+    fb.pose = fb.pose @ geo.make_pose(np.eye(3), [0, 0, 0.05])
+    assert reprojection_error(fa, fb) > 0.03
+
+
+def test_frames_layout_gaps_depth_scale_and_errors(frames_root, tmp_path):
+    assert 237 not in FramesSequence(frames_root, "hololens", "seq-000").indices      # the source's gap is kept
+    wrong = FramesSequence(frames_root, "bundlefusion-apt0", "seq-01", cfg=DataConfig(max_depth=100.0),
+                           depth_scale=100.0)
+    right = FramesSequence(frames_root, "bundlefusion-apt0", "seq-01")
+    assert np.allclose(wrong.depth(5)[right.depth(5) > 0], 10 * right.depth(5)[right.depth(5) > 0], rtol=1e-5)
+    (tmp_path / "room" / "seq-a").mkdir(parents=True)
+    with pytest.raises(DataError, match=r"room/seq-a: no frames"):
+        FramesSequence(tmp_path, "room", "seq-a")
+    for p in (frames_root / "bundlefusion-apt0" / "seq-01").glob("frame-000000.*"):
+        shutil.copy(p, tmp_path / "room" / "seq-a" / p.name)
+    with pytest.raises(DataError, match=r"room/camera-intrinsics\.txt: camera intrinsics file not found"):
+        FramesSequence(tmp_path, "room", "seq-a")
+    with pytest.raises(DataError, match=r"depth scale -1.0"):
+        FramesSequence(frames_root, "hololens", "seq-000", depth_scale=-1)
 
 
 def _copy_seq(src_root, dst_root, frames):

@@ -61,6 +61,35 @@ def test_cli_build_pairs_rgbdv2(tmp_path, rgbdv2_root, capsys):
     assert abs(pair.K[0, 0] - 525.0) < 1e-9 and pair.depth.max() < 6.0
 
 
+def test_cli_build_pairs_frames_layout(tmp_path, frames_root, capsys):
+    rc = main(["build-pairs", "--dataset", "frames", "--root", str(frames_root), "--scenes", "bundlefusion-apt0",
+               "--frames", "0:12", "--frames-per-fragment", "2", "--image-stride", "3", "--out", str(tmp_path),
+               "--quiet"])
+    assert rc == 0
+    assert "pairs of 24 candidates" in capsys.readouterr().out          # 4 images x 6 two-frame fragments
+    records = read_metadata(tmp_path / "metadata" / "all.pkl")
+    assert records and all(r["dataset"] == "frames" and r["overlap"] >= 0.3 for r in records)
+    assert {r["image_frame"] for r in records} <= {0, 3, 6, 9}
+    def depth_error(pair, T):
+        """Median |z - depth| of the cloud points that land in front of or near the image's depth."""
+        cam = geo.transform(T, pair.points.astype(np.float64))
+        uv, z = geo.project(cam, pair.K)
+        ok = geo.in_image(uv, 640, 480) & (z > 0)
+        u, v = np.round(uv[ok]).astype(int).T
+        d = pair.depth[v, u]
+        near = (d > 0) & (cam[ok][:, 2] < d + 0.15)
+        return float(np.median(np.abs(cam[ok][near][:, 2] - d[near])))
+
+    for r in records:                                   # the ground truth puts the fragment on the image's depth
+        pair = load_pair(tmp_path / "data", r)
+        assert abs(pair.K[0, 0] - 582.871) < 1e-6
+        assert depth_error(pair, pair.cloud_to_image) < 0.035     # BundleFusion poses, depth 0.6-3.6 m, baselines to 2 m
+        assert depth_error(pair, geo.make_pose(np.eye(3), [0, 0, 0.10]) @ pair.cloud_to_image) > 0.06
+    assert main(["build-pairs", "--dataset", "frames", "--root", str(frames_root), "--split", "train",
+                 "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert "frames layout has no official splits" in capsys.readouterr().err
+
+
 def test_cached_correspondences_reproject_within_thresholds(built_pairs):
     out, records, _ = built_pairs
     cfg = get_config("paper").data

@@ -30,11 +30,11 @@ from tqdm import tqdm
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
 from ca_i2p_core.data import ground_truth as gt
-from ca_i2p_core.data import rgbdv2, sevenscenes
+from ca_i2p_core.data import frames_layout, rgbdv2, sevenscenes
 from ca_i2p_core.data.frames import DataError, read_intrinsics_txt, write_depth_mm, write_intrinsics_txt
 from ca_i2p_core.data.pairs import write_metadata
 
-DATASETS = ("7scenes", "rgbdv2")
+DATASETS = ("7scenes", "rgbdv2", "frames")
 HIST_BINS = np.round(np.arange(0.0, 1.0001, 0.1), 2)
 
 
@@ -51,6 +51,7 @@ class BuildOptions:
     min_overlap: float | None = None                # None: the paper's threshold of the dataset
     voxel_size: float | None = None                 # None: DataConfig.fragment_voxel
     calibration: str = "none"                       # 7-Scenes only
+    depth_scale: float | None = None                # frames layout only; None: DataConfig.frames_depth_scale
     name: str | None = None                         # metadata/<name>.pkl; None: the split
 
 
@@ -87,6 +88,13 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
         found = [(s, q) for s, q in wanted if (root / "imgs" / s).is_dir()]
         missing = [s for s, _ in wanted if (s, None) not in found]
         make = lambda s, q: rgbdv2.RGBDScenesV2(root, s, cfg)  # noqa: E731
+    elif opts.dataset == "frames":
+        if opts.split != "all":
+            raise DataError(f"the frames layout has no official splits; got --split {opts.split!r} "
+                            "(use --scenes and --frames)")
+        found = frames_layout.scene_sequences(root, opts.scenes or None)
+        missing = []
+        make = lambda s, q: frames_layout.FramesSequence(root, s, q, cfg, opts.depth_scale)  # noqa: E731
     else:
         raise DataError(f"unknown dataset {opts.dataset!r}; expected one of {DATASETS}")
     if missing and opts.scenes:
@@ -138,7 +146,8 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
     n_frag = opts.frames_per_fragment or cfg.fragment_frames
     stride = opts.image_stride or cfg.image_stride
     voxel = opts.voxel_size or cfg.fragment_voxel
-    default_overlap = cfg.min_overlap_7scenes if opts.dataset == "7scenes" else cfg.min_overlap_rgbdv2
+    default_overlap = {"7scenes": cfg.min_overlap_7scenes, "rgbdv2": cfg.min_overlap_rgbdv2,
+                       "frames": cfg.min_overlap_frames}.get(opts.dataset)
     min_overlap = default_overlap if opts.min_overlap is None else opts.min_overlap
     calibration = opts.calibration if opts.dataset == "7scenes" else "registered"
     if n_frag < 1 or stride < 1 or voxel <= 0:

@@ -9,14 +9,12 @@ colour camera is modelled:
 """
 from __future__ import annotations
 
-import re
-from pathlib import Path
-
 import numpy as np
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
 from ca_i2p_core.data.frames import DataError, RGBDFrame, read_color, read_depth, read_pose_matrix
+from ca_i2p_core.data.frames_layout import FrameFolder
 
 SCENES = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
 # Official split of the release (TrainSplit.txt / TestSplit.txt of each scene), sequence numbers.
@@ -30,7 +28,6 @@ SPLIT = {
     "stairs": {"train": (2, 3, 5, 6), "test": (1, 4)},
 }
 CALIBRATIONS = ("none", "community")
-FRAME_RE = re.compile(r"^frame-(\d{6})\.pose\.txt$")
 SHAPE = (480, 640)
 
 
@@ -58,36 +55,16 @@ def calibration_of(calibration: str, cfg: DataConfig) -> tuple[np.ndarray, np.nd
     raise DataError(f"unknown 7-Scenes calibration {calibration!r}; expected one of {CALIBRATIONS}")
 
 
-class SevenScenes:
+class SevenScenes(FrameFolder):
     """One sequence of one scene."""
 
     dataset = "7scenes"
 
     def __init__(self, root, scene: str = "redkitchen", sequence: str = "seq-01",
                  calibration: str = "none", cfg: DataConfig | None = None):
-        self.cfg = cfg or DataConfig()
-        self.root, self.scene, self.sequence = Path(root), scene, sequence
+        super().__init__(root, scene, sequence, cfg)
         self.calibration = calibration
         self.K, self.K_depth, self.depth_to_color = calibration_of(calibration, self.cfg)
-        self.folder = self.root / scene / sequence
-        if not self.folder.is_dir():
-            raise DataError(f"{self.folder}: 7-Scenes sequence folder not found "
-                            f"(expected <root>/<scene>/seq-XX)")
-        self.indices = sorted(int(m.group(1)) for p in self.folder.iterdir() if (m := FRAME_RE.match(p.name)))
-        if not self.indices:
-            raise DataError(f"{self.folder}: no frames (expected frame-NNNNNN.pose.txt, .depth.png, "
-                            ".color.png or .color.jpg)")
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def path(self, index: int, kind: str) -> Path:
-        """kind: 'color', 'depth' or 'pose'; colour may be PNG (release) or JPEG (redistributed)."""
-        stem = self.folder / f"frame-{index:06d}"
-        if kind == "color":
-            png = Path(f"{stem}.color.png")
-            return png if png.is_file() else Path(f"{stem}.color.jpg")
-        return Path(f"{stem}.depth.png") if kind == "depth" else Path(f"{stem}.pose.txt")
 
     def depth_pose(self, index: int) -> np.ndarray:
         """T_world_depth as stored in the release."""
