@@ -50,6 +50,46 @@ class DataConfig:
 
 
 @dataclass
+class AugmentConfig:
+    """Training augmentation beyond the rigid cloud move (ca_i2p_core/data/augment.py; training only).
+    Each op is drawn on its own with its probability (*_prob); ranges are (low, high)."""
+    enabled: bool = True
+    # photometric, image only
+    brightness_prob: float = 0.5
+    brightness: float = 0.3                   # intensity x (1 +- this)
+    contrast_prob: float = 0.5
+    contrast: float = 0.3                     # deviation from the mean x (1 +- this)
+    saturation_prob: float = 0.3
+    saturation: float = 0.3                   # chroma x (1 +- this)
+    hue_prob: float = 0.2
+    hue_deg: float = 10.0                     # hue rotation (YIQ chroma plane), degrees +- this
+    gamma_prob: float = 0.3
+    gamma: tuple = (0.7, 1.5)                 # exponent, log-uniform in this range
+    blur_prob: float = 0.2
+    blur_sigma: tuple = (0.5, 1.5)            # Gaussian blur sigma, pixels
+    motion_blur_prob: float = 0.1
+    motion_blur_length: tuple = (3, 9)        # line kernel length, pixels (random direction)
+    noise_prob: float = 0.3
+    noise_sigma: tuple = (1.0, 6.0)           # Gaussian noise sigma, grey levels of 255
+    jpeg_prob: float = 0.3
+    jpeg_quality: tuple = (30, 90)            # JPEG re-encoding quality
+    # view: image + depth + K + pose change together
+    zoom_prob: float = 0.5
+    zoom_range: tuple = (1.0, 1.3)            # scale, then a random crop back to the input size
+    rotation_prob: float = 0.5
+    rotation_deg: float = 5.0                 # camera roll about its optical axis, degrees +- this
+    # cloud (after the max_points cap, before ground truth)
+    density_prob: float = 0.5
+    density_keep: tuple = (0.5, 1.0)          # share of the points kept
+    dropout_prob: float = 0.3
+    dropout_balls: tuple = (1, 2)             # number of balls removed
+    dropout_radius: tuple = (0.1, 0.3)        # ball radius, metres (centred on a random point)
+    dropout_max_share: float = 0.3            # a ball that would take the removed share above this is skipped
+    depth_noise_prob: float = 0.5
+    depth_noise: float = 0.003                # sigma along the camera ray, as a share of the range (3 mm at 1 m)
+
+
+@dataclass
 class ImageBackboneConfig:
     in_channels: int = 1
     base_width: int = 128          # encoder widths base, 2*base, 4*base
@@ -190,6 +230,7 @@ class BagConfig:
 class Config:
     name: str = "paper"
     data: DataConfig = field(default_factory=DataConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
     image: ImageBackboneConfig = field(default_factory=ImageBackboneConfig)
     point: PointBackboneConfig = field(default_factory=PointBackboneConfig)
     transformer: TransformerConfig = field(default_factory=TransformerConfig)

@@ -13,14 +13,22 @@ A sample is a dict of tensors (batch size 1 in the paper; ``collate_single`` unw
     corr_points  (M,) int64          indices into ``points``
     scene, pair_id (str), overlap (float)
 
-Ground truth is computed on the returned (capped) cloud before augmentation; the augmentation is
-rigid (plus mm jitter), so indices stay valid. It is cached next to the cloud whenever the cloud is
-deterministic (evaluation, or a cloud already under the cap); a random training subset is matched
-afresh (~0.1 s for 40k points).
+Augmentation (training only), in this order, all drawn from the sample's seeded rng:
 
-Augmentation (training only, design notes "Input"): rotation about the cloud centroid by a random
-axis and an angle uniform in [0, aug_rotation_deg], a translation with sigma aug_translation_sigma
-per axis, and point jitter uniform in +-aug_jitter.
+1. ``augment.warp_view`` (``cfg.augment``): zoom / crop and camera roll; image, depth, K and
+   ``cloud_to_image`` change together;
+2. ``augment.augment_cloud``: density change, ball dropout, noise along the camera rays (after the
+   ``max_points`` cap, so N can fall below it);
+3. ground truth on the result of 1-2 (pixels and indices are those of the returned sample);
+4. ``augment.photometric`` on the image (geometry untouched);
+5. the rigid move (design notes "Input"): rotation about the cloud centroid by a random axis and an
+   angle uniform in [0, aug_rotation_deg], a translation with sigma aug_translation_sigma per axis,
+   and point jitter uniform in +-aug_jitter; applied to the cloud and the transform together, so
+   ground-truth indices stay valid.
+
+Ground truth is cached next to the cloud only when the sample is deterministic (evaluation, or a
+cloud already under the cap that 1-2 left unchanged: the cache key knows neither K nor the pose);
+otherwise it is matched afresh (~0.1 s for 40k points).
 """
 from __future__ import annotations
 
@@ -33,6 +41,7 @@ from torch.utils.data import Dataset
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import Config
+from ca_i2p_core.data import augment as aug
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
 
@@ -101,19 +110,29 @@ class PairDataset(Dataset):
         rng = self._rng(index) if self.train else None
         keep = self._cap(len(pair.points), pair.pair_id, rng)
         points = pair.points if keep is None else pair.points[keep]
+        image, depth, K, transform = pair.image, pair.depth, pair.K, pair.cloud_to_image
+        augmented = self.train and self.cfg.augment.enabled
+        changed = False
+        if augmented:
+            view = aug.warp_view(image, depth, K, transform, rng, self.cfg.augment)
+            if view is not None:
+                image, depth, K, transform = view.image, view.depth, view.K, view.cloud_to_image
+            points, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment)
+            changed = view is not None or cloud_changed
         cache_file = None
-        if self.cache and (keep is None or not self.train):
+        if self.cache and not changed and (keep is None or not self.train):
             cache_file = gt.cache_path(self.data_root / record["cloud_file"], pair.pair_id, len(points),
                                        gt.points_digest(points), d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
-        pixels, idx = gt.cached_correspondences(cache_file, pair.depth, pair.K, points, pair.cloud_to_image,
+        pixels, idx = gt.cached_correspondences(cache_file, depth, K, points, transform,
                                                 d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
-        transform = pair.cloud_to_image
+        if augmented:
+            image = aug.photometric(image, rng, self.cfg.augment)
         if self.train:
             points, transform = augment(points, transform, rng, d)
         return {
-            "image": image_tensor(pair.image, d.gray),
-            "depth": torch.from_numpy(pair.depth),
-            "K": torch.from_numpy(pair.K.astype(np.float32)),
+            "image": image_tensor(image, d.gray),
+            "depth": torch.from_numpy(depth),
+            "K": torch.from_numpy(np.asarray(K, dtype=np.float32)),
             "points": torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)),
             "transform": torch.from_numpy(transform.astype(np.float32)),
             "corr_pixels": torch.from_numpy(pixels.astype(np.int64)),
