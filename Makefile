@@ -10,9 +10,10 @@ export CA_I2P_SHARED := $(SHARED)
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt setup.py tools/gen_tf2_msgs.sh
+$(STAMP): requirements.txt requirements-nodeps.txt setup.py tools/gen_tf2_msgs.sh
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	$(VPY) -m pip install -q --disable-pip-version-check --no-deps -r requirements-nodeps.txt
 	$(VPY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	bash tools/gen_tf2_msgs.sh $(VENV)
 	touch $(STAMP)

@@ -3,6 +3,7 @@
     ca-i2p train --config compact --ablation M8 --data-root PAIRS/data --metadata PAIRS/metadata/train.pkl \
         --val-metadata VAL/metadata/val.pkl --val-data-root VAL/data --out runs/compact_m8 --resume
     torchrun --nproc_per_node 2 -m ca_i2p_core.cli train ... --device cuda       # DDP, nccl
+    ca-i2p train ... --pretrained xfeat     # image encoder from published weights (docs/pretrained_encoders.md)
 """
 from __future__ import annotations
 
@@ -27,6 +28,13 @@ def add_arguments(p) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/last.pt with its config (starts fresh when there is none)")
+    from ca_i2p_core.model.pretrained_encoders import ENCODERS, PRETRAINED
+    p.add_argument("--encoder", choices=["resnet", *ENCODERS], default=None,
+                   help="image encoder (default: the preset's, resnet; with --init: the starting checkpoint's)")
+    p.add_argument("--pretrained", choices=sorted(PRETRAINED), default=None,
+                   help="initialise the image encoder from these published weights (a pip package, see "
+                        "requirements-nodeps.txt; sets --encoder to theirs when not given); a fresh run loads "
+                        "them, not --init or --resume")
     p.add_argument("--init", default=None, metavar="CKPT",
                    help="start from this checkpoint's weights (fine-tuning: new optimizer, step 0; ignored with a "
                         "--resume that finds OUT/last.pt)")
@@ -50,18 +58,38 @@ def resolve_config(args):
         from ca_i2p_core.checkpoint import read_checkpoint
         cfg = read_checkpoint(last)["config"]
         asked = get_config(args.config, args.ablation)
-        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name):
-            print(f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation", file=sys.stderr)
+        other_image = (args.encoder not in (None, cfg.image.encoder)
+                       or args.pretrained not in (None, cfg.image.pretrained))
+        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name) or other_image:
+            print(f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation/--encoder/--pretrained",
+                  file=sys.stderr)
         return cfg
     if args.resume:
         print(f"--resume: {last} does not exist yet; starting a new run", file=sys.stderr)
         args.resume = False
     cfg = get_config(args.config, args.ablation)
+    _set_encoder(cfg, args)
     if args.epochs is not None:
         cfg.train.epochs = args.epochs
     if args.lr is not None:
         cfg.train.lr = args.lr
     return cfg
+
+
+def _set_encoder(cfg, args) -> None:
+    """--encoder / --pretrained into cfg.image; --init without them keeps the starting checkpoint's encoder."""
+    from ca_i2p_core.model.pretrained_encoders import PRETRAINED, pretrained_entry
+    if args.init and args.encoder is None and args.pretrained is None:
+        from ca_i2p_core.checkpoint import read_checkpoint
+        start = read_checkpoint(args.init)["config"].image
+        cfg.image.encoder, cfg.image.pretrained = start.encoder, start.pretrained
+        return
+    if args.pretrained is not None:
+        cfg.image.pretrained = args.pretrained
+        cfg.image.encoder = args.encoder or PRETRAINED[args.pretrained]["encoder"]
+    elif args.encoder is not None:
+        cfg.image.encoder = args.encoder
+    pretrained_entry(cfg.image)              # a ValueError when the weights belong to another encoder
 
 
 def run(args) -> int:

@@ -1,9 +1,13 @@
-"""ResNet-style image encoder with an FPN decoder (Conv -> GroupNorm -> LeakyReLU throughout).
+"""Image backbone: an encoder and an FPN decoder to a coarse and a fine map.
 
-Encoder: 7x7 stride-2 stem (1/2), then three stages of basic blocks at widths base, 2*base, 4*base
-(1/2, 1/4, 1/8). Decoder (2D3D-MATR's layout): 1x1 lateral convolutions added to the bilinearly
-upsampled (align_corners=True) coarser level, then ``decoder_convs`` 3x3 convolutions a level (0: one
-1x1, the compact preset). Outputs:
+Encoders (``image.encoder``): ``resnet`` (default, trained from scratch): Conv -> GroupNorm -> LeakyReLU
+throughout, a 7x7 stride-2 stem (1/2), then three stages of basic blocks at widths base, 2*base, 4*base
+(1/2, 1/4, 1/8); or a pretrained layout of ``pretrained_encoders`` (``xfeat``, ``efficientnet_lite0``),
+initialised from its published weights when a run starts from scratch with ``image.pretrained``.
+Decoder (2D3D-MATR's layout): 1x1 lateral convolutions added to the bilinearly upsampled
+(align_corners=True) coarser level, then ``decoder_convs`` 3x3 convolutions a level (0: one 1x1, the
+compact preset); an encoder with maps deeper than 1/8 has them merged top-down into the 1/8 map the
+same way. Outputs:
 - ``coarse`` (1, coarse_dim, H/8, W/8), resized to the token grid by the network;
 - ``fine`` (1, fine_dim, H/2, W/2): the last layer is a 1x1 convolution, which commutes with bilinear
   upsampling, so the full-resolution fine map is obtained exactly by bilinear sampling of this map
@@ -17,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ca_i2p_core.model.layers import group_norm
+from ca_i2p_core.model.pretrained_encoders import ENCODERS
 
 
 class ConvNormAct(nn.Sequential):
@@ -64,22 +69,43 @@ class ImageBackbone(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         b, c = cfg.base_width, cfg.coarse_dim
-        self.stem = ConvNormAct(cfg, cfg.in_channels, b, 7, stride=2)
-        self.layer1 = _stage(cfg, b, b, cfg.num_blocks[0], 1)
-        self.layer2 = _stage(cfg, b, 2 * b, cfg.num_blocks[1], 2)
-        self.layer3 = _stage(cfg, 2 * b, 4 * b, cfg.num_blocks[2], 2)
-        self.lateral3 = nn.Conv2d(4 * b, c, 1)
-        self.lateral2 = nn.Conv2d(2 * b, c, 1)
+        self.encoder_name = cfg.encoder
+        if cfg.encoder == "resnet":
+            # on the module itself, not in a submodule: the parameter names of the resnet checkpoints
+            self.stem = ConvNormAct(cfg, cfg.in_channels, b, 7, stride=2)
+            self.layer1 = _stage(cfg, b, b, cfg.num_blocks[0], 1)
+            self.layer2 = _stage(cfg, b, 2 * b, cfg.num_blocks[1], 2)
+            self.layer3 = _stage(cfg, 2 * b, 4 * b, cfg.num_blocks[2], 2)
+            channels = (b, 2 * b, 4 * b)
+        elif cfg.encoder in ENCODERS:
+            self.encoder = ENCODERS[cfg.encoder](cfg.in_channels)
+            channels = self.encoder.channels
+        else:
+            raise ValueError(f"unknown image.encoder {cfg.encoder!r}; expected one of {['resnet', *ENCODERS]}")
+        self.lateral3 = nn.Conv2d(channels[2], c, 1)
+        self.lateral2 = nn.Conv2d(channels[1], c, 1)
         self.smooth2 = _smooth(cfg, c, 2 * b)
-        self.lateral1 = nn.Conv2d(b, 2 * b, 1)
+        self.lateral1 = nn.Conv2d(channels[0], 2 * b, 1)
         self.smooth1 = _smooth(cfg, 2 * b, b)
         self.fine = nn.Conv2d(b, cfg.fine_dim, 1)
+        self.lateral_deep = nn.ModuleList([nn.Conv2d(ch, c, 1) for ch in channels[3:]])   # 1/16, 1/32, ...
+
+    def _encode(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """Encoder maps at 1/2, 1/4, 1/8 (and deeper)."""
+        if self.encoder_name != "resnet":
+            return self.encoder(image)
+        x1 = self.layer1(self.stem(image))
+        x2 = self.layer2(x1)
+        return [x1, x2, self.layer3(x2)]
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x1 = self.layer1(self.stem(image))          # 1/2
-        x2 = self.layer2(x1)                        # 1/4
-        x3 = self.layer3(x2)                        # 1/8
+        x1, x2, x3, *deep = self._encode(image)
         coarse = self.lateral3(x3)
+        if deep:
+            top = self.lateral_deep[-1](deep[-1])
+            for lateral, x in zip(reversed(self.lateral_deep[:-1]), reversed(deep[:-1])):
+                top = lateral(x) + _up(top, x)
+            coarse = coarse + _up(top, x3)
         y2 = self.smooth2(self.lateral2(x2) + _up(coarse, x2))
         y1 = self.smooth1(self.lateral1(x1) + _up(y2, x1))
         return coarse, self.fine(y1)

@@ -36,6 +36,7 @@ from ca_i2p_core.data.dataset import PairDataset
 from ca_i2p_core.figures import training_curves
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model.inputs import inputs_to, training_item
+from ca_i2p_core.model.pretrained_encoders import load_pretrained, pretrained_entry
 from ca_i2p_core.registrar import Registrar
 from ca_i2p_core.training import distributed
 from ca_i2p_core.training.evaluation import evaluate_records, spread_subset
@@ -174,7 +175,11 @@ class Trainer:
             raise ValueError(f"{len(self.dataset)} pairs over {self.dist.world_size} processes make no batch of "
                              f"{cfg.train.batch_size}")
 
-        self.model = CAI2P(cfg).to(self.device)
+        self.model = CAI2P(cfg)
+        self.pretrained = pretrained_entry(cfg.image)   # the published weights the image encoder starts from
+        if self.pretrained and not (opts.resume or opts.init):
+            load_pretrained(self.model.image_backbone, cfg.image)
+        self.model = self.model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.train.lr_decay)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp and self.amp_dtype == torch.float16)
@@ -394,7 +399,8 @@ class Trainer:
                          "device": str(self.device), "device_name": _device_name(self.device),
                          "world_size": self.dist.world_size, "amp": self.amp, "lr": self._lr(),
                          "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
-                         "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info},
+                         "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info,
+                         "pretrained": self.pretrained},
             "data": {"train": describe_data(self.train_records, self.opts.metadata, self.opts.data_root),
                      "val": describe_data(self.val_records, self.opts.val_metadata, self.opts.val_data_root
                                           or self.opts.data_root) if self.val_records else None},
