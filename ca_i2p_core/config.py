@@ -39,6 +39,8 @@ class DataConfig:
     # RGB-D Scenes V2 (UW release): depth in 0.1 mm, intrinsics not shipped (see shared/data/README.md)
     rgbdv2_depth_scale: float = 10000.0
     rgbdv2_intrinsics: tuple = (525.0, 525.0, 320.0, 240.0)
+    # plain "frames" layout (shared/data/README.md): registered depth, per-scene camera-intrinsics.txt
+    frames_depth_scale: float = 1000.0     # depth PNG units a metre (millimetres)
     # pair building (ca-i2p build-pairs): fragments of N frames, one image every S frames
     fragment_frames: int = 25
     image_stride: int = 25
@@ -47,6 +49,7 @@ class DataConfig:
     overlap_pixel_stride: int = 8          # image pixels tested when scoring a pair's overlap (4800 at 640x480)
     min_overlap_7scenes: float = 0.5
     min_overlap_rgbdv2: float = 0.3
+    min_overlap_frames: float = 0.3        # wide-baseline keyframes (apt0) as RGB-D V2
 
 
 @dataclass
@@ -154,6 +157,8 @@ class GOSConfig:
     sinkhorn_epsilon: float = 0.05
     readout: str = "mutual_argmax"            # how matches are read from the transport plan
     readout_threshold: float = 0.0            # plan entries (times N) below this are dropped
+    readout_fallback: int = 0                 # fewer pass the threshold: the best this many by plan mass
+    dustbin_score: float = 0.3                # readout "dustbin": similarity of the unmatched row / column
 
 
 @dataclass
@@ -260,6 +265,8 @@ class Config:
             factory = names[key].default_factory
             is_section = factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
             kwargs[key] = _section_from_dict(factory, value) if is_section else value
+        if "augment" not in d:               # written before augmentation existed: it was trained without it
+            kwargs["augment"] = AugmentConfig(enabled=False)
         return cls(**kwargs)
 
 

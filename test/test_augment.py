@@ -216,12 +216,8 @@ def test_dataset_augmented_sample_never_uses_or_writes_the_cache(pairs):
     assert len(set(gt_dir.glob("*.npz")) - before) == 1
 
 
-def test_config_without_augment_section_loads(tmp_path):
-    from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, read_checkpoint
-
+def test_config_without_augment_section_loads_as_trained_without_it(tmp_path):
     d = get_config("compact").to_dict()
     d.pop("augment")
-    assert Config.from_dict(d).augment == AugmentConfig()
-    cfg = read_checkpoint(DEFAULT_CHECKPOINT)["config"]              # shipped before the section existed
-    assert cfg.augment == AugmentConfig() and cfg.name == "compact"
+    assert Config.from_dict(d).augment == AugmentConfig(enabled=False)
     assert Config.from_dict(get_config("compact").to_dict()) == get_config("compact")

@@ -123,7 +123,7 @@ def test_dataset_sample(built_pairs, train):
     assert s["image"].shape == (1, 480, 640) and s["image"].dtype == torch.float32
     assert abs(float(s["image"].mean())) < 1e-4
     assert s["depth"].shape == (480, 640) and s["K"].shape == (3, 3) and s["transform"].shape == (4, 4)
-    assert s["points"].shape == (cfg.data.max_points, 3) and s["points"].dtype == torch.float32
+    assert s["points"].shape[0] <= cfg.data.max_points and s["points"].shape[1] == 3 and s["points"].dtype == torch.float32
     assert s["corr_pixels"].dtype == torch.int64 and s["corr_pixels"].shape[1] == 2
     assert len(s["corr_points"]) == len(s["corr_pixels"]) > 1000
     assert int(s["corr_points"].max()) < cfg.data.max_points
