@@ -100,7 +100,7 @@ def read_csv(path) -> list[dict]:
 
 
 def training_curves(path, train_csv, val_csv) -> Path:
-    """Loss terms against step (left) and validation RR / IR against step (right)."""
+    """Loss terms against step (left) and validation RR / IR of every validation set against step (right)."""
     plt = _plt()
     train, val = read_csv(train_csv), read_csv(val_csv)
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), dpi=100)
@@ -113,11 +113,12 @@ def training_curves(path, train_csv, val_csv) -> Path:
     a.set_xlabel("step")
     a.set_ylabel("loss (moving average)")
     a.grid(alpha=0.3)
+    for name in dict.fromkeys(r.get("set") or "val" for r in val):        # validation sets, in log order
+        rows = [r for r in val if (r.get("set") or "val") == name]
+        steps = [float(r["step"]) for r in rows]
+        for key, style in (("RR", "-o"), ("IR", "--s")):
+            b.plot(steps, [float(r[key]) if r[key] else np.nan for r in rows], style, ms=4, label=f"{name} {key}")
     if val:
-        steps = [float(r["step"]) for r in val]
-        for key in ("RR", "IR", "FMR"):
-            if key in val[0]:
-                b.plot(steps, [float(r[key]) if r[key] else np.nan for r in val], marker="o", label=f"val {key}")
         b.legend(loc="best")
     b.set_xlabel("step")
     b.set_ylabel("%  (metrics are in percent)")

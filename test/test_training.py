@@ -48,6 +48,35 @@ def test_epoch_sampler_splits_ranks_and_skips_seen_items():
     assert len(odd[0]) == len(odd[1]) == 4 and set(odd[0] + odd[1]) == set(range(7))   # padded
 
 
+def test_epoch_sampler_balances_scenes():
+    groups = ["big"] * 90 + ["small"] * 10
+    order = EpochSampler(100, seed=1, epoch=0, groups=groups).indices
+    small = sum(groups[i] == "small" for i in order)
+    assert len(order) == 100 and 35 <= small <= 65          # uniform draws would give ~10
+    assert EpochSampler(100, seed=1, epoch=0, groups=groups).indices == order            # seeded
+    assert EpochSampler(100, seed=1, epoch=0, groups=groups, skip=7).indices == order[7:]
+    assert sorted(EpochSampler(10, 3, 0, groups=["one"] * 10).indices) == list(range(10))   # one scene: a permutation
+
+
+def test_cross_scene_validation_picks_best_and_refuses_a_training_scene(pairs, tmp_path, capsys):
+    out = tmp_path / "cross"
+    val = str(pairs / "metadata" / "val.pkl")
+    assert cli(_train_args(pairs, out, "--max-steps", "1", "--cross-val-metadata", val)) == 2
+    assert "also in the training pairs" in capsys.readouterr().err        # same scene: not cross-scene
+    other = tmp_path / "other.pkl"
+    from ca_i2p_core.data import read_metadata, write_metadata
+    write_metadata(other, [{**r, "scene_name": "elsewhere"} for r in read_metadata(val)])
+    elsewhere = pairs / "data" / "elsewhere"
+    if not elsewhere.exists():
+        elsewhere.symlink_to(pairs / "data" / "redkitchen")
+    assert cli(_train_args(pairs, out, "--max-steps", "1", "--val-every", "1", "--cross-val-metadata", str(other))) == 0
+    rows = _rows(out / "val_log.csv")
+    assert [r["set"] for r in rows] == ["in_scene", "cross_scene"]
+    meta = read_checkpoint(out / "best.pt")["metadata"]
+    assert meta["metrics"]["selected_by"] == "cross_scene" and set(meta["metrics"]["val"]) == {"in_scene", "cross_scene"}
+    assert meta["data"]["cross_scene"]["scenes"] == ["elsewhere"]
+
+
 def test_csv_log_drops_rows_after_the_resumed_step(tmp_path):
     log = CsvLog(tmp_path / "log.csv", ["step", "loss"])
     for step in range(1, 6):
@@ -66,6 +95,7 @@ def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
     assert (out / "best.pt").is_file() and (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
     val = _rows(out / "val_log.csv")
     assert [r["step"] for r in val] == ["2"] and val[0]["pairs"] == "1" and val[0]["RR"] != ""
+    assert val[0]["set"] == "in_scene"
     weights_at_2 = last["state_dict"]
 
     # resume: 4 training pairs = 4 steps an epoch, so it runs steps 3 and 4, then closes the epoch
@@ -84,8 +114,9 @@ def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
     weights, cfg, meta = load_checkpoint(out / "epoch_001.pt")
     assert meta["training"]["ablation"] == "M8" and meta["training"]["step"] == 4
     assert meta["data"]["train"]["pairs"] == 4 and meta["data"]["train"]["image_frames"] == [0, 30]
-    assert meta["data"]["val"]["image_frames"][0] >= 600 and "7-Scenes" in meta["data"]["train"]["attribution"]
-    assert meta["metrics"]["val_step"] == 4 and set(meta["metrics"]["val"]) >= {"RR", "IR", "FMR"}
+    assert meta["data"]["in_scene"]["image_frames"][0] >= 600 and "7-Scenes" in meta["data"]["train"]["attribution"]
+    assert meta["metrics"]["val_step"] == 4 and set(meta["metrics"]["val"]["in_scene"]) >= {"RR", "IR", "FMR"}
+    assert meta["metrics"]["selected_by"] == "in_scene"
 
 
 def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):

@@ -21,8 +21,14 @@ def add_arguments(p) -> None:
                    help="the paper's ablation row (M1 = 2D3D-MATR baseline ... M8 = all modules)")
     p.add_argument("--data-root", required=True, help="folder the training records' paths are relative to")
     p.add_argument("--metadata", required=True, help="training pairs metadata .pkl")
-    p.add_argument("--val-metadata", default=None, help="validation pairs metadata .pkl (for RR and best.pt)")
+    p.add_argument("--val-metadata", default=None,
+                   help="in-scene validation pairs .pkl (training scenes, frames kept apart from training's)")
     p.add_argument("--val-data-root", default=None, help="folder of the validation records (default --data-root)")
+    p.add_argument("--cross-val-metadata", default=None,
+                   help="cross-scene validation pairs .pkl (scenes not in training); picks best.pt when given")
+    p.add_argument("--cross-val-data-root", default=None, help="folder of the cross-scene records (default --data-root)")
+    p.add_argument("--no-scene-balance", action="store_true",
+                   help="draw training pairs uniformly (default: every scene equally often)")
     p.add_argument("--out", required=True, help="run directory (checkpoints, CSV logs, curves.png)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: the config's train.epochs)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
@@ -101,7 +107,9 @@ def run(args) -> int:
         print(f"ca-i2p train: {err}", file=sys.stderr)
         return 2
     opts = TrainOptions(data_root=args.data_root, metadata=args.metadata, out=args.out,
-                        val_metadata=args.val_metadata, val_data_root=args.val_data_root, epochs=args.epochs,
+                        val_metadata=args.val_metadata, val_data_root=args.val_data_root,
+                        cross_val_metadata=args.cross_val_metadata, cross_val_data_root=args.cross_val_data_root,
+                        scene_balance=not args.no_scene_balance, epochs=args.epochs,
                         max_steps=args.max_steps, resume=args.resume,
                         init=args.init, device=args.device, amp=args.amp,
                         num_workers=args.num_workers, val_every=args.val_every, val_pairs=args.val_pairs,

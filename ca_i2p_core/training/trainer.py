@@ -6,10 +6,14 @@ Run directory layout (``--out``):
                       mid-epoch included (the epoch's sample order is a function of seed and epoch, so the
                       pairs already seen are skipped)
     epoch_NNN.pt      weights at the end of each epoch
-    best.pt           weights with the best validation RR so far (ties: higher IR)
+    best.pt           weights with the best validation RR so far (ties: higher IR) on the cross-scene set
+                      when one is given (a scene the run never trains on), else on the in-scene set
     train_log.csv     one row per optimizer step (loss terms, lr, seconds)
-    val_log.csv       one row per validation (RR, IR, FMR, PIR, RRE, RTE, latency)
+    val_log.csv       one row per validation set and validation (RR, IR, FMR, PIR, RRE, RTE, latency)
     curves.png        loss and validation RR against step, redrawn after each validation
+
+Training pairs of several scenes are drawn scene-balanced (each scene equally often, pairs with
+replacement inside a scene), so the scene with the most pairs does not drown the others.
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ from tqdm import tqdm
 from ca_i2p_core.checkpoint import load_into_model, read_checkpoint, save_checkpoint
 from ca_i2p_core.config import ABLATIONS, Config
 from ca_i2p_core.data import read_metadata
+from ca_i2p_core.data.attribution import attributions
 from ca_i2p_core.data.dataset import PairDataset
 from ca_i2p_core.figures import training_curves
 from ca_i2p_core.model import CAI2P
@@ -44,8 +49,6 @@ from ca_i2p_core.training.log import CsvLog
 
 LOSS_KEYS = ("total", "coarse", "fine", "cmcf")
 VAL_KEYS = ("RR", "IR", "FMR", "PIR", "RRE", "RTE")
-DATA_ATTRIBUTION = ("Microsoft 7-Scenes (Shotton et al., CVPR 2013), Microsoft Research non-commercial "
-                    "research licence")
 
 
 @dataclass
@@ -55,6 +58,9 @@ class TrainOptions:
     out: str
     val_metadata: str | None = None
     val_data_root: str | None = None       # defaults to data_root
+    cross_val_metadata: str | None = None  # pairs of a scene not in training: picks best.pt when given
+    cross_val_data_root: str | None = None # defaults to data_root
+    scene_balance: bool = True             # draw every training scene equally often
     epochs: int | None = None              # default cfg.train.epochs
     max_steps: int | None = None           # stop after this many optimizer steps in total
     resume: bool = False
@@ -71,11 +77,20 @@ class TrainOptions:
 
 
 class EpochSampler(Sampler):
-    """A seeded permutation per epoch, split across ranks, that can start after ``skip`` of this rank's items."""
+    """A seeded order of n items per epoch, split across ranks, that can start after ``skip`` of this rank's items.
 
-    def __init__(self, n: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1, skip: int = 0):
+    With ``groups`` (a scene label per item) of more than one value, the epoch draws n items so that
+    every group is equally likely (with replacement inside a group); otherwise it is a permutation."""
+
+    def __init__(self, n: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1, skip: int = 0,
+                 groups: list | None = None):
         g = torch.Generator().manual_seed(seed * 100_003 + epoch)
-        order = torch.randperm(n, generator=g).tolist()
+        if groups is not None and len(set(groups)) > 1:
+            _, inverse, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
+            weights = torch.from_numpy(1.0 / counts[inverse])
+            order = torch.multinomial(weights, n, replacement=True, generator=g).tolist()
+        else:
+            order = torch.randperm(n, generator=g).tolist()
         per_rank = math.ceil(n / world_size)
         order += order[: per_rank * world_size - n]          # pad so every rank takes the same number of steps
         self.indices = order[rank::world_size][skip:]
@@ -148,7 +163,7 @@ def describe_data(records: list[dict], metadata_path: str, data_root: str) -> di
             "image_frames": [int(min(frames)), int(max(frames))] if frames else None,
             "overlap": [min(overlaps), max(overlaps)] if overlaps else None,
             "calibration": sorted({str(r.get("calibration", "?")) for r in records}),
-            "attribution": DATA_ATTRIBUTION}
+            "attribution": "; ".join(attributions(records))}
 
 
 class Trainer:
@@ -169,6 +184,15 @@ class Trainer:
         if not self.train_records:
             raise ValueError(f"{opts.metadata}: no training pairs")
         self.val_records = read_metadata(opts.val_metadata) if opts.val_metadata else []
+        self.cross_records = read_metadata(opts.cross_val_metadata) if opts.cross_val_metadata else []
+        overlap = self._shared_scenes(self.cross_records)
+        if overlap:
+            raise ValueError(f"{opts.cross_val_metadata}: cross-scene validation holds scenes {overlap} that are also "
+                             f"in the training pairs; expected scenes the run never trains on")
+        # (name, records, data root); the last one given picks best.pt: cross-scene when there is one
+        self.val_sets = [(name, recs, root or opts.data_root) for name, recs, root in
+                         (("in_scene", self.val_records, opts.val_data_root),
+                          ("cross_scene", self.cross_records, opts.cross_val_data_root)) if recs]
         self.dataset = TrainingItems(PairDataset(opts.data_root, self.train_records, cfg, train=True), cfg)
         self.steps_per_epoch = steps_per_epoch(len(self.dataset), cfg.train.batch_size, self.dist.world_size)
         if self.steps_per_epoch == 0:
@@ -187,7 +211,7 @@ class Trainer:
         self.best = (-1.0, -1.0)          # (RR, IR) of best.pt
         self.skipped = 0                  # steps dropped for a non-finite loss or gradient
         self.elapsed = 0.0
-        self.last_val, self.last_val_step = None, None     # metrics of the latest validation
+        self.last_val, self.last_val_step = None, None     # {set: metrics} of the latest validation
         self.init_info = None             # --init: where the starting weights came from
         if opts.resume:
             self._resume()
@@ -204,10 +228,14 @@ class Trainer:
             self.train_log = CsvLog(self.out / "train_log.csv",
                                     ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped"],
                                     resume_step)
-            self.val_log = CsvLog(self.out / "val_log.csv", ["step", "epoch", "pairs", *VAL_KEYS, "latency_median_s"],
-                                  resume_step)
+            self.val_log = CsvLog(self.out / "val_log.csv",
+                                  ["step", "epoch", "set", "pairs", *VAL_KEYS, "latency_median_s"], resume_step)
 
     # ----------------------------------------------------------------------------------------- set-up
+    def _shared_scenes(self, records: list[dict]) -> list[str]:
+        train = {str(r["scene_name"]) for r in self.train_records}
+        return sorted({str(r["scene_name"]) for r in records} & train)
+
     def _seed_everything(self, seed: int) -> None:
         random.seed(seed)
         np.random.seed(seed % 2 ** 32)
@@ -248,7 +276,9 @@ class Trainer:
 
     def _loader(self) -> DataLoader:
         skip = self.step_in_epoch * self.cfg.train.batch_size
-        sampler = EpochSampler(len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip)
+        groups = [str(r["scene_name"]) for r in self.train_records] if self.opts.scene_balance else None
+        sampler = EpochSampler(len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip,
+                               groups)
         # its own generator: creating the loader must not draw from the global RNG, or a resumed run's
         # random stream (augmentation, loss sampling) would be shifted against an uninterrupted one
         generator = torch.Generator().manual_seed(self.seed * 7919 + self.epoch * 31 + self.dist.rank)
@@ -365,29 +395,34 @@ class Trainer:
     # ----------------------------------------------------------------------------------------- validation
     def _validate_all_ranks(self) -> None:
         """Rank 0 validates (once a step at most) while the others wait."""
-        if not self.val_records or self.last_val_step == self.step:
+        if not self.val_sets or self.last_val_step == self.step:
             return
         if self.dist.is_main:
             self._validate()
         self.last_val_step = self.step
         distributed.barrier(self.dist)
 
-    def _validate(self) -> dict:
-        records = spread_subset(self.val_records, self.opts.val_pairs)
+    def _validate(self) -> None:
         registrar = Registrar(self.model, self.cfg, device=self.device)
-        report, _ = evaluate_records(registrar, self.opts.val_data_root or self.opts.data_root, records,
-                                     self.cfg.metric, progress=self.opts.progress, desc="validation")
+        self.last_val = {}
+        for name, all_records, root in self.val_sets:
+            records = spread_subset(all_records, self.opts.val_pairs)
+            report, _ = evaluate_records(registrar, root, records, self.cfg.metric, progress=self.opts.progress,
+                                         desc=f"validation {name}")
+            self.last_val[name] = {k: report["mean"].get(k) for k in VAL_KEYS}
+            self.val_log.write({"step": self.step, "epoch": self.epoch + 1, "set": name, "pairs": len(records),
+                                **self.last_val[name], "latency_median_s": report["latency_s"]["median"]})
         self.model.train()
-        mean = report["mean"]
-        self.last_val, self.last_val_step = {k: mean.get(k) for k in VAL_KEYS}, self.step
-        self.val_log.write({"step": self.step, "epoch": self.epoch + 1, "pairs": len(records), **self.last_val,
-                            "latency_median_s": report["latency_s"]["median"]})
-        score = (float(mean.get("RR") or 0.0), float(mean.get("IR") or 0.0))
+        self.last_val_step = self.step
+        chosen = self.last_val[self._selection_set()]
+        score = (float(chosen.get("RR") or 0.0), float(chosen.get("IR") or 0.0))
         if score > self.best:
             self.best = score
             save_checkpoint(self.out / "best.pt", self.model, self.cfg, self._metadata())
         self._draw_curves()
-        return report
+
+    def _selection_set(self) -> str:
+        return self.val_sets[-1][0]
 
     def _draw_curves(self) -> None:
         training_curves(self.out / "curves.png", self.out / "train_log.csv", self.out / "val_log.csv")
@@ -402,12 +437,17 @@ class Trainer:
                          "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info,
                          "pretrained": self.pretrained},
             "data": {"train": describe_data(self.train_records, self.opts.metadata, self.opts.data_root),
-                     "val": describe_data(self.val_records, self.opts.val_metadata, self.opts.val_data_root
-                                          or self.opts.data_root) if self.val_records else None},
+                     **{name: describe_data(records, self._val_metadata_path(name), root)
+                        for name, records, root in self.val_sets}},
             "metrics": {"val": self.last_val, "val_step": self.last_val_step,
-                        "val_pairs": min(len(self.val_records), self.opts.val_pairs or len(self.val_records)),
+                        "val_pairs": {name: min(len(records), self.opts.val_pairs or len(records))
+                                      for name, records, _ in self.val_sets},
+                        "selected_by": self._selection_set() if self.val_sets else None,
                         "best_val_rr": self.best[0] if self.best[0] >= 0 else None},
         }
+
+    def _val_metadata_path(self, name: str) -> str | None:
+        return self.opts.val_metadata if name == "in_scene" else self.opts.cross_val_metadata
 
     def _save_last(self, collective: bool = True) -> None:
         rng = [_rng_state()]
