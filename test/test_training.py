@@ -75,6 +75,9 @@ def test_cross_scene_validation_picks_best_and_refuses_a_training_scene(pairs, t
     meta = read_checkpoint(out / "best.pt")["metadata"]
     assert meta["metrics"]["selected_by"] == "cross_scene" and set(meta["metrics"]["val"]) == {"in_scene", "cross_scene"}
     assert meta["data"]["cross_scene"]["scenes"] == ["elsewhere"]
+    train = str(pairs / "metadata" / "train.pkl")            # several metadata files are concatenated
+    assert cli(_train_args(pairs, tmp_path / "two", "--max-steps", "0", "--metadata", train, train)) == 0
+    assert read_checkpoint(tmp_path / "two" / "last.pt")["metadata"]["data"]["train"]["pairs"] == 8
 
 
 def test_csv_log_drops_rows_after_the_resumed_step(tmp_path):

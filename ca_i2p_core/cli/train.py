@@ -20,7 +20,8 @@ def add_arguments(p) -> None:
     p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None,
                    help="the paper's ablation row (M1 = 2D3D-MATR baseline ... M8 = all modules)")
     p.add_argument("--data-root", required=True, help="folder the training records' paths are relative to")
-    p.add_argument("--metadata", required=True, help="training pairs metadata .pkl")
+    p.add_argument("--metadata", required=True, nargs="+",
+                   help="training pairs metadata .pkl (several: concatenated, e.g. one a scene)")
     p.add_argument("--val-metadata", default=None,
                    help="in-scene validation pairs .pkl (training scenes, frames kept apart from training's)")
     p.add_argument("--val-data-root", default=None, help="folder of the validation records (default --data-root)")

@@ -54,7 +54,7 @@ VAL_KEYS = ("RR", "IR", "FMR", "PIR", "RRE", "RTE")
 @dataclass
 class TrainOptions:
     data_root: str
-    metadata: str
+    metadata: str | list                   # one .pkl or several (e.g. one a scene), concatenated
     out: str
     val_metadata: str | None = None
     val_data_root: str | None = None       # defaults to data_root
@@ -180,9 +180,9 @@ class Trainer:
         self.amp = self.device.type == "cuda" if opts.amp is None else opts.amp and self.device.type == "cuda"
         self.amp_dtype = torch.bfloat16 if self.amp and torch.cuda.is_bf16_supported() else torch.float16
 
-        self.train_records = read_metadata(opts.metadata)
+        self.train_records = [r for path in _paths(opts.metadata) for r in read_metadata(path)]
         if not self.train_records:
-            raise ValueError(f"{opts.metadata}: no training pairs")
+            raise ValueError(f"{', '.join(_paths(opts.metadata))}: no training pairs")
         self.val_records = read_metadata(opts.val_metadata) if opts.val_metadata else []
         self.cross_records = read_metadata(opts.cross_val_metadata) if opts.cross_val_metadata else []
         overlap = self._shared_scenes(self.cross_records)
@@ -436,7 +436,8 @@ class Trainer:
                          "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
                          "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info,
                          "pretrained": self.pretrained},
-            "data": {"train": describe_data(self.train_records, self.opts.metadata, self.opts.data_root),
+            "data": {"train": describe_data(self.train_records, ", ".join(_paths(self.opts.metadata)),
+                                            self.opts.data_root),
                      **{name: describe_data(records, self._val_metadata_path(name), root)
                         for name, records, root in self.val_sets}},
             "metrics": {"val": self.last_val, "val_step": self.last_val_step,
@@ -463,6 +464,10 @@ class Trainer:
                  "elapsed_s": self.elapsed, "world_size": self.dist.world_size, "rng": rng,
                  "last_val": self.last_val, "last_val_step": self.last_val_step}
         save_checkpoint(self.out / "last.pt", self.model, self.cfg, self._metadata(), training_state=state)
+
+
+def _paths(metadata) -> list[str]:
+    return [str(metadata)] if isinstance(metadata, (str, Path)) else [str(m) for m in metadata]
 
 
 def ablation_of(cfg: Config) -> str | None:
