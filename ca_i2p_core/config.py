@@ -155,9 +155,13 @@ class GOSConfig:
     enabled: bool = True
     sinkhorn_iterations: int = 10
     sinkhorn_epsilon: float = 0.05
-    readout: str = "mutual_argmax"            # how matches are read from the transport plan
-    readout_threshold: float = 0.0            # plan entries (times N) below this are dropped
-    readout_fallback: int = 0                 # fewer pass the threshold: the best this many by plan mass
+    # how matches are read from the plan (docs/gos_readout.md): "mutual_topk" (mutual top matching.coarse_topk
+    # of the plan), "mutual_argmax" (the first readout: matches patches outside the overlap, IR 38.5 vs 52.6),
+    # "dustbin" (SuperGlue's unmatched bin: few pairs, RR 81 vs 91 on redkitchen val)
+    readout: str = "mutual_topk"
+    readout_threshold: float = 0.7            # row-normalised plan mass (share of a patch's mass) to keep a pair
+    readout_fallback: int = 96                # fewer pass the threshold: the best this many by plan mass
+                                              # (= matching.coarse_fallback, so GOS keeps as many pairs as top-k)
     dustbin_score: float = 0.3                # readout "dustbin": similarity of the unmatched row / column
 
 

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from ca_i2p_core.config import get_config
-from ca_i2p_core.matching.coarse import coarse_match, gos, log_sinkhorn, mutual_topk, similarity
+from ca_i2p_core.matching.coarse import coarse_match, gos, log_sinkhorn, mutual_topk, mutual_topk_mask, similarity
 from ca_i2p_core.matching.fine import fine_match
 
 
@@ -53,11 +53,55 @@ def test_gos_fewer_many_to_one_than_mutual_topk_on_repeated_structure():
     scores = similarity(image, points)
     m = cfg.matching
     topk_pairs, _ = mutual_topk(scores, m.coarse_topk, m.coarse_threshold, m.coarse_fallback)
+    # the mutual arg-max readout is one-to-one by design; the default mutual top-k readout is not (it keeps
+    # the plan's confident pairs, and at least gos.readout_fallback, like top-k)
+    cfg.gos.readout, cfg.gos.readout_threshold = "mutual_argmax", 0.0
     gos_pairs, _, _ = gos(scores, cfg.gos, m)
     assert len(gos_pairs) > 0
     assert _many_to_one(gos_pairs) < _many_to_one(topk_pairs)
     assert _many_to_one(gos_pairs) == 0                      # mutual arg-max of the plan: one-to-one
     assert all(a // size == b // size for a, b in gos_pairs.tolist())   # and inside the right group
+
+
+def _partial_overlap_scores(inside: int = 120, patches: int = 300, nodes: int = 150) -> torch.Tensor:
+    """Patch i and node i (i < inside) are the overlap's true pairs (similarity 0.9); every other patch
+    and node lies outside the overlap (flat, weak similarities 0.10-0.15)."""
+    scores = 0.1 + 0.05 * torch.rand(patches, nodes, generator=torch.Generator().manual_seed(0))
+    scores[torch.arange(inside), torch.arange(inside)] = 0.9
+    return scores
+
+
+def test_gos_mutual_argmax_matches_outside_the_overlap():
+    """The first readout: uniform marginals make the 30 nodes outside the overlap take mass from the 180
+    patches outside it, and the mutual arg-max of the plan pairs them up."""
+    cfg = get_config("compact")
+    cfg.gos.readout, cfg.gos.readout_threshold = "mutual_argmax", 0.0
+    pairs, _, _ = gos(_partial_overlap_scores(), cfg.gos, cfg.matching)
+    assert int((pairs[:, 0] >= 120).sum()) > 0
+
+
+@pytest.mark.parametrize("readout", ["mutual_topk", "dustbin"])
+def test_gos_readout_keeps_only_the_overlap(readout):
+    cfg = get_config("compact")
+    assert cfg.gos.readout == "mutual_topk" and cfg.gos.readout_fallback < 120   # the default, fallback unused
+    cfg.gos.readout = readout
+    pairs, scores, _ = gos(_partial_overlap_scores(), cfg.gos, cfg.matching)
+    assert sorted(map(tuple, pairs.tolist())) == [(i, i) for i in range(120)]
+    assert torch.all(scores == 0.9)
+
+
+def test_gos_readout_keeps_the_fallback_count_on_weak_scores():
+    """No plan entry reaches the mass threshold: the best gos.readout_fallback candidates by plan mass."""
+    cfg = get_config("compact")
+    scores = 0.1 + 0.05 * torch.rand(300, 150, generator=torch.Generator().manual_seed(1))
+    pairs, _, plan = gos(scores, cfg.gos, cfg.matching)
+    assert float(plan.max()) < cfg.gos.readout_threshold
+    assert len(pairs) == cfg.gos.readout_fallback == 96
+    candidates = mutual_topk_mask(plan, cfg.matching.coarse_topk)
+    kept = torch.zeros_like(candidates)
+    kept[pairs[:, 0], pairs[:, 1]] = True
+    assert bool(candidates[kept].all())
+    assert float(plan[kept].min()) >= float(plan[candidates & ~kept].max())
 
 
 def test_mutual_topk_threshold_and_fallback():

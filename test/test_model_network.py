@@ -105,8 +105,9 @@ def test_switches_change_what_they_should(item):
         torch.testing.assert_close(a["patch_feats"], c["patch_feats"])
         pairs_gos, pairs_topk = full.match(a).patch_pairs, topk.match(c).patch_pairs
         assert not np.array_equal(pairs_gos, pairs_topk)
-        # GOS (mutual arg-max of the plan) gives one-to-one pairs; top-k (k = 3) does not
-        assert len(np.unique(pairs_gos[:, 1])) == len(pairs_gos)
+        # GOS reads the plan's mutual top-k (docs/gos_readout.md): not one-to-one by design (the old mutual
+        # arg-max was, and matched patches outside the overlap); an untrained plan is weak: the fallback count
+        assert len(pairs_gos) == full.cfg.gos.readout_fallback
 
 
 def test_paper_preset_parameter_count():

@@ -1,7 +1,7 @@
 """``ca-i2p eval``: register every pair of a metadata file, print the paper-style table, write JSON / figures.
 
     ca-i2p eval [--checkpoint CKPT] --data-root PAIRS/data --metadata PAIRS/metadata/val.pkl \
-        [--json OUT.json] [--figures DIR] [--max-pairs N]
+        [--json OUT.json] [--figures DIR] [--max-pairs N] [--set gos.readout=mutual_argmax ...]
 
 The JSON is the metrics layer's ``{"pairs", "mean", "per_scene"}`` plus ``"latency_s": {"median", "p90"}``
 (wall time of ``Registrar.register`` per pair) and what was evaluated. ``--figures`` writes one
@@ -25,6 +25,9 @@ def add_arguments(p) -> None:
     p.add_argument("--figures", default=None, help="write correspondence overlays and a feature t-SNE here")
     p.add_argument("--max-figures", type=int, default=12, help="at most this many overlays (failures first)")
     p.add_argument("--max-pairs", type=int, default=0, help="evaluate at most N pairs, evenly spread (0 = all)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override an inference setting of the checkpoint's config (matching, gos, pnp, metric), "
+                        "e.g. gos.readout=mutual_argmax or gos.enabled=false; repeatable")
     p.add_argument("--export", default=None,
                    help="also write an fp16 weights-only copy of the checkpoint with this report embedded "
                         "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)")
@@ -35,6 +38,30 @@ def add_arguments(p) -> None:
 
 def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_")
+
+
+def apply_overrides(cfg, overrides: list[str]) -> None:
+    """``section.key=value`` items onto ``cfg``, each value parsed as the type of the value it replaces."""
+    from ca_i2p_core.checkpoint import ARCHITECTURE_SECTIONS
+
+    for item in overrides:
+        name, sep, text = item.partition("=")
+        section, _, key = name.strip().partition(".")
+        target = getattr(cfg, section, None)
+        if not sep or target is None or not hasattr(target, key) or section in ARCHITECTURE_SECTIONS:
+            raise ValueError(f"--set {item!r}: expected SECTION.KEY=VALUE with an inference setting of the "
+                             f"config (matching, gos, pnp, metric), e.g. gos.readout=mutual_argmax")
+        current = getattr(target, key)
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError(f"--set {item!r}: {name} is a bool, expected true or false")
+            value = text.lower() == "true"
+        else:
+            try:
+                value = type(current)(text)
+            except ValueError as err:
+                raise ValueError(f"--set {item!r}: {name} is a {type(current).__name__}: {err}") from err
+        setattr(target, key, value)
 
 
 def write_overlays(outcomes: list, folder: Path, threshold: float, limit: int) -> list[Path]:
@@ -77,6 +104,7 @@ def run(args) -> int:
         records = spread_subset(read_metadata(args.metadata), args.max_pairs)
         # metrics of random weights would be misleading: unlike Registrar, eval has no untrained fallback
         registrar = Registrar.from_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, device=args.device)
+        apply_overrides(registrar.cfg, args.set)     # the model reads the same config object
     except ValueError as err:
         print(f"ca-i2p eval: {err}", file=sys.stderr)
         return 2
@@ -85,6 +113,7 @@ def run(args) -> int:
                                         progress=not args.no_progress)
     report["checkpoint"] = str(args.checkpoint or "shipped")
     report["metadata"] = str(args.metadata)
+    report["overrides"] = list(args.set)
     print(format_table(report))
     lat = report["latency_s"]
     print(f"latency per registration: median {lat['median']:.3f} s, p90 {lat['p90']:.3f} s ({len(outcomes)} pairs)")

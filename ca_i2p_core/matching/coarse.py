@@ -1,15 +1,20 @@
 """Coarse (patch-level) matching: 2D3D-MATR's mutual top-k, or CA-I2P's GOS optimal transport.
 
 Scores are S = exp(-d^2) of L2-normalised features (d^2 = 2 - 2 cos), in (0, 1].
-GOS solves min_T <T, 1 - S> - eps H(T) with uniform marginals (rows 1/M, columns 1/N) by log-domain
-Sinkhorn, then reads matches from the plan. The plan is reported row-normalised (T * M: the share of
-an image patch's mass sent to each node), which is what ``gos.readout_threshold`` compares against.
+GOS solves min_T <T, 1 - S> - eps H(T) by log-domain Sinkhorn, then reads matches from the plan
+(``gos.readout``). The plan is reported row-normalised (the share of an image patch's mass sent to each
+node), which is what ``gos.readout_threshold`` compares against. With uniform marginals every node must
+take mass, so patches and nodes outside the overlap are matched too; the ``dustbin`` readout adds an
+unmatched row and column (SuperGlue) with similarity ``gos.dustbin_score`` where that mass can go.
 """
 from __future__ import annotations
 
 import math
 
 import torch
+import torch.nn.functional as F
+
+READOUTS = ("mutual_argmax", "mutual_topk", "dustbin")
 
 
 def similarity(image_feats: torch.Tensor, point_feats: torch.Tensor) -> torch.Tensor:
@@ -26,31 +31,40 @@ def mutual_topk_mask(scores: torch.Tensor, k: int) -> torch.Tensor:
     return row & col
 
 
-def mutual_topk(scores: torch.Tensor, k: int, threshold: float, fallback: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(K, 2) [row, col] pairs that are mutual top-k with score > threshold; if fewer than ``fallback``
-    pass the threshold, the ``fallback`` best mutual top-k pairs regardless of it."""
-    mutual = mutual_topk_mask(scores, k)
-    keep = mutual & (scores > threshold)
+def keep_above(candidates: torch.Tensor, values: torch.Tensor, threshold: float, fallback: int) -> torch.Tensor:
+    """(K, 2) [row, col] of the ``candidates`` (bool mask) with value > threshold; if fewer than
+    ``fallback`` pass, the ``fallback`` best candidates regardless of it."""
+    keep = candidates & (values > threshold)
     if keep.sum() < fallback:
-        candidates = torch.where(mutual, scores, torch.full_like(scores, -1.0)).flatten()
-        best = candidates.topk(min(fallback, int(mutual.sum()))).indices
-        keep = torch.zeros_like(mutual).flatten()
+        ranked = torch.where(candidates, values, torch.full_like(values, -math.inf)).flatten()
+        best = ranked.topk(min(fallback, int(candidates.sum()))).indices
+        keep = torch.zeros_like(candidates).flatten()
         keep[best] = True
-        keep = keep.view_as(mutual)
-    pairs = keep.nonzero()
+        keep = keep.view_as(candidates)
+    return keep.nonzero()
+
+
+def mutual_topk(scores: torch.Tensor, k: int, threshold: float, fallback: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(K, 2) [row, col] pairs that are mutual top-k with score > threshold (at least ``fallback``), and
+    their scores."""
+    pairs = keep_above(mutual_topk_mask(scores, k), scores, threshold, fallback)
     return pairs, scores[pairs[:, 0], pairs[:, 1]]
 
 
-def log_sinkhorn(cost: torch.Tensor, epsilon: float, iterations: int) -> torch.Tensor:
-    """Entropic OT plan (M, N) for ``cost`` with uniform marginals 1/M (rows) and 1/N (columns).
+def log_sinkhorn(cost: torch.Tensor, epsilon: float, iterations: int,
+                 log_a: torch.Tensor | None = None, log_b: torch.Tensor | None = None) -> torch.Tensor:
+    """Entropic OT plan (M, N) for ``cost`` with log marginals ``log_a`` (rows) and ``log_b`` (columns),
+    uniform 1/M and 1/N when not given.
 
     Log domain for stability at small epsilon; the last update is on the columns, so column marginals
     are exact and row marginals converge with the iterations.
     """
     m, n = cost.shape
     log_k = -cost / epsilon
-    log_a = torch.full((m,), -math.log(m), dtype=cost.dtype, device=cost.device)
-    log_b = torch.full((n,), -math.log(n), dtype=cost.dtype, device=cost.device)
+    if log_a is None:
+        log_a = torch.full((m,), -math.log(m), dtype=cost.dtype, device=cost.device)
+    if log_b is None:
+        log_b = torch.full((n,), -math.log(n), dtype=cost.dtype, device=cost.device)
     f = torch.zeros_like(log_a)
     g = torch.zeros_like(log_b)
     for _ in range(iterations):
@@ -59,17 +73,30 @@ def log_sinkhorn(cost: torch.Tensor, epsilon: float, iterations: int) -> torch.T
     return torch.exp(log_k + f[:, None] + g[None, :])
 
 
+def dustbin_plan(scores: torch.Tensor, cfg_gos) -> torch.Tensor:
+    """Row-normalised plan (M + 1, N + 1) with an unmatched row and column of similarity
+    ``dustbin_score``: every patch and node carries mass 1, the column bin can take all M patches' mass,
+    the row bin all N nodes' (SuperGlue's marginals)."""
+    m, n = scores.shape
+    cost = F.pad(1.0 - scores, (0, 1, 0, 1), value=1.0 - cfg_gos.dustbin_score)
+    log_total = math.log(m + n)
+    log_a = torch.cat([scores.new_full((m,), -log_total), scores.new_full((1,), math.log(n) - log_total)])
+    log_b = torch.cat([scores.new_full((n,), -log_total), scores.new_full((1,), math.log(m) - log_total)])
+    return log_sinkhorn(cost, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations, log_a, log_b) * (m + n)
+
+
 def gos(scores: torch.Tensor, cfg_gos, cfg_matching) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """GOS selection: pairs (K, 2), their similarity scores, and the row-normalised plan (M, N)."""
-    plan = log_sinkhorn(1.0 - scores, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations) * scores.shape[0]
-    if cfg_gos.readout == "mutual_argmax":
-        keep = mutual_topk_mask(plan, 1)
-    elif cfg_gos.readout == "mutual_topk":
-        keep = mutual_topk_mask(plan, cfg_matching.coarse_topk)
+    if cfg_gos.readout not in READOUTS:
+        raise ValueError(f"gos.readout must be one of {READOUTS}, got {cfg_gos.readout!r}")
+    if cfg_gos.readout == "dustbin":
+        plan = dustbin_plan(scores, cfg_gos)
+        candidates = mutual_topk_mask(plan, 1)[:-1, :-1]      # a patch or node whose best is the bin drops out
+        plan = plan[:-1, :-1]
     else:
-        raise ValueError(f"gos.readout must be 'mutual_argmax' or 'mutual_topk', got {cfg_gos.readout!r}")
-    keep &= plan > cfg_gos.readout_threshold
-    pairs = keep.nonzero()
+        plan = log_sinkhorn(1.0 - scores, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations) * scores.shape[0]
+        candidates = mutual_topk_mask(plan, 1 if cfg_gos.readout == "mutual_argmax" else cfg_matching.coarse_topk)
+    pairs = keep_above(candidates, plan, cfg_gos.readout_threshold, cfg_gos.readout_fallback)
     return pairs, scores[pairs[:, 0], pairs[:, 1]], plan
 
 
