@@ -99,10 +99,16 @@ def load_checkpoint(path=None, map_location="cpu") -> tuple[dict, Config, dict]:
     return payload["state_dict"], payload["config"], payload["metadata"]
 
 
-def export_checkpoint(src, dst, metrics: dict | None = None, half: bool = True) -> Path:
+def export_checkpoint(src, dst, metrics: dict | None = None, half: bool = True, cfg: Config | None = None) -> Path:
     """A shipping copy of ``src``: weights only (no optimizer state), float16 by default, its metadata kept
-    and ``metrics`` (e.g. an evaluation report) added under metadata["metrics"]["eval"]."""
+    and ``metrics`` (e.g. an evaluation report) added under metadata["metrics"]["eval"]. ``cfg`` replaces the
+    stored config (inference settings the report was measured with; its architecture must be the same)."""
     payload = read_checkpoint(src)
+    if cfg is not None:
+        diffs = [d for d in config_differences(payload["config"], cfg) if d.split(".")[0] in ARCHITECTURE_SECTIONS]
+        if diffs:
+            raise CheckpointError(f"export of {src}: the new config changes the architecture: {'; '.join(diffs[:4])}")
+        payload["config"] = cfg
     metadata = dict(payload["metadata"])
     metadata.pop("storage_dtype", None)
     metadata["exported_from"] = str(src)

@@ -29,7 +29,8 @@ def test_eval_table_json_and_figures(setup, capsys):
     tmp, pairs = setup["tmp"], setup["pairs"]
     rc = cli(["eval", "--checkpoint", str(setup["ckpt"]), "--data-root", str(pairs / "data"), "--metadata",
               str(pairs / "metadata" / "val.pkl"), "--max-pairs", "2", "--json", str(tmp / "m.json"),
-              "--figures", str(tmp / "fig"), "--export", str(tmp / "shipped.pt"), "--no-progress"])
+              "--figures", str(tmp / "fig"), "--export", str(tmp / "shipped.pt"), "--no-progress",
+              "--set", "gos.readout=mutual_argmax", "--set", "pnp.iterations=2000"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "RR (%)" in printed and "redkitchen" in printed and "latency per registration" in printed
@@ -46,6 +47,19 @@ def test_eval_table_json_and_figures(setup, capsys):
     assert meta["storage_dtype"] == "float16" and "training_state" not in read_checkpoint(tmp / "shipped.pt")
     assert meta["metrics"]["eval"]["mean"] == report["mean"] and meta["metrics"]["eval"]["data"]["pairs"] == 2
     assert (tmp / "shipped.pt").stat().st_size < 0.6 * setup["ckpt"].stat().st_size
+    assert report["overrides"] == ["gos.readout=mutual_argmax", "pnp.iterations=2000"]
+    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.iterations == 2000      # shipped with the measured values
+
+
+@pytest.mark.parametrize("item, message", [("gos.readout", "expected SECTION.KEY=VALUE"),
+                                           ("image.base_width=8", "inference setting"),
+                                           ("pnp.iterations=many", "pnp.iterations is a int"),
+                                           ("gos.enabled=yes", "expected true or false")])
+def test_eval_set_refuses_bad_overrides(setup, capsys, item, message):
+    pairs = setup["pairs"]
+    assert cli(["eval", "--checkpoint", str(setup["ckpt"]), "--data-root", str(pairs / "data"), "--metadata",
+                str(pairs / "metadata" / "val.pkl"), "--set", item, "--no-progress"]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_mmd_separates_shifted_features():

@@ -29,7 +29,8 @@ def add_arguments(p) -> None:
                    help="override an inference setting of the checkpoint's config (matching, gos, pnp, metric), "
                         "e.g. gos.readout=mutual_argmax or gos.enabled=false; repeatable")
     p.add_argument("--export", default=None,
-                   help="also write an fp16 weights-only copy of the checkpoint with this report embedded "
+                   help="also write an fp16 weights-only copy of the checkpoint with this report and the --set "
+                        "values embedded "
                         "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
@@ -133,6 +134,7 @@ def run(args) -> int:
 
         embedded = {**report, "data": describe_data(records, args.metadata, args.data_root),
                     "device": args.device}
-        path = export_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, args.export, embedded)
+        # the shipped config carries the --set values the report was measured with
+        path = export_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, args.export, embedded, cfg=cfg)
         print(f"exported {path} ({path.stat().st_size / 2 ** 20:.1f} MiB, float16)")
     return 0
