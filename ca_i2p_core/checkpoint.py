@@ -134,9 +134,27 @@ def config_differences(a: Config, b: Config) -> list[str]:
 ARCHITECTURE_SECTIONS = ("image", "point", "transformer", "caa")
 
 
+# caa switch -> the CAI2P submodules it builds (network.py)
+MODULE_PREFIXES = {"ice": ("ice.", "ice_fusion."), "pce": ("pce.", "pce_fusion."), "cmcf": ("cmcf.",)}
+
+
+def dropped_modules(ckpt_cfg: Config, model_cfg: Config) -> list[str]:
+    """The CAA modules (ice, pce, cmcf) the checkpoint has and the model does not."""
+    return [m for m in MODULE_PREFIXES if getattr(ckpt_cfg.caa, m) and not getattr(model_cfg.caa, m)]
+
+
 def load_into_model(model: torch.nn.Module, state_dict: dict, ckpt_cfg: Config,
-                    model_cfg: Config | None = None, source: str = "checkpoint") -> None:
-    """Load weights strictly; a config or shape mismatch raises CheckpointError naming the differences."""
+                    model_cfg: Config | None = None, source: str = "checkpoint", drop_modules: bool = False) -> None:
+    """Load weights strictly; a config or shape mismatch raises CheckpointError naming the differences.
+
+    ``drop_modules``: a model without some of the checkpoint's CAA modules (an ablation row below it, e.g.
+    M1 from M8) takes every other weight; the dropped modules' weights are left out."""
+    if model_cfg is not None and drop_modules:
+        dropped = dropped_modules(ckpt_cfg, model_cfg)
+        prefixes = tuple(p for m in dropped for p in MODULE_PREFIXES[m])
+        state_dict = {k: v for k, v in state_dict.items() if not k.startswith(prefixes)} if prefixes else state_dict
+        ckpt_cfg = Config.from_dict({**ckpt_cfg.to_dict(), "caa": {**ckpt_cfg.to_dict()["caa"],
+                                                                  **{m: False for m in dropped}}})
     if model_cfg is not None:
         diffs = [d for d in config_differences(ckpt_cfg, model_cfg) if d.split(".")[0] in ARCHITECTURE_SECTIONS]
         if diffs:

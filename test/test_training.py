@@ -156,6 +156,13 @@ def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys
     m1.insert(m1.index("--ablation") + 1, "M1")
     assert cli(m1) == 2
     assert "another architecture" in capsys.readouterr().err
+    # --init-drop-modules: the M1 takes every weight of the M8 but its ICE / PCE / CMCF modules
+    assert cli([*m1[:-2], "--out", str(tmp_path / "m1b"), "--init", str(first / "last.pt"), "--init-drop-modules",
+                "--max-steps", "0"]) == 0
+    c = read_checkpoint(tmp_path / "m1b" / "last.pt")
+    assert not c["config"].caa.ice and not any(k.startswith(("ice", "pce", "cmcf")) for k in c["state_dict"])
+    assert all(torch.equal(v, a["state_dict"][k]) for k, v in c["state_dict"].items())
+    assert c["metadata"]["training"]["init"]["dropped_modules"] == ["ice", "pce", "cmcf"]
 
 
 def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):

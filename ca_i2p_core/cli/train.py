@@ -45,6 +45,9 @@ def add_arguments(p) -> None:
     p.add_argument("--init", default=None, metavar="CKPT",
                    help="start from this checkpoint's weights (fine-tuning: new optimizer, step 0; ignored with a "
                         "--resume that finds OUT/last.pt)")
+    p.add_argument("--init-drop-modules", action="store_true",
+                   help="with --init: the checkpoint may hold CAA modules (ICE, PCE, CMCF) this ablation row has "
+                        "not; their weights are left out (e.g. an M1 fine-tuned from an M8)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (under torchrun: cuda = cuda:LOCAL_RANK)")
     p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision (default: on for CUDA only)")
     p.add_argument("--num-workers", type=int, default=1, help="DataLoader workers preparing point pyramids")
@@ -112,7 +115,7 @@ def run(args) -> int:
                         cross_val_metadata=args.cross_val_metadata, cross_val_data_root=args.cross_val_data_root,
                         scene_balance=not args.no_scene_balance, epochs=args.epochs,
                         max_steps=args.max_steps, resume=args.resume,
-                        init=args.init, device=args.device, amp=args.amp,
+                        init=args.init, init_drop_modules=args.init_drop_modules, device=args.device, amp=args.amp,
                         num_workers=args.num_workers, val_every=args.val_every, val_pairs=args.val_pairs,
                         save_every=args.save_every, seed=args.seed, threads=args.threads,
                         progress=not args.no_progress)

@@ -33,7 +33,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
-from ca_i2p_core.checkpoint import load_into_model, read_checkpoint, save_checkpoint
+from ca_i2p_core.checkpoint import dropped_modules, load_into_model, read_checkpoint, save_checkpoint
 from ca_i2p_core.config import ABLATIONS, Config
 from ca_i2p_core.data import read_metadata
 from ca_i2p_core.data.attribution import attributions
@@ -65,6 +65,7 @@ class TrainOptions:
     max_steps: int | None = None           # stop after this many optimizer steps in total
     resume: bool = False
     init: str | None = None                # start from these weights (fresh optimizer, step 0); not with resume
+    init_drop_modules: bool = False        # --init from a checkpoint with more CAA modules (M8 -> M1)
     device: str = "cpu"
     amp: bool | None = None                # default: on for CUDA
     num_workers: int = 1
@@ -260,17 +261,21 @@ class Trainer:
             print(f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
                   file=sys.stderr)
 
-    def _load_weights(self, path) -> dict:
-        """Load a checkpoint's weights into the model (its architecture must match); the raw checkpoint."""
+    def _load_weights(self, path, drop_modules: bool = False) -> dict:
+        """Load a checkpoint's weights into the model (its architecture must match, or hold the model's
+        and more CAA modules with ``drop_modules``); the raw checkpoint."""
         payload = read_checkpoint(path, map_location=self.device)
-        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path))
+        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path),
+                        drop_modules=drop_modules)
         return payload
 
     def _init_from(self, path: str) -> None:
         """Fine-tuning: the weights of another run, nothing of its training state."""
-        meta = self._load_weights(path).get("metadata", {})
+        payload = self._load_weights(path, self.opts.init_drop_modules)
+        meta = payload.get("metadata", {})
         # the provenance of the starting weights goes into every checkpoint of this run
-        self.init_info = {"path": str(path), "training": meta.get("training"), "data": meta.get("data")}
+        self.init_info = {"path": str(path), "training": meta.get("training"), "data": meta.get("data"),
+                          "dropped_modules": dropped_modules(payload["config"], self.cfg)}
         if self.dist.is_main:
             print(f"initialised from {path} (step {(meta.get('training') or {}).get('step')})", file=sys.stderr)
 
