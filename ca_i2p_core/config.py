@@ -179,15 +179,36 @@ class MatchingConfig:
 
 @dataclass
 class PnPConfig:
+    """PnP-RANSAC (ca_i2p_core/pose/pnp.py); measurements behind these numbers: docs/latency.md."""
+    solver: str = "usac"                      # usac | usac_magsac | usac_prosac | usac_accurate (OpenCV presets)
+                                              # | legacy (the solver before issue 11, for before/after runs)
+    reprojection_error: float = 8.0           # pixels, inlier threshold of every solver
+    confidence: float = 0.99                  # RANSAC stops once it is this sure that no better pose is left
+    min_correspondences: int = 4
+    # legacy: classic OpenCV RANSAC over all matches, then LM. It runs towards `iterations` whenever the
+    # inlier ratio is low (0.7-1.0 s on frames that fail here, docs/latency.md)
     method: str = "P3P"
     iterations: int = 50000
-    reprojection_error: float = 8.0
-    confidence: float = 0.99
-    min_correspondences: int = 4
-    refine: bool = True                       # Levenberg-Marquardt on the inliers
+    refine: bool = True                       # Levenberg-Marquardt on the inliers (legacy)
     refine_iterations: int = 100              # OpenCV's default (20) stops short of the optimum
     refine_eps: float = 1e-10
     refine_rounds: int = 5                    # LM -> re-select inliers under the refined pose -> LM ...
+    # usac: matches sorted by score, PROSAC sampling, MSAC score, local optimisation (inner + iterative)
+    usac_sampler: str = "prosac"              # prosac (best-scored matches tried first) | uniform
+    usac_score: str = "msac"                  # msac | magsac (RR 88 vs 97 % on 80 redkitchen val pairs)
+    usac_local_optim: str = "inner_iter"      # none | inner | inner_iter | gc | sigma; inner: RR 93 %, inner_iter 97-98 %
+    usac_lo_iterations: int = 2               # OpenCV's 5 costs 2x the time (p90 90 vs 45 ms), RR 97.0 vs 97.8 %
+    usac_max_iterations: int = 5000           # budget: ~25 ms on matches without a pose; P3P samples for a 10 %
+                                              # inlier ratio at 99 %: log(0.01) / log(1 - 0.1^3) = 4603
+    usac_refine: bool = False                 # LM after USAC does not pay: RR 97.0 vs 97.8 % without (5 seeds)
+    max_correspondences: int = 2000           # best-scored matches RANSAC sees (the compact model gives 50-900); the
+                                              # top 300 / 400 alone lose RR (80-92 %): sorting, not cutting, is the win
+    seed: int = 0                             # USAC's random state: a registration is reproducible
+    # "no reliable pose" (usac solvers): a failure with a reason instead of a wrong pose
+    min_inliers: int = 40                     # chance consensus on unrelated frames here: 4-22 inliers; good pairs 82+
+    min_inlier_ratio: float = 0.1             # of all matches; chance: 0.03-0.15 (0.06 at 366 matches), good 0.16+
+    verdict_score: float = 0.9                # early verdict before RANSAC: fewer than verdict_min_confident
+    verdict_min_confident: int = 10           # matches scoring >= verdict_score (good pairs: 137+, failing: 0-19)
 
 
 @dataclass

@@ -6,7 +6,8 @@
 Wrong argument types (an image that is not HxW / HxWx3 uint8, a K that is not an invertible 3x3
 intrinsics matrix, points that are not Nx3) raise ``RegistrationInputError`` (a ValueError) naming
 the argument. Conditions of the data itself (an empty cloud, a cloud that is all NaN, too few
-matches) give ``success=False`` with a ``reason``. Non-finite points are dropped and counted; clouds
+matches, matches too weak for a reliable pose: the reason then starts with ``pose.pnp.NO_RELIABLE_POSE``)
+give ``success=False`` with a ``reason``. Non-finite points are dropped and counted; clouds
 above ``data.max_points`` are subsampled deterministically.
 """
 from __future__ import annotations
@@ -161,7 +162,7 @@ class Registrar:
             matches = self.model.match(out)
         timings.update(out["timings"])
         t0 = time.perf_counter()
-        pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp)
+        pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
         timings["pnp"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
         return RegistrationResult(pnp.transform, pnp.success, pnp.reason, len(matches), pnp.num_inliers,

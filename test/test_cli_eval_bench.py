@@ -68,15 +68,47 @@ def test_mmd_separates_shifted_features():
     assert mmd(a.numpy(), b.numpy()) < 0.02 < mmd(a.numpy(), (b + 1.5).numpy())
 
 
-def test_bench_json_schema(setup, capsys):
-    out = setup["tmp"] / "bench.json"
-    assert cli(["bench", "--checkpoint", str(setup["ckpt"]), "--points", "4000", "--runs", "1", "--warmup", "0",
+def test_bench_pairs_json_schema(setup, capsys):
+    """--pairs: per-stage median / p90 over real pairs, their RR, GOS vs top-k and two solvers in one run."""
+    out, pairs = setup["tmp"] / "bench.json", setup["pairs"]
+    assert cli(["bench", "--checkpoint", str(setup["ckpt"]), "--pairs", str(pairs / "metadata" / "val.pkl"),
+                "--data-root", str(pairs / "data"), "--max-pairs", "2", "--solver", "usac", "legacy",
+                "--set", "pnp.iterations=2000", "--runs", "1", "--warmup", "0", "--no-progress",
                 "--json", str(out)]) == 0
-    assert "GOS / top-k total time" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "GOS / top-k end-to-end median" in printed and "no reliable pose" in printed and "RR (%)" in printed
     d = json.loads(out.read_text())
-    assert d["config"] == "compact" and d["points"] == 4000 and d["image_size"] == [640, 480]
-    assert d["peak_memory_mb"] > 0
-    for variant in ("gos", "topk"):
-        run = d["runs"][variant]
-        assert run["total_s"] > 0 and set(ISSUE_STAGES) <= set(run["stages"])
-        assert sum(run["stages"][s] for s in ISSUE_STAGES) <= run["total_s"] * 1.01
+    assert d["config"] == "compact" and d["weights"] == str(setup["ckpt"]) and d["pairs"] == 2
+    assert d["pairs_per_scene"] == {"redkitchen": 2} and d["image_sizes"] == [[640, 480]] and d["peak_memory_mb"] > 0
+    assert set(d["runs"]) == {"gos/usac", "topk/usac", "gos/legacy", "topk/legacy"}
+    assert set(d["gos_topk_ratio"]) == {"usac", "legacy"} and all(x > 0 for x in d["gos_topk_ratio"].values())
+    for name, run in d["runs"].items():
+        assert run["solver"] == name.split("/")[1] and run["gos"] == name.startswith("gos/")
+        assert 0 < run["total_s"]["median"] <= run["total_s"]["p90"]
+        assert set(ISSUE_STAGES) <= set(run["stages"])
+        assert all(0 <= s["median"] <= s["p90"] for s in run["stages"].values())
+        assert 0 <= run["RR"] <= 100 and set(run["RR_per_scene"]) == {"redkitchen"}
+        assert len(run["per_pair"]) == 2 and run["registered"] == sum(p["success"] for p in run["per_pair"])
+        for p in run["per_pair"]:
+            assert 0 <= p["pnp_s"] <= p["total_s"] and p["success"] == (p["reason"] == "")
+            assert p["RR"] is False or p["RMSE"] < 0.1
+    # random weights: the legacy solver returns its (wrong) poses, the new one says why there is none
+    assert d["runs"]["gos/legacy"]["no_reliable_pose"] == 0 < d["runs"]["gos/usac"]["no_reliable_pose"]
+
+
+def test_bench_defaults_to_the_shipped_pairs_and_labels_random_weights(capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    assert cli(["bench", "--random-init", "--max-pairs", "1", "--warmup", "0", "--no-progress", "--json", str(out)]) == 0
+    assert "random init (UNTRAINED compact)" in capsys.readouterr().out
+    d = json.loads(out.read_text())
+    assert d["weights"].startswith("random init") and d["pairs"] == 3 and len(d["pairs_per_scene"]) == 3
+    assert set(d["runs"]) == {"gos/usac", "topk/usac"}
+
+
+@pytest.mark.parametrize("argv, message", [(["--pairs", "x.pkl"], "--pairs needs --data-root"),
+                                           (["--random-init", "--checkpoint", "x.pt"], "exclude each other"),
+                                           (["--random-init", "--max-pairs", "1", "--solver", "ransac"],
+                                            "pnp.solver must be one of")])
+def test_bench_refuses_bad_arguments(capsys, argv, message):
+    assert cli(["bench", *argv]) == 2
+    assert message in capsys.readouterr().err

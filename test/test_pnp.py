@@ -1,4 +1,5 @@
-"""PnP-RANSAC, LM refinement and the pose covariance, on correspondences from a real 7-Scenes frame."""
+"""PnP-RANSAC (USAC with verdicts, the legacy solver), LM refinement and the pose covariance, on
+correspondences from a real 7-Scenes frame."""
 from __future__ import annotations
 
 import cv2
@@ -8,7 +9,7 @@ import pytest
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import get_config
 from ca_i2p_core.data.sevenscenes import SevenScenes
-from ca_i2p_core.pose.pnp import pose_covariance, reprojection_jacobian, solve_pnp
+from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE, SOLVERS, pose_covariance, reprojection_jacobian, solve_pnp
 
 
 @pytest.fixture(scope="module")
@@ -26,14 +27,23 @@ def _errors(T_est, T):
     return geo.rotation_angle_deg(T_est[:3, :3] @ T[:3, :3].T), float(np.linalg.norm(T_est[:3, 3] - T[:3, 3]))
 
 
-def test_pnp_recovers_pose_with_outliers(scene):
+def _with_outliers(scene, n=400, share=0.4, seed=0):
     world, pixels, K, T = scene
-    rng = np.random.default_rng(0)
-    idx = rng.choice(len(world), 400, replace=False)
-    pts, pix = world[idx], pixels[idx] + rng.normal(0, 0.5, (400, 2))
-    outliers = rng.choice(400, 160, replace=False)                  # 40 % outliers
-    pix[outliers] = rng.uniform([0, 0], [640, 480], (160, 2))
-    res = solve_pnp(pix, pts, K, get_config("compact").pnp)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(world), n, replace=False)
+    pts, pix = world[idx], pixels[idx] + rng.normal(0, 0.5, (n, 2))
+    outliers = rng.choice(n, int(share * n), replace=False)
+    pix[outliers] = rng.uniform([0, 0], [640, 480], (len(outliers), 2))
+    return pix, pts, outliers
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_pnp_recovers_pose_with_outliers(scene, solver):
+    world, pixels, K, T = scene
+    pix, pts, outliers = _with_outliers(scene)                      # 40 % outliers
+    cfg = get_config("compact").pnp
+    cfg.solver = solver
+    res = solve_pnp(pix, pts, K, cfg)
     assert res.success and res.reason == ""
     rre, rte = _errors(res.transform, T)
     assert rre < 0.5 and rte < 0.02
@@ -43,17 +53,50 @@ def test_pnp_recovers_pose_with_outliers(scene):
     assert res.num_inliers == int(res.inliers.sum())
 
 
-def test_refinement_does_not_hurt(scene):
+@pytest.mark.parametrize("solver, key", [("legacy", "refine"), ("usac", "usac_refine")])
+def test_refinement_does_not_hurt(scene, solver, key):
     world, pixels, K, T = scene
     rng = np.random.default_rng(1)
     idx = rng.choice(len(world), 300, replace=False)
     pix = pixels[idx] + rng.normal(0, 1.0, (300, 2))
     cfg = get_config("compact").pnp
+    cfg.solver = solver
     errors = {}
     for refine in (False, True):
-        cfg.refine = refine
+        setattr(cfg, key, refine)
         errors[refine] = _errors(solve_pnp(pix, world[idx], K, cfg).transform, T)[1]
     assert errors[True] <= errors[False] + 1e-3
+
+
+def test_scores_order_the_matches_and_the_cap_keeps_every_inlier(scene):
+    """USAC sees the best-scored max_correspondences; inliers are then counted over all matches."""
+    world, pixels, K, T = scene
+    pix, pts, outliers = _with_outliers(scene, n=400, share=0.6, seed=5)
+    scores = np.full(400, 0.95)
+    scores[outliers] = 0.5                                          # the matcher is unsure of the wrong ones
+    cfg = get_config("compact").pnp
+    cfg.max_correspondences, cfg.usac_max_iterations = 120, 50      # only a few, mostly right, and little time
+    res = solve_pnp(pix, pts, K, cfg, scores=scores)
+    assert res.success and _errors(res.transform, T)[1] < 0.02
+    assert res.num_inliers > 0.95 * (400 - len(outliers))           # found past the cap
+    cfg.verdict_min_confident = 400 - len(outliers) + 1             # too few confident matches: early verdict
+    res = solve_pnp(pix, pts, K, cfg, scores=scores)
+    assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "score 0.9 or more" in res.reason
+    assert np.array_equal(res.transform, np.eye(4)) and res.num_inliers == 0
+
+
+def test_matches_without_a_pose_get_the_verdict_not_a_pose(scene):
+    world, pixels, K, _ = scene
+    cfg = get_config("compact").pnp
+    res = solve_pnp(pixels[:cfg.min_inliers - 1], world[:cfg.min_inliers - 1], K, cfg)
+    assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "fewer than the" in res.reason
+    rng = np.random.default_rng(6)                                  # 300 confident but random matches
+    res = solve_pnp(rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg,
+                    scores=np.full(300, 0.95))
+    assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "inliers" in res.reason
+    assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
+    cfg.solver = "legacy"                                           # the old solver returned a pose for them
+    assert solve_pnp(rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg).success
 
 
 def test_covariance_matches_the_spread_of_estimates(scene):
@@ -102,11 +145,18 @@ def test_too_few_or_degenerate_correspondences_fail_with_reason(scene):
     world, pixels, K, _ = scene
     cfg = get_config("compact").pnp
     res = solve_pnp(pixels[:3], world[:3], K, cfg)
-    assert not res.success and "3 correspondences" in res.reason
+    assert not res.success and res.reason.startswith(f"{NO_RELIABLE_POSE}: 3 matches")
     assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
+    cfg.solver = "legacy"
+    res = solve_pnp(pixels[:3], world[:3], K, cfg)
+    assert not res.success and "3 correspondences" in res.reason
+    cfg.solver = "usac"
     rng = np.random.default_rng(4)
     junk = solve_pnp(rng.uniform(0, 640, (50, 2)), rng.normal(0, 1, (50, 3)) + [0, 0, 3], K, cfg)
     assert junk.num_inliers < 25
     cfg.method = "P5P"
     with pytest.raises(ValueError, match="pnp.method"):
+        solve_pnp(pixels[:10], world[:10], K, cfg)
+    cfg.method, cfg.solver = "P3P", "ransac"
+    with pytest.raises(ValueError, match="pnp.solver must be one of"):
         solve_pnp(pixels[:10], world[:10], K, cfg)

@@ -7,8 +7,12 @@ import torch
 from _model_pair import real_pair
 
 from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, CheckpointError, save_checkpoint
+from ca_i2p_core.cli.bench import BENCH_PAIRS
 from ca_i2p_core.config import get_config
+from ca_i2p_core.data import load_pair, read_metadata
+from ca_i2p_core.metrics.registration import registration_rmse
 from ca_i2p_core.model import CAI2P
+from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
 from ca_i2p_core.registrar import Registrar, RegistrationInputError
 
 STAGES = {"prepare", "image_backbone", "point_backbone", "transformer", "caa", "coarse_matching",
@@ -136,3 +140,37 @@ def test_patch_overlap_for_pir(registrar, pair):
     shifted[0, 3] += 0.5                                    # a wrong pose overlaps much less
     moved = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, shifted)
     assert (moved > 0.3).sum() < 0.5 * (overlap > 0.3).sum()
+
+
+def _bench_pair(room: str, pair_id: str):
+    (record,) = [r for r in read_metadata(BENCH_PAIRS / "metadata" / f"{room}.pkl") if r["pair_id"] == pair_id]
+    return load_pair(BENCH_PAIRS / "data", record)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return Registrar.from_checkpoint()
+
+
+def test_early_verdict_on_unrelated_frames_is_a_failure_not_a_pose(shipped):
+    """A kitchen image against an office corridor's cloud: no pose, the "no reliable pose" reason."""
+    kitchen = _bench_pair("redkitchen", "redkitchen/seq-01/000600/000625-025f")
+    corridor = _bench_pair("hololens", "hololens/seq-000/000100/000100-006f")
+    res = shipped.register(kitchen.image, kitchen.K, corridor.points)
+    assert not res.success and res.reason.startswith(NO_RELIABLE_POSE), res.reason
+    assert np.array_equal(res.transform, np.eye(4)) and res.num_inliers == 0 and np.isnan(res.covariance).all()
+    assert res.num_correspondences > 0                  # the matcher did match: the verdict judged its matches
+
+
+@pytest.mark.parametrize("solver", ["usac", "legacy"])
+def test_a_known_good_pair_registers_without_a_verdict(shipped, solver):
+    """redkitchen 600 against the fragment of frames 625-649 (overlap 0.83): the RR criterion, RMSE < 10 cm."""
+    pair = _bench_pair("redkitchen", "redkitchen/seq-01/000600/000625-025f")
+    before, shipped.cfg.pnp.solver = shipped.cfg.pnp.solver, solver
+    try:
+        res = shipped.register(pair.image, pair.K, pair.points)
+    finally:
+        shipped.cfg.pnp.solver = before
+    assert res.success and res.reason == "", res.reason
+    assert res.num_inliers >= shipped.cfg.pnp.min_inliers
+    assert registration_rmse(pair.points, pair.cloud_to_image, res.transform) < shipped.cfg.metric.rr_rmse

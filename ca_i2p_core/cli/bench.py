@@ -1,66 +1,121 @@
-"""``ca-i2p bench``: per-stage latency and peak memory of one registration, GOS and mutual top-k in one run.
+"""``ca-i2p bench``: end-to-end and per-stage latency over real pairs, with their RR; GOS and mutual top-k
+(and any PnP solvers asked for) in one run.
 
-    ca-i2p bench [--config compact|paper] [--ablation Mk] [--points 30000] [--device cpu] [--runs 5] [--json OUT]
+    ca-i2p bench [--checkpoint CKPT | --random-init [--config compact|paper] [--ablation Mk]]
+                 [--pairs META.pkl ... --data-root DIR] [--max-pairs N] [--solver usac legacy ...]
+                 [--set SECTION.KEY=VALUE ...] [--runs 1] [--warmup 1] [--threads N] [--device cpu] [--json OUT]
 
-The input is a real 640x480 7-Scenes frame and a cloud of ``--points`` points back-projected from real
-depth (``$CA_I2P_SHARED/data/7scenes``, frames 0, 10, ... until there are enough), moved to the world
-frame. Weights come from ``--checkpoint``; without one the preset is randomly initialised (the matcher
-then finds few inliers, so PnP-RANSAC runs to its iteration cap: a pessimistic PnP time). Each variant
-runs ``--warmup`` untimed and ``--runs`` timed registrations; the table shows medians. ``peak_memory_mb``
-is the process's peak resident memory on CPU (model included) and the peak allocated GPU memory on CUDA.
-``--json`` writes ``{"config", "points", "image_size", "peak_memory_mb", "runs": {"gos": {"total_s",
-"stages": {name: s}}, "topk": {...}}}``.
+Weights: the shipped checkpoint unless ``--checkpoint`` names another; random weights only with
+``--random-init`` (labelled so in the table and the JSON). Pairs: ``--pairs`` metadata files (paths
+relative to ``--data-root``), by default the shipped set in ``ca_i2p_core/bench_pairs`` (45 pairs from
+three rooms, easy to failing; its README). Every pair is loaded once, then each variant (matcher x
+solver) registers it ``--runs`` times, the variants alternating pair by pair so a change of machine
+load hits them alike; ``--warmup`` untimed registrations of the first pair go before. The table
+shows the median and p90 of each stage and of the wall time of ``Registrar.register``, the RR of the
+pairs (paper's RMSE rule; last run of each pair) and how many ended in a "no reliable pose" verdict.
+``peak_memory_mb`` is the process's peak resident memory on CPU (model included), the peak allocated
+GPU memory on CUDA. ``--json`` writes ``{"config", "ablation", "weights", "device", "threads",
+"metadata", "data_root", "pairs", "pairs_per_scene", "image_sizes", "peak_memory_mb", "gos_topk_ratio":
+{solver: x}, "runs": {"<matcher>/<solver>": {"gos", "solver", "total_s": {"median", "p90"}, "stages":
+{name: {"median", "p90"}}, "RR", "RR_per_scene", "registered", "no_reliable_pose", "per_pair": [{"pair_id",
+"scene", "total_s", "pnp_s", "success", "reason", "RR", "RMSE"}]}}}``.
 """
 from __future__ import annotations
 
 import copy
 import json
-import os
 import resource
-import statistics
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from ca_i2p_core import geometry
 from ca_i2p_core.config import ABLATIONS, PRESETS
+
+BENCH_PAIRS = Path(__file__).resolve().parents[1] / "bench_pairs"
+MATCHERS = (("gos", True), ("topk", False))
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", choices=sorted(PRESETS), default="compact")
-    p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None,
-                   help="module switches (GOS is forced on / off for the two variants either way)")
-    p.add_argument("--checkpoint", default=None, help="weights to use (its config wins over --config)")
-    p.add_argument("--points", type=int, default=30000, help="points in the input cloud")
+    p.add_argument("--checkpoint", default=None, help="weights (default: the shipped checkpoint)")
+    p.add_argument("--random-init", action="store_true",
+                   help="time randomly initialised weights of --config / --ablation instead (labelled UNTRAINED)")
+    p.add_argument("--config", choices=sorted(PRESETS), default="compact", help="preset of --random-init")
+    p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None, help="module switches of --random-init")
+    p.add_argument("--pairs", nargs="+", default=None, metavar="METADATA",
+                   help=f"pairs metadata .pkl files (default: every one in {BENCH_PAIRS}/metadata)")
+    p.add_argument("--data-root", default=None, help="folder the records' paths are relative to "
+                                                     "(default with the shipped pairs: their data/)")
+    p.add_argument("--max-pairs", type=int, default=0, help="at most N pairs a file, evenly spread (0 = all)")
+    p.add_argument("--solver", nargs="+", default=None,
+                   help="PnP solvers to time side by side, e.g. usac legacy (default: the config's pnp.solver)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override an inference setting (matching, gos, pnp, metric), as in ca-i2p eval")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--runs", type=int, default=5, help="timed registrations per variant (median reported)")
-    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--runs", type=int, default=1, help="timed registrations per pair and variant")
+    p.add_argument("--warmup", type=int, default=1, help="untimed registrations of the first pair per variant")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    p.add_argument("--frames", default=None, help="7-Scenes sequence folder (default: the shared redkitchen seq-01)")
     p.add_argument("--json", default=None)
+    p.add_argument("--no-progress", action="store_true")
 
 
-def bench_input(seq_dir: Path, n_points: int, seed: int = 0):
-    """(image, K, world points) from real frames: frame 0's image and depth of frames 0, 10, 20, ..."""
-    from ca_i2p_core.data.frames import read_color, read_depth, read_pose_matrix
+def load_pairs(args) -> tuple[list, list[str], Path]:
+    """(Pairs, metadata paths, data root) of --pairs or the shipped set."""
+    from ca_i2p_core.data import load_pair, read_metadata
+    from ca_i2p_core.training.evaluation import spread_subset
 
-    K = geometry.intrinsics(585.0, 585.0, 320.0, 240.0)
-    image = read_color(seq_dir / "frame-000000.color.jpg" if (seq_dir / "frame-000000.color.jpg").exists()
-                       else seq_dir / "frame-000000.color.png")
-    clouds, have, frame = [], 0, 0
-    while have < n_points:
-        depth_path = seq_dir / f"frame-{frame:06d}.depth.png"
-        if not depth_path.exists():
-            raise ValueError(f"{seq_dir}: only {have} depth points in the frames there; asked for {n_points}")
-        depth = read_depth(depth_path, 1000.0, 6.0)
-        pts, _ = geometry.backproject(depth, K)
-        clouds.append(geometry.transform(read_pose_matrix(seq_dir / f"frame-{frame:06d}.pose.txt"), pts))
-        have += len(pts)
-        frame += 10
-    cloud = np.concatenate(clouds)
-    pick = np.random.default_rng(seed).choice(len(cloud), n_points, replace=False)
-    return image, K, cloud[pick].astype(np.float32)
+    if args.pairs:
+        if not args.data_root:
+            raise ValueError("--pairs needs --data-root (the folder the records' paths are relative to)")
+        files, root = [Path(f) for f in args.pairs], Path(args.data_root)
+    else:
+        files, root = sorted((BENCH_PAIRS / "metadata").glob("*.pkl")), Path(args.data_root or BENCH_PAIRS / "data")
+        if not files:
+            raise ValueError(f"no shipped bench pairs in {BENCH_PAIRS}/metadata; pass --pairs and --data-root")
+    records = [r for f in files for r in spread_subset(read_metadata(f), args.max_pairs)]
+    return [load_pair(root, r) for r in records], [str(f) for f in files], root
+
+
+def build_registrars(args) -> tuple[object, str, dict]:
+    """(config, weights label, {"<matcher>/<solver>": Registrar}); one model per matcher, shared by the solvers."""
+    import torch
+
+    from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from ca_i2p_core.cli.evaluate import apply_overrides
+    from ca_i2p_core.config import get_config
+    from ca_i2p_core.model import CAI2P
+    from ca_i2p_core.pose.pnp import check_config
+    from ca_i2p_core.registrar import Registrar
+
+    if args.random_init:
+        if args.checkpoint:
+            raise ValueError("--random-init and --checkpoint exclude each other")
+        cfg = get_config(args.config, args.ablation)
+        torch.manual_seed(cfg.train.seed)
+        state = CAI2P(cfg).state_dict()
+        weights = f"random init (UNTRAINED {' '.join(filter(None, (cfg.name, args.ablation)))})"
+    else:
+        if args.ablation:
+            raise ValueError("--ablation applies to --random-init; a checkpoint brings its own modules")
+        path = args.checkpoint or DEFAULT_CHECKPOINT
+        state, cfg, _ = load_checkpoint(path)
+        weights = str(path)
+    apply_overrides(cfg, args.set)
+    solvers = args.solver or [cfg.pnp.solver]
+    out = {}
+    for matcher, gos in MATCHERS:
+        variant = copy.deepcopy(cfg)
+        variant.gos.enabled = gos
+        model = CAI2P(variant)
+        model.load_state_dict(state)
+        for solver in solvers:
+            solver_cfg = copy.deepcopy(variant)
+            solver_cfg.pnp.solver = solver
+            check_config(solver_cfg.pnp)
+            out[f"{matcher}/{solver}"] = Registrar(model, solver_cfg, device=args.device)
+    return cfg, weights, out
 
 
 def _peak_memory_mb(device) -> float:
@@ -71,76 +126,83 @@ def _peak_memory_mb(device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0     # Linux reports KiB
 
 
-def time_variants(registrars: dict, image, K, points, runs: int, warmup: int, device) -> dict:
-    """Median total and per-stage seconds of each registrar; the variants alternate run by run, so a
-    change of machine load hits both alike."""
+def _spread(values) -> dict:
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
+
+
+def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True) -> dict:
+    """Per variant: wall time and stage timings of every timed registration, and each pair's last result."""
     import torch
 
-    def once(registrar):
+    from ca_i2p_core.metrics import evaluate_pair
+    from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
+
+    def once(registrar, pair):
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         start = time.perf_counter()
-        res = registrar.register(image, K, points)
+        res = registrar.register(pair.image, pair.K, pair.points)
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         return time.perf_counter() - start, res
 
-    for _ in range(warmup):
-        for registrar in registrars.values():
-            once(registrar)
-    totals = {name: [] for name in registrars}
-    stages = {name: {} for name in registrars}
-    last = {}
-    for _ in range(runs):
+    for registrar in registrars.values():
+        for _ in range(warmup):
+            once(registrar, pairs[0])
+    log = {name: {"totals": [], "stages": {}, "per_pair": []} for name in registrars}
+    for pair in tqdm(pairs, desc="bench", disable=not progress, leave=False):
         for name, registrar in registrars.items():
-            total, last[name] = once(registrar)
-            totals[name].append(total)
-            for stage, seconds in last[name].timings.items():
-                if stage != "total":
-                    stages[name].setdefault(stage, []).append(seconds)
-    return {name: {"total_s": statistics.median(totals[name]),
-                   "stages": {k: statistics.median(v) for k, v in stages[name].items()},
-                   "correspondences": int(last[name].num_correspondences), "inliers": int(last[name].num_inliers)}
-            for name in registrars}
-
-
-def build_registrars(args):
-    """Two registrars sharing one set of weights: GOS on and GOS off (mutual top-k)."""
-    import torch
-
-    from ca_i2p_core.checkpoint import load_checkpoint
-    from ca_i2p_core.config import get_config
-    from ca_i2p_core.model import CAI2P
-    from ca_i2p_core.registrar import Registrar
-
-    if args.checkpoint:
-        state, cfg, _ = load_checkpoint(args.checkpoint)
-        if args.ablation:
-            cfg.caa.ice, cfg.caa.pce, cfg.caa.cmcf, _ = ABLATIONS[args.ablation]
-    else:
-        cfg = get_config(args.config, args.ablation)
-        torch.manual_seed(cfg.train.seed)
-        state = CAI2P(cfg).state_dict()
+            for _ in range(runs):
+                total, res = once(registrar, pair)
+                log[name]["totals"].append(total)
+                for stage, seconds in res.timings.items():
+                    if stage != "total":
+                        log[name]["stages"].setdefault(stage, []).append(seconds)
+            m = evaluate_pair(res.pixels, res.points, res.transform if res.success else None, pair,
+                              registrar.cfg.metric)
+            log[name]["per_pair"].append({"pair_id": pair.pair_id, "scene": pair.scene, "total_s": total,
+                                          "pnp_s": res.timings.get("pnp", 0.0), "success": bool(res.success),
+                                          "reason": res.reason, "RR": m["RR"], "RMSE": m["RMSE"]})
     out = {}
-    for name, gos in (("gos", True), ("topk", False)):
-        variant = copy.deepcopy(cfg)
-        variant.gos.enabled = gos
-        model = CAI2P(variant)
-        model.load_state_dict(state)
-        out[name] = Registrar(model, variant, device=args.device)
-    return cfg, out
+    for name, entry in log.items():
+        per_pair = entry["per_pair"]
+        scenes = sorted({p["scene"] for p in per_pair})
+        out[name] = {"gos": name.startswith("gos/"), "solver": name.split("/", 1)[1],
+                     "total_s": _spread(entry["totals"]),
+                     "stages": {stage: _spread(v) for stage, v in entry["stages"].items()},
+                     "RR": 100.0 * float(np.mean([p["RR"] for p in per_pair])),
+                     "RR_per_scene": {s: 100.0 * float(np.mean([p["RR"] for p in per_pair if p["scene"] == s]))
+                                      for s in scenes},
+                     "registered": sum(p["success"] for p in per_pair),
+                     "no_reliable_pose": sum(p["reason"].startswith(NO_RELIABLE_POSE) for p in per_pair),
+                     "per_pair": per_pair}
+    return out
 
 
 def format_bench(result: dict) -> str:
-    gos, topk = result["runs"]["gos"], result["runs"]["topk"]
-    names = list(dict.fromkeys([*gos["stages"], *topk["stages"]]))
-    lines = [f"config {result['config']}  points {result['points']}  image {result['image_size'][0]}x"
-             f"{result['image_size'][1]}  device {result['device']}  weights {result['weights']}",
-             f"{'stage':<24}{'gos (s)':>10}{'topk (s)':>10}"]
-    for n in names:
-        lines.append(f"{n:<24}{gos['stages'].get(n, float('nan')):>10.4f}{topk['stages'].get(n, float('nan')):>10.4f}")
-    lines.append(f"{'total (median)':<24}{gos['total_s']:>10.4f}{topk['total_s']:>10.4f}")
-    lines.append(f"GOS / top-k total time: {gos['total_s'] / topk['total_s']:.2f}x (the paper's GOS: 2.2x)   "
+    runs = result["runs"]
+    names = list(runs)
+    stages = list(dict.fromkeys(s for r in runs.values() for s in r["stages"]))
+    width = max(17, *(len(n) + 2 for n in names))
+    scenes = ", ".join(f"{s} {n}" for s, n in result["pairs_per_scene"].items())
+    lines = [f"weights {result['weights']} ({result['config']})  device {result['device']}  threads {result['threads']}",
+             f"pairs {result['pairs']} ({scenes})",
+             f"{'median / p90 (s)':<22}" + "".join(f"{n:>{width}}" for n in names)]
+
+    def row(label, cell):
+        lines.append(f"{label:<22}" + "".join(f"{cell(runs[n]):>{width}}" for n in names))
+
+    for stage in stages:
+        row(stage, lambda r, s=stage: f"{r['stages'][s]['median']:.3f} / {r['stages'][s]['p90']:.3f}"
+            if s in r["stages"] else "-")
+    row("end to end", lambda r: f"{r['total_s']['median']:.3f} / {r['total_s']['p90']:.3f}")
+    row("RR (%)", lambda r: f"{r['RR']:.1f}")
+    for scene in result["pairs_per_scene"]:
+        row(f"  RR {scene[:17]}", lambda r, s=scene: f"{r['RR_per_scene'][s]:.1f}")
+    row("registered", lambda r: f"{r['registered']}")
+    row("no reliable pose", lambda r: f"{r['no_reliable_pose']}")
+    ratios = ", ".join(f"{s} {x:.2f}x" for s, x in result["gos_topk_ratio"].items())
+    lines.append(f"GOS / top-k end-to-end median: {ratios} (the paper's GOS: 2.2x)   "
                  f"peak memory {result['peak_memory_mb']:.0f} MB")
     return "\n".join(lines)
 
@@ -150,15 +212,24 @@ def run(args) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    shared = Path(os.environ.get("CA_I2P_SHARED", Path(__file__).resolve().parents[2].parent / "shared"))
-    seq = Path(args.frames) if args.frames else shared / "data" / "7scenes" / "redkitchen" / "seq-01"
-    image, K, points = bench_input(seq, args.points)
-    cfg, registrars = build_registrars(args)
-    runs = time_variants(registrars, image, K, points, args.runs, args.warmup, args.device)
-    result = {"config": cfg.name, "ablation": args.ablation, "points": int(args.points),
-              "image_size": [int(image.shape[1]), int(image.shape[0])], "device": str(args.device),
-              "threads": torch.get_num_threads(), "weights": args.checkpoint or "random init",
-              "peak_memory_mb": round(_peak_memory_mb(args.device), 1), "runs": runs}
+    try:
+        pairs, files, root = load_pairs(args)
+        if not pairs:
+            raise ValueError(f"no pairs in {', '.join(files)}")
+        cfg, weights, registrars = build_registrars(args)
+    except ValueError as err:                # bad metadata / checkpoint / --set / flags: named in the message
+        print(f"ca-i2p bench: {err}", file=sys.stderr)
+        return 2
+    runs = time_pairs(registrars, pairs, args.runs, args.warmup, args.device, progress=not args.no_progress)
+    solvers = list(dict.fromkeys(r["solver"] for r in runs.values()))
+    result = {"config": cfg.name, "ablation": args.ablation, "weights": weights, "device": str(args.device),
+              "threads": torch.get_num_threads(), "metadata": files, "data_root": str(root), "pairs": len(pairs),
+              "pairs_per_scene": {s: sum(p.scene == s for p in pairs) for s in dict.fromkeys(p.scene for p in pairs)},
+              "image_sizes": sorted({(int(p.image.shape[1]), int(p.image.shape[0])) for p in pairs}),
+              "peak_memory_mb": round(_peak_memory_mb(args.device), 1),
+              "gos_topk_ratio": {s: runs[f"gos/{s}"]["total_s"]["median"] / runs[f"topk/{s}"]["total_s"]["median"]
+                                 for s in solvers},
+              "runs": runs}
     print(format_bench(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

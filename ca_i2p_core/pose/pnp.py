@@ -1,4 +1,16 @@
-"""Camera pose from 2D-3D correspondences: OpenCV PnP-RANSAC, LM refinement, pose covariance.
+"""Camera pose from 2D-3D correspondences: OpenCV PnP-RANSAC, pose covariance, "no reliable pose" verdicts.
+
+Solvers (``pnp.solver``, numbers in ``PnPConfig``; measurements in docs/latency.md):
+- ``usac`` (default): matches ordered by matching score (PROSAC sampling: the best matches are tried
+  first), capped at ``max_correspondences``, OpenCV's USAC with MSAC scoring and local optimisation; it
+  stops as soon as the best pose's inlier ratio makes ``confidence`` reachable, and after
+  ``usac_max_iterations`` at most. Before it, an early verdict: matches too few or too weak to hold a
+  pose (``min_inliers``, ``verdict_*``) fail at once; after it, a pose with fewer inliers than
+  ``min_inliers`` and ``min_inlier_ratio`` of the matches is reported as no reliable pose, not as a pose.
+- ``usac_magsac`` / ``usac_prosac`` / ``usac_accurate``: OpenCV's presets (same ordering, cap, budget and
+  verdicts), for comparison.
+- ``legacy``: the solver before issue 11, kept for before/after comparisons: classic RANSAC over all
+  matches up to ``iterations``, then LM refinement (``refine``), no verdicts.
 
 The covariance is that of a left perturbation T <- Exp(delta) T of the cloud-to-camera pose with
 delta = (x, y, z, rx, ry, rz) (translation in metres, rotation vector in radians, camera frame):
@@ -16,6 +28,14 @@ from ca_i2p_core.geometry import make_pose
 
 PNP_METHODS = {"P3P": cv2.SOLVEPNP_P3P, "AP3P": cv2.SOLVEPNP_AP3P, "EPNP": cv2.SOLVEPNP_EPNP,
                "ITERATIVE": cv2.SOLVEPNP_ITERATIVE, "SQPNP": cv2.SOLVEPNP_SQPNP}
+USAC_PRESETS = {"usac_magsac": cv2.USAC_MAGSAC, "usac_prosac": cv2.USAC_PROSAC, "usac_accurate": cv2.USAC_ACCURATE}
+SOLVERS = ("usac", *USAC_PRESETS, "legacy")
+USAC_SAMPLERS = {"prosac": cv2.SAMPLING_PROSAC, "uniform": cv2.SAMPLING_UNIFORM}
+USAC_SCORES = {"msac": cv2.SCORE_METHOD_MSAC, "magsac": cv2.SCORE_METHOD_MAGSAC}
+USAC_LOCAL_OPTIM = {"none": cv2.LOCAL_OPTIM_NULL, "inner": cv2.LOCAL_OPTIM_INNER_LO,
+                    "inner_iter": cv2.LOCAL_OPTIM_INNER_AND_ITER_LO, "gc": cv2.LOCAL_OPTIM_GC,
+                    "sigma": cv2.LOCAL_OPTIM_SIGMA}
+NO_RELIABLE_POSE = "no reliable pose"      # reason prefix of the verdicts (a failure, not a wrong pose)
 
 
 @dataclass
@@ -71,32 +91,100 @@ def _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp):
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, cfg_pnp.refine_iterations, cfg_pnp.refine_eps)
     for _ in range(cfg_pnp.refine_rounds):
         rvec, tvec = cv2.solvePnPRefineLM(points[mask], pixels[mask], K, None, rvec, tvec, criteria)
-        proj = cv2.projectPoints(points, rvec, tvec, K, None)[0].reshape(-1, 2)
-        updated = np.linalg.norm(proj - pixels, axis=1) < cfg_pnp.reprojection_error
+        updated = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)
         if updated.sum() < 4 or np.array_equal(updated, mask):
             break
         mask = updated
     return rvec, tvec, mask
 
 
-def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp) -> PnPResult:
-    """PnP-RANSAC on (M, 2) full-resolution pixels (u, v) and (M, 3) cloud points, zero distortion."""
-    pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
-    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    n = len(points)
-    if n < max(cfg_pnp.min_correspondences, 4):
-        return _failed(n, f"{n} correspondences, fewer than the {max(cfg_pnp.min_correspondences, 4)} PnP needs")
-    if cfg_pnp.method not in PNP_METHODS:
-        raise ValueError(f"pnp.method must be one of {sorted(PNP_METHODS)}, got {cfg_pnp.method!r}")
-    K = np.asarray(K, dtype=np.float64)
+def check_config(cfg_pnp) -> None:
+    """ValueError naming the pnp key whose value is not one of its choices."""
+    for key, allowed in (("solver", SOLVERS), ("method", PNP_METHODS), ("usac_sampler", USAC_SAMPLERS),
+                         ("usac_score", USAC_SCORES), ("usac_local_optim", USAC_LOCAL_OPTIM)):
+        if getattr(cfg_pnp, key) not in allowed:
+            raise ValueError(f"pnp.{key} must be one of {sorted(allowed)}, got {getattr(cfg_pnp, key)!r}")
+
+
+def weak_matches(n: int, scores, cfg_pnp) -> str:
+    """Why these matches cannot hold a reliable pose ("" if they might): fewer than ``min_inliers``, or
+    fewer than ``verdict_min_confident`` scoring ``verdict_score`` or more (``scores`` None: not judged)."""
+    if n < cfg_pnp.min_inliers:
+        return f"{n} matches, fewer than the {cfg_pnp.min_inliers} inliers a reliable pose needs"
+    if scores is not None:
+        confident = int(np.count_nonzero(np.asarray(scores) >= cfg_pnp.verdict_score))
+        if confident < cfg_pnp.verdict_min_confident:
+            return (f"{confident} of {n} matches score {cfg_pnp.verdict_score:g} or more, fewer than "
+                    f"{cfg_pnp.verdict_min_confident}")
+    return ""
+
+
+def _usac(pixels, points, K, cfg_pnp):
+    """OpenCV USAC on matches ordered best first: (ok, rvec, tvec)."""
+    if cfg_pnp.solver in USAC_PRESETS:
+        ok, rvec, tvec, _ = cv2.solvePnPRansac(
+            points, pixels, K, None, iterationsCount=cfg_pnp.usac_max_iterations,
+            reprojectionError=cfg_pnp.reprojection_error, confidence=cfg_pnp.confidence,
+            flags=USAC_PRESETS[cfg_pnp.solver])
+        return ok, rvec, tvec
+    params = cv2.UsacParams()
+    params.threshold, params.confidence = cfg_pnp.reprojection_error, cfg_pnp.confidence
+    params.maxIterations, params.randomGeneratorState = cfg_pnp.usac_max_iterations, cfg_pnp.seed
+    params.sampler, params.score = USAC_SAMPLERS[cfg_pnp.usac_sampler], USAC_SCORES[cfg_pnp.usac_score]
+    params.loMethod, params.loIterations = USAC_LOCAL_OPTIM[cfg_pnp.usac_local_optim], cfg_pnp.usac_lo_iterations
+    ok, _, rvec, tvec, _ = cv2.solvePnPRansac(points, pixels, K, None, params=params)
+    return ok, rvec, tvec
+
+
+def _inliers(pixels, points, K, rvec, tvec, threshold) -> np.ndarray:
+    proj = cv2.projectPoints(points, rvec, tvec, K, None)[0].reshape(-1, 2)
+    return np.linalg.norm(proj - pixels, axis=1) < threshold
+
+
+def _legacy(pixels, points, K, cfg_pnp):
+    """The solver before issue 11: (ok, rvec, tvec, mask)."""
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
         points, pixels, K, None, iterationsCount=cfg_pnp.iterations, reprojectionError=cfg_pnp.reprojection_error,
         confidence=cfg_pnp.confidence, flags=PNP_METHODS[cfg_pnp.method])
     if not ok or inliers is None or len(inliers) < 4:
-        return _failed(n, "PnP-RANSAC found no pose with at least 4 inliers")
-    mask = np.zeros(n, dtype=bool)
+        return False, None, None, None
+    mask = np.zeros(len(points), dtype=bool)
     mask[inliers.reshape(-1)] = True
     if cfg_pnp.refine:
         rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
+    return True, rvec, tvec, mask
+
+
+def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, scores=None) -> PnPResult:
+    """PnP-RANSAC on (M, 2) full-resolution pixels (u, v) and (M, 3) cloud points, zero distortion.
+    ``scores`` (M,) are the matching scores (higher = more confident): they order the matches for the
+    USAC solvers and feed the early verdict; None keeps the given order and skips the score test."""
+    check_config(cfg_pnp)
+    pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    n = len(points)
+    weak = "" if cfg_pnp.solver == "legacy" else weak_matches(n, scores, cfg_pnp)
+    if weak:
+        return _failed(n, f"{NO_RELIABLE_POSE}: {weak}")
+    if n < max(cfg_pnp.min_correspondences, 4):
+        return _failed(n, f"{n} correspondences, fewer than the {max(cfg_pnp.min_correspondences, 4)} PnP needs")
+    K = np.asarray(K, dtype=np.float64)
+    if cfg_pnp.solver == "legacy":
+        ok, rvec, tvec, mask = _legacy(pixels, points, K, cfg_pnp)
+        if not ok:
+            return _failed(n, "PnP-RANSAC found no pose with at least 4 inliers")
+    else:
+        order = np.arange(n) if scores is None else np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+        order = order[:cfg_pnp.max_correspondences]
+        ok, rvec, tvec = _usac(pixels[order], points[order], K, cfg_pnp)
+        if not ok or rvec is None:
+            return _failed(n, f"{NO_RELIABLE_POSE}: PnP-RANSAC found no pose")
+        mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)   # all matches, past the cap too
+        needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * n)))
+        if mask.sum() < needed:
+            return _failed(n, f"{NO_RELIABLE_POSE}: the best pose has {int(mask.sum())} inliers of {n} matches, "
+                              f"fewer than {needed} (pnp.min_inliers, pnp.min_inlier_ratio)")
+        if cfg_pnp.usac_refine:
+            rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
     T = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
     return PnPResult(True, T, mask, pose_covariance(pixels[mask], points[mask], K, T))
