@@ -53,6 +53,20 @@ def test_pnp_recovers_pose_with_outliers(scene, solver):
     assert res.num_inliers == int(res.inliers.sum())
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_read_only_intrinsics_are_used_and_left_unchanged(scene, solver):
+    """K from a ROS message is a read-only view; OpenCV's USAC overload refuses such a camera matrix."""
+    world, pixels, K, T = scene
+    pix, pts, _ = _with_outliers(scene)
+    K_msg = np.array(K, dtype=np.float64)
+    K_msg.setflags(write=False)
+    cfg = get_config("compact").pnp
+    cfg.solver = solver
+    res = solve_pnp(pix, pts, K_msg, cfg)
+    assert res.success and np.array_equal(K_msg, K)
+    assert _errors(res.transform, T)[1] < 0.02
+
+
 @pytest.mark.parametrize("solver, key", [("legacy", "refine"), ("usac", "usac_refine")])
 def test_refinement_does_not_hurt(scene, solver, key):
     world, pixels, K, T = scene

@@ -132,7 +132,10 @@ def _usac(pixels, points, K, cfg_pnp):
     params.maxIterations, params.randomGeneratorState = cfg_pnp.usac_max_iterations, cfg_pnp.seed
     params.sampler, params.score = USAC_SAMPLERS[cfg_pnp.usac_sampler], USAC_SCORES[cfg_pnp.usac_score]
     params.loMethod, params.loIterations = USAC_LOCAL_OPTIM[cfg_pnp.usac_local_optim], cfg_pnp.usac_lo_iterations
-    ok, _, rvec, tvec, _ = cv2.solvePnPRansac(points, pixels, K, None, params=params)
+    # this overload declares cameraMatrix input/output: it refuses a read-only K (a message's) and may write
+    # to it, so it gets its own copy
+    ok, _, rvec, tvec, _ = cv2.solvePnPRansac(points, pixels, np.array(K, dtype=np.float64, order="C"), None,
+                                              params=params)
     return ok, rvec, tvec
 
 
