@@ -28,11 +28,33 @@ demo: $(STAMP)
 	mkdir -p work
 	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --json work/demo_replay.json
 
-# Training recipe of the shipped checkpoint (docs/training.md): pairs from redkitchen seq-01,
-# train images/fragments from frames 0-599, validation from 600-699 (no frame in both).
-# Two stages, as the shipped checkpoint was made: stage 1 on calibration `none` pairs (3,500 steps),
-# stage 2 fine-tunes its last.pt on `community` pairs (4,500 steps), the colour model that matches
-# the images (docs/results.md). Both stages resume: run the command again after an interrupt.
+# Pairs of three rooms for the cross-scene protocol (docs/training.md): 7-Scenes redkitchen (train 0-499,
+# in-scene validation 600-699: a 100-frame gap), HoloLens 2 office (frames layout) and the Structure Sensor
+# apartment (frames layout). A run trains on some rooms and is validated on one it never sees.
+XS       ?= work/pairs_xscene
+XS_META  := $(XS)/metadata
+XS_BUILD := $(VPY) -m ca_i2p_core.cli build-pairs --quiet --out $(XS)
+XS_7S    := $(XS_BUILD) --dataset 7scenes --root $(SHARED)/data/7scenes --scenes redkitchen --calibration community \
+	--frames-per-fragment 25 --image-stride 5
+
+$(XS_META)/redkitchen_train.pkl: | $(STAMP)
+	$(XS_7S) --frames 0:500 --name redkitchen_train
+$(XS_META)/redkitchen_val.pkl: | $(STAMP)
+	$(XS_7S) --frames 600:700 --name redkitchen_val
+$(XS_META)/hololens.pkl: | $(STAMP)
+	$(XS_BUILD) --dataset frames --root $(SHARED)/data --scenes hololens --frames-per-fragment 3 --image-stride 2 --name hololens
+$(XS_META)/apt0.pkl: | $(STAMP)
+	$(XS_BUILD) --dataset frames --root $(SHARED)/data --scenes bundlefusion-apt0 --frames-per-fragment 2 \
+		--image-stride 2 --name apt0
+
+.PHONY: xscene-pairs train-xscene
+xscene-pairs: $(XS_META)/redkitchen_train.pkl $(XS_META)/redkitchen_val.pkl $(XS_META)/hololens.pkl $(XS_META)/apt0.pkl
+
+# Training recipe (docs/training.md). Stages 1 and 2 made the first shipped checkpoint (redkitchen only):
+# stage 1 on calibration `none` pairs, stage 2 fine-tunes its last.pt on `community` pairs. Stage 3
+# (`make train-xscene`) fine-tunes stage 2 on redkitchen 0-499 + TRAIN_ROOM, scene-balanced and augmented,
+# validated in-scene on redkitchen 600-699 and cross-scene on HELDOUT (which picks best.pt).
+# Every stage resumes: run the command again after an interrupt.
 ABLATION    ?= M8
 ablation    := $(shell echo $(ABLATION) | tr A-Z a-z)
 PAIRS1      ?= work/pairs_redkitchen
@@ -60,6 +82,16 @@ train-compact: $(STAMP) train-pairs
 		--val-metadata $(PAIRS1)/metadata/val.pkl --out $(RUN1) $(STAGE1_ARGS)
 	$(TRAIN) --data-root $(PAIRS)/data --metadata $(PAIRS)/metadata/train.pkl \
 		--val-metadata $(PAIRS)/metadata/val.pkl --out $(RUN) --init $(RUN1)/last.pt $(TRAIN_ARGS)
+
+TRAIN_ROOM  ?= hololens
+HELDOUT     ?= apt0
+XS_INIT     ?= $(RUN)/last.pt
+XS_RUN      ?= runs/xs_$(ablation)_$(TRAIN_ROOM)
+XS_ARGS     ?= --max-steps 2000 --lr 3e-4 $(if $(filter M8,$(ABLATION)),,--init-drop-modules)
+train-xscene: $(STAMP) xscene-pairs
+	$(TRAIN) --data-root $(XS)/data --metadata $(XS_META)/redkitchen_train.pkl $(XS_META)/$(TRAIN_ROOM).pkl \
+		--val-metadata $(XS_META)/redkitchen_val.pkl --cross-val-metadata $(XS_META)/$(HELDOUT).pkl \
+		--out $(XS_RUN) --init $(XS_INIT) $(XS_ARGS)
 
 # Sample bags (bags/README.md): 7-Scenes redkitchen frames 600-699, pairs mode and map mode, with depth,
 # calibration `community` (as the shipped checkpoint).
