@@ -1,0 +1,22 @@
+"""Collapse check: mean pairwise cosine of a run's coarse patch and node features on two validation pairs
+(1.0 = every feature the same). Usage: python tools/feature_spread.py  (edit the run names below)."""
+import torch, numpy as np
+torch.set_num_threads(2)
+from ca_i2p_core.checkpoint import read_checkpoint, load_into_model
+from ca_i2p_core.model import CAI2P
+from ca_i2p_core.data.dataset import PairDataset
+from ca_i2p_core.model.inputs import training_item
+from ca_i2p_core.data import read_metadata
+import sys
+recs = read_metadata("work/pairs_xscene/metadata/redkitchen_val.pkl")[::40]
+for run in ["xs_scratch_m8", "xs_xfeat_m8", "xs_shipped_m8"]:
+    p = read_checkpoint(f"runs/{run}/last.pt"); cfg = p["config"]
+    m = CAI2P(cfg); load_into_model(m, p["state_dict"], cfg, cfg); m.eval()
+    ds = PairDataset("work/pairs_xscene/data", recs, cfg, train=False)
+    for i in range(len(recs)):
+        item = training_item(ds[i], cfg)
+        with torch.no_grad():
+            out = m(item["inputs"])
+        pf, nf = out["patch_feats"], out["node_feats"][out["node_valid"]]
+        cos_p = (pf @ pf.t()).mean().item(); cos_n = (nf @ nf.t()).mean().item()
+        print(run, f"mean pairwise cos: patches {cos_p:.3f} nodes {cos_n:.3f}  patch-node {(pf @ nf.t()).mean().item():.3f}")
