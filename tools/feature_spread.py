@@ -1,5 +1,5 @@
 """Collapse check: mean pairwise cosine of a run's coarse patch and node features on two validation pairs
-(1.0 = every feature the same). Usage: python tools/feature_spread.py  (edit the run names below)."""
+(1.0 = every feature the same). Usage: python tools/feature_spread.py runs/xs_scratch_m8 runs/xs_shipped_m8 ..."""
 import torch, numpy as np
 torch.set_num_threads(2)
 from ca_i2p_core.checkpoint import read_checkpoint, load_into_model
@@ -9,8 +9,8 @@ from ca_i2p_core.model.inputs import training_item
 from ca_i2p_core.data import read_metadata
 import sys
 recs = read_metadata("work/pairs_xscene/metadata/redkitchen_val.pkl")[::40]
-for run in ["xs_scratch_m8", "xs_xfeat_m8", "xs_shipped_m8"]:
-    p = read_checkpoint(f"runs/{run}/last.pt"); cfg = p["config"]
+for run in sys.argv[1:]:
+    p = read_checkpoint(f"{run}/last.pt"); cfg = p["config"]
     m = CAI2P(cfg); load_into_model(m, p["state_dict"], cfg, cfg); m.eval()
     ds = PairDataset("work/pairs_xscene/data", recs, cfg, train=False)
     for i in range(len(recs)):
