@@ -1,13 +1,16 @@
 """Collapse check: mean pairwise cosine of a run's coarse patch and node features on two validation pairs
 (1.0 = every feature the same). Usage: python tools/feature_spread.py runs/xs_scratch_m8 runs/xs_shipped_m8 ..."""
-import torch, numpy as np
-torch.set_num_threads(2)
-from ca_i2p_core.checkpoint import read_checkpoint, load_into_model
-from ca_i2p_core.model import CAI2P
-from ca_i2p_core.data.dataset import PairDataset
-from ca_i2p_core.model.inputs import training_item
-from ca_i2p_core.data import read_metadata
 import sys
+
+import torch
+
+from ca_i2p_core.checkpoint import load_into_model, read_checkpoint
+from ca_i2p_core.data import read_metadata
+from ca_i2p_core.data.dataset import PairDataset
+from ca_i2p_core.model import CAI2P
+from ca_i2p_core.model.inputs import training_item
+
+torch.set_num_threads(2)
 recs = read_metadata("work/pairs_xscene/metadata/redkitchen_val.pkl")[::40]
 for run in sys.argv[1:]:
     p = read_checkpoint(f"{run}/last.pt"); cfg = p["config"]
