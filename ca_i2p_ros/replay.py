@@ -28,6 +28,7 @@ import numpy as np
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import MetricConfig
 from ca_i2p_core.metrics.registration import registration_rmse, rotation_translation_errors
+from ca_i2p_core.metrics.report import median_p90
 from ca_i2p_ros.map_crop import frustum_mask
 from ca_i2p_ros.params import LocalizerParams
 from msg_tools.bag_reader import BagReader
@@ -122,8 +123,7 @@ def score(results: dict, truth: dict, played: int, failed: int, cfg: MetricConfi
         "frames_failed": failed,
         "RR": 100.0 * ok / played if played else 0.0,
         "RRE": float(np.mean(rre)) if rre else None, "RTE": float(np.mean(rte)) if rte else None,
-        "latency_s": {"median": float(np.median(latencies)) if latencies else None,
-                      "p90": float(np.percentile(latencies, 90)) if latencies else None},
+        "latency_s": median_p90(latencies),
     }
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ca_i2p_core.config import ABLATIONS, PRESETS
+from ca_i2p_core.metrics.report import median_p90
 
 BENCH_PAIRS = Path(__file__).resolve().parents[1] / "bench_pairs"
 MATCHERS = (("gos", True), ("topk", False))
@@ -126,10 +127,6 @@ def _peak_memory_mb(device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0     # Linux reports KiB
 
 
-def _spread(values) -> dict:
-    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
-
-
 def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True) -> dict:
     """Per variant: wall time and stage timings of every timed registration, and each pair's last result."""
     import torch
@@ -168,8 +165,8 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
         per_pair = entry["per_pair"]
         scenes = sorted({p["scene"] for p in per_pair})
         out[name] = {"gos": name.startswith("gos/"), "solver": name.split("/", 1)[1],
-                     "total_s": _spread(entry["totals"]),
-                     "stages": {stage: _spread(v) for stage, v in entry["stages"].items()},
+                     "total_s": median_p90(entry["totals"]),
+                     "stages": {stage: median_p90(v) for stage, v in entry["stages"].items()},
                      "RR": 100.0 * float(np.mean([p["RR"] for p in per_pair])),
                      "RR_per_scene": {s: 100.0 * float(np.mean([p["RR"] for p in per_pair if p["scene"] == s]))
                                       for s in scenes},

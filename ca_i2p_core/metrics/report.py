@@ -20,6 +20,13 @@ def _mean(values) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def median_p90(values) -> dict:
+    """{"median", "p90"} of a latency list (None for both when it is empty)."""
+    if len(values) == 0:
+        return {"median": None, "p90": None}
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
+
+
 def scene_metrics(results: list[dict]) -> dict:
     ok = [r for r in results if r["RR"]]
     m = {k: _mean([r[k] for r in results]) for k in ("IR", "FMR", "RR", "PIR")}

@@ -132,10 +132,7 @@ def _usac(pixels, points, K, cfg_pnp):
     params.maxIterations, params.randomGeneratorState = cfg_pnp.usac_max_iterations, cfg_pnp.seed
     params.sampler, params.score = USAC_SAMPLERS[cfg_pnp.usac_sampler], USAC_SCORES[cfg_pnp.usac_score]
     params.loMethod, params.loIterations = USAC_LOCAL_OPTIM[cfg_pnp.usac_local_optim], cfg_pnp.usac_lo_iterations
-    # this overload declares cameraMatrix input/output: it refuses a read-only K (a message's) and may write
-    # to it, so it gets its own copy
-    ok, _, rvec, tvec, _ = cv2.solvePnPRansac(points, pixels, np.array(K, dtype=np.float64, order="C"), None,
-                                              params=params)
+    ok, _, rvec, tvec, _ = cv2.solvePnPRansac(points, pixels, K, None, params=params)
     return ok, rvec, tvec
 
 
@@ -171,7 +168,9 @@ def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, sc
         return _failed(n, f"{NO_RELIABLE_POSE}: {weak}")
     if n < max(cfg_pnp.min_correspondences, 4):
         return _failed(n, f"{n} correspondences, fewer than the {max(cfg_pnp.min_correspondences, 4)} PnP needs")
-    K = np.asarray(K, dtype=np.float64)
+    # our own writable copy: OpenCV's USAC overload declares cameraMatrix input/output, refuses a read-only
+    # K (a ROS message's) and may write to it
+    K = np.array(K, dtype=np.float64, order="C")
     if cfg_pnp.solver == "legacy":
         ok, rvec, tvec, mask = _legacy(pixels, points, K, cfg_pnp)
         if not ok:

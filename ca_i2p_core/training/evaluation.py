@@ -9,7 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ca_i2p_core.data import load_pair
-from ca_i2p_core.metrics import aggregate, evaluate_pair
+from ca_i2p_core.metrics import aggregate, evaluate_pair, median_p90
 
 
 @dataclass
@@ -45,7 +45,5 @@ def evaluate_records(registrar, data_root, records: list, metric_cfg, progress: 
         if on_pair is not None:
             on_pair(outcome)
     report = aggregate([o.metrics for o in outcomes])
-    latencies = [o.latency_s for o in outcomes]
-    report["latency_s"] = {"median": float(np.median(latencies)) if latencies else None,
-                           "p90": float(np.percentile(latencies, 90)) if latencies else None}
+    report["latency_s"] = median_p90([o.latency_s for o in outcomes])
     return report, outcomes

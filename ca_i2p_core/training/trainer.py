@@ -181,19 +181,20 @@ class Trainer:
         self.amp = self.device.type == "cuda" if opts.amp is None else opts.amp and self.device.type == "cuda"
         self.amp_dtype = torch.bfloat16 if self.amp and torch.cuda.is_bf16_supported() else torch.float16
 
+        self.train_metadata = ", ".join(_paths(opts.metadata))
         self.train_records = [r for path in _paths(opts.metadata) for r in read_metadata(path)]
         if not self.train_records:
-            raise ValueError(f"{', '.join(_paths(opts.metadata))}: no training pairs")
-        self.val_records = read_metadata(opts.val_metadata) if opts.val_metadata else []
-        self.cross_records = read_metadata(opts.cross_val_metadata) if opts.cross_val_metadata else []
-        overlap = self._shared_scenes(self.cross_records)
+            raise ValueError(f"{self.train_metadata}: no training pairs")
+        in_scene = read_metadata(opts.val_metadata) if opts.val_metadata else []
+        cross = read_metadata(opts.cross_val_metadata) if opts.cross_val_metadata else []
+        overlap = self._shared_scenes(cross)
         if overlap:
             raise ValueError(f"{opts.cross_val_metadata}: cross-scene validation holds scenes {overlap} that are also "
                              f"in the training pairs; expected scenes the run never trains on")
-        # (name, records, data root); the last one given picks best.pt: cross-scene when there is one
-        self.val_sets = [(name, recs, root or opts.data_root) for name, recs, root in
-                         (("in_scene", self.val_records, opts.val_data_root),
-                          ("cross_scene", self.cross_records, opts.cross_val_data_root)) if recs]
+        # (name, records, data root, metadata path); the last one picks best.pt: cross-scene when there is one
+        self.val_sets = [(name, recs, root or opts.data_root, path) for name, recs, root, path in
+                         (("in_scene", in_scene, opts.val_data_root, opts.val_metadata),
+                          ("cross_scene", cross, opts.cross_val_data_root, opts.cross_val_metadata)) if recs]
         self.dataset = TrainingItems(PairDataset(opts.data_root, self.train_records, cfg, train=True), cfg)
         self.steps_per_epoch = steps_per_epoch(len(self.dataset), cfg.train.batch_size, self.dist.world_size)
         if self.steps_per_epoch == 0:
@@ -410,7 +411,7 @@ class Trainer:
     def _validate(self) -> None:
         registrar = Registrar(self.model, self.cfg, device=self.device)
         self.last_val = {}
-        for name, all_records, root in self.val_sets:
+        for name, all_records, root, _ in self.val_sets:
             records = spread_subset(all_records, self.opts.val_pairs)
             report, _ = evaluate_records(registrar, root, records, self.cfg.metric, progress=self.opts.progress,
                                          desc=f"validation {name}")
@@ -441,19 +442,14 @@ class Trainer:
                          "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
                          "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info,
                          "pretrained": self.pretrained},
-            "data": {"train": describe_data(self.train_records, ", ".join(_paths(self.opts.metadata)),
-                                            self.opts.data_root),
-                     **{name: describe_data(records, self._val_metadata_path(name), root)
-                        for name, records, root in self.val_sets}},
+            "data": {"train": describe_data(self.train_records, self.train_metadata, self.opts.data_root),
+                     **{name: describe_data(records, path, root) for name, records, root, path in self.val_sets}},
             "metrics": {"val": self.last_val, "val_step": self.last_val_step,
                         "val_pairs": {name: min(len(records), self.opts.val_pairs or len(records))
-                                      for name, records, _ in self.val_sets},
+                                      for name, records, _, _ in self.val_sets},
                         "selected_by": self._selection_set() if self.val_sets else None,
                         "best_val_rr": self.best[0] if self.best[0] >= 0 else None},
         }
-
-    def _val_metadata_path(self, name: str) -> str | None:
-        return self.opts.val_metadata if name == "in_scene" else self.opts.cross_val_metadata
 
     def _save_last(self, collective: bool = True) -> None:
         rng = [_rng_state()]
