@@ -18,8 +18,8 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
-def read_cloud(path) -> np.ndarray:
-    """Read a point cloud; returns float64 (N, 3). Raises CloudFormatError with the reason."""
+def read_cloud(path, dtype=np.float64) -> np.ndarray:
+    """Read a point cloud (.npy, .ply, .pcd) as (N, 3) ``dtype``. Raises CloudFormatError with the reason."""
     path = Path(path)
     if not path.is_file():
         raise CloudFormatError(f"point cloud {path} does not exist")
@@ -30,7 +30,7 @@ def read_cloud(path) -> np.ndarray:
     points = readers[suffix](path)
     if points.ndim != 2 or points.shape[1] != 3:
         raise CloudFormatError(f"point cloud {path}: expected (N, 3) points, got shape {points.shape}")
-    return points.astype(np.float64)
+    return np.ascontiguousarray(points, dtype=dtype)
 
 
 def _read_npy(path: Path) -> np.ndarray:

@@ -12,14 +12,6 @@ from dataclasses import dataclass, field
 
 
 @dataclass
-class DepthConfig:
-    """How a dataset's depth PNG maps to metres."""
-    scale: float = 1000.0          # metres = value / scale
-    max_depth: float = 6.0         # metres; farther values are dropped
-    invalid_values: tuple = (0, 65535)
-
-
-@dataclass
 class DataConfig:
     gray: bool = True              # 2D3D-MATR feeds grayscale minus its own mean; False = RGB
     max_points: int = 30000        # training cloud cap (random subsampling)
@@ -255,8 +247,6 @@ class BagConfig:
     sensor_qos_depth: int = 10                # offered keep-last depth of image / info / cloud / pose topics
     map_qos_depth: int = 1                    # /map/points: reliable + transient-local, latest map only
     jpeg_quality: int = 95                    # CompressedImage jpeg
-    sync_tolerance: float = 0.005             # seconds: header stamps closer than this pair up
-    sync_window: float = 1.0                  # seconds (bag time) an image waits for its partners
 
 
 @dataclass
@@ -357,3 +347,37 @@ def get_config(name: str = "compact", ablation: str | None = None) -> Config:
         raise ValueError(f"unknown config preset {name!r}; expected one of {sorted(PRESETS)}")
     cfg = PRESETS[name]()
     return apply_ablation(cfg, ablation) if ablation else cfg
+
+
+INFERENCE_SECTIONS = ("matching", "gos", "pnp", "metric")
+TRAINING_SECTIONS = ("data", "augment", "loss", "train")
+
+
+def apply_overrides(cfg: Config, overrides: list[str], sections: tuple = INFERENCE_SECTIONS) -> None:
+    """``section.key=value`` items (``--set``) onto ``cfg``, each value parsed as the type of the value it
+    replaces; only keys of ``sections`` may change (a checkpoint's architecture never does)."""
+    for item in overrides:
+        name, sep, text = item.partition("=")
+        section, _, key = name.strip().partition(".")
+        target = getattr(cfg, section, None)
+        if not sep or section not in sections or not hasattr(target, key):
+            raise ValueError(f"--set {item!r}: expected SECTION.KEY=VALUE with a key of {', '.join(sections)}, "
+                             f"e.g. {sections[0]}.{dataclasses.fields(getattr(cfg, sections[0]))[0].name}=...")
+        setattr(target, key, _parse_like(getattr(target, key), text, item, name))
+
+
+def _parse_like(current, text: str, item: str, name: str):
+    if isinstance(current, bool):
+        if text.lower() not in ("true", "false"):
+            raise ValueError(f"--set {item!r}: {name} is a bool, expected true or false")
+        return text.lower() == "true"
+    if isinstance(current, tuple):
+        try:
+            return tuple(type(v)(t) for v, t in zip(current, text.split(","), strict=True))
+        except ValueError as err:
+            raise ValueError(f"--set {item!r}: {name} is a tuple of {len(current)}, e.g. "
+                             f"{','.join(map(str, current))}: {err}") from err
+    try:
+        return type(current)(text)
+    except ValueError as err:
+        raise ValueError(f"--set {item!r}: {name} is a {type(current).__name__}: {err}") from err

@@ -145,3 +145,25 @@ def _save(fig, path) -> Path:
     fig.savefig(path)
     _plt().close(fig)
     return path
+
+
+def trajectory_figure(path, estimated: dict, truth: dict, title: str) -> Path:
+    """Top (xy) and side (xz) views of the true camera positions and the localizer's; ``estimated`` and
+    ``truth`` map a stamp to a 4x4 T_cloud_cam."""
+    plt = _plt()
+    stamps = sorted(truth)
+    gt = np.array([truth[s][:3, 3] for s in stamps]).reshape(-1, 3)
+    est = np.array([estimated[s][:3, 3] for s in stamps if s in estimated]).reshape(-1, 3)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, (i, j, names) in zip(axes, [(0, 1, "xy"), (0, 2, "xz")]):
+        ax.plot(gt[:, i], gt[:, j], "-o", color="tab:green", ms=3, label="ground truth")
+        if len(est):
+            ax.plot(est[:, i], est[:, j], "x", color="tab:red", ms=6, label="localizer")
+        ax.set_xlabel(f"{names[0]} (m)")
+        ax.set_ylabel(f"{names[1]} (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -8,7 +8,8 @@ intrinsics matrix, points that are not Nx3) raise ``RegistrationInputError`` (a 
 the argument. Conditions of the data itself (an empty cloud, a cloud that is all NaN, too few
 matches, matches too weak for a reliable pose: the reason then starts with ``pose.pnp.NO_RELIABLE_POSE``)
 give ``success=False`` with a ``reason``. Non-finite points are dropped and counted; clouds
-above ``data.max_points`` are subsampled deterministically.
+above the point budget (``point_budget``: ``data.max_points``, or a caller's lower cap) are subsampled
+deterministically, here and nowhere else.
 """
 from __future__ import annotations
 
@@ -20,9 +21,12 @@ import numpy as np
 import torch
 
 from ca_i2p_core.config import Config, get_config
-from ca_i2p_core.geometry import GeometryError, random_subset, validate_intrinsics, validate_pose
-from ca_i2p_core.model import CAI2P, prepare_inputs
-from ca_i2p_core.model.inputs import inputs_to
+from ca_i2p_core.geometry import GeometryError, random_subset, validate_intrinsics
+from ca_i2p_core.matching.coarse import coarse_match
+from ca_i2p_core.matching.fine import Matches, fine_match
+from ca_i2p_core.model import CAI2P
+from ca_i2p_core.model.inputs import inputs_to, prepare_inputs
+from ca_i2p_core.ops.timing import StageTimer
 from ca_i2p_core.pose.pnp import solve_pnp
 
 SUBSAMPLE_SEED = 0
@@ -83,6 +87,19 @@ def check_points(points) -> np.ndarray:
     return arr
 
 
+@torch.no_grad()
+def match_features(out: dict, inputs: dict, cfg: Config, timings: dict) -> Matches:
+    """Coarse pairs (GOS or mutual top-k, ``gos.enabled``), then fine matches inside them, from the
+    network's features ``out`` of ``inputs``; stage times go to ``timings`` (coarse_matching, fine_matching)."""
+    timer = StageTimer(timings)
+    with torch.autocast(out["patch_feats"].device.type, enabled=False):   # Sinkhorn and scores in float32
+        pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], inputs["node_valid"], cfg)
+        timer.lap("coarse_matching")
+        matches = fine_match(out["image_fine"], out["point_fine"], inputs, pairs, scores, cfg.matching)
+    timer.lap("fine_matching")
+    return matches
+
+
 class Registrar:
     def __init__(self, model: CAI2P, cfg: Config, device="cpu", warning: str = ""):
         self.cfg, self.device = cfg, torch.device(device)
@@ -108,21 +125,26 @@ class Registrar:
         return cls(model, cfg, device)
 
     # ------------------------------------------------------------------------------------------ inputs
-    def _clean_points(self, points: np.ndarray) -> tuple[np.ndarray, int]:
+    def point_budget(self, max_points: int | None = None) -> int:
+        """Points the network gets: the model's ``data.max_points``, lowered by a caller's positive cap."""
+        cap = self.cfg.data.max_points
+        return min(cap, max_points) if max_points and max_points > 0 else cap
+
+    def _clean_points(self, points: np.ndarray, max_points: int | None) -> tuple[np.ndarray, int]:
         finite = np.isfinite(points).all(1)
         points = points[finite]
-        cap = self.cfg.data.max_points
+        cap = self.point_budget(max_points)
         if len(points) > cap:
             points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
         return points.astype(np.float32), int((~finite).sum())
 
-    def _prepare(self, image, K, points, timings):
+    def _prepare(self, image, K, points, timings, max_points=None):
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
         except GeometryError as err:
             raise RegistrationInputError(f"K: {err}") from err
-        points, dropped = self._clean_points(check_points(points))
+        points, dropped = self._clean_points(check_points(points), max_points)
         notes = [self.warning] if self.warning else []
         if dropped:
             notes.append(f"dropped {dropped} non-finite points")
@@ -134,20 +156,15 @@ class Registrar:
         return K, points, dropped, notes, inputs
 
     # ------------------------------------------------------------------------------------------ calls
-    def register(self, image: np.ndarray, K: np.ndarray, points: np.ndarray, prior: np.ndarray | None = None
+    def register(self, image: np.ndarray, K: np.ndarray, points: np.ndarray, max_points: int | None = None
                  ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
-        ``prior`` (a 4x4 T_cam_cloud guess) is validated; the matcher is global and does not need it.
+        The matcher is global: it needs no prior pose. ``max_points`` lowers the point budget.
         """
         start = time.perf_counter()
         timings: dict = {}
-        if prior is not None:
-            try:
-                validate_pose(prior, what="prior")
-            except GeometryError as err:
-                raise RegistrationInputError(str(err)) from err
-        K, points, dropped, notes, inputs = self._prepare(image, K, points, timings)
+        K, points, dropped, notes, inputs = self._prepare(image, K, points, timings, max_points)
         if inputs is None:
             timings["total"] = time.perf_counter() - start
             what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
@@ -159,8 +176,8 @@ class Registrar:
                            f"{len(points)}-point cloud is too sparse", timings, dropped, len(points), notes)
         with torch.inference_mode():
             out = self.model(inputs)
-            matches = self.model.match(out)
-        timings.update(out["timings"])
+            timings.update(out["timings"])
+            matches = match_features(out, inputs, self.cfg, timings)
         t0 = time.perf_counter()
         pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
         timings["pnp"] = time.perf_counter() - t0
@@ -176,14 +193,14 @@ class Registrar:
             raise RegistrationInputError("points: no finite points to compute features of")
         with torch.inference_mode():
             out = self.model(inputs)
-        valid = out["node_valid"]
+        valid = inputs["node_valid"]
         return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
 
     def patch_overlap(self, image, K, points, depth, cloud_to_image) -> np.ndarray:
         """Ground-truth overlap (P, Nn) of the patches ``register`` builds for these inputs (evaluation
         only: it needs depth and the true pose). ``res.patch_pairs`` index it; PIR counts overlap > 0."""
         from ca_i2p_core.data.ground_truth import correspondences
-        from ca_i2p_core.model.patches import patch_overlaps, pyramid_grids
+        from ca_i2p_core.ops.patches import patch_overlaps, pyramid_grids
 
         _, points, _, _, inputs = self._prepare(image, K, points, {})
         if inputs is None:

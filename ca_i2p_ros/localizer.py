@@ -4,12 +4,18 @@
     python -m ca_i2p_ros.localizer ...
 
 Thin over the library: messages become numpy with msg_tools, frames go through
-``LocalizerCore.process`` (which calls ``Registrar.register``), outcomes become messages. See
-config/localizer.yaml for every parameter, docs/architecture.md for the topics.
+``ca_i2p_core.localization.LocalizerCore.process`` (which calls ``Registrar.register``), outcomes
+become messages. See config/localizer.yaml for every parameter, docs/architecture.md for the topics.
 
-Threads: the executor thread only queues messages (and pairs them by stamp); one worker thread
-converts and registers the newest synchronized frame. A frame that is replaced before the worker
-takes it is dropped and counted; frames are never queued behind a slow registration.
+Threads:
+- the executor thread (subscriptions, the reset service, the diagnostics timer) only pairs messages by
+  stamp, counts them, and hands work to the worker: it converts nothing and looks nothing up, so a large
+  map or a slow TF never delays an image callback; ``~/reset`` is answered at once (a frame being
+  registered meanwhile is discarded by the core's generation check);
+- one worker thread takes, in this order, the newest pending map, the newest pending /initialpose and
+  the newest synchronized frame, converts and registers it, and publishes the outcome. A frame replaced
+  before the worker takes it is dropped and counted; frames never queue behind a slow registration.
+Counters, rates, latencies and the last outcome are shared by both threads under ``self._lock``.
 """
 from __future__ import annotations
 
@@ -33,13 +39,13 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.stamp_sync import ApproximateSync
+from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
+from ca_i2p_core.localization.tracker import Frame, FrameError, LocalizerCore, Outcome, undistort
+from ca_i2p_core.metrics.report import median_p90
 from ca_i2p_ros import qos
-from ca_i2p_ros.params import LocalizerParams
-from ca_i2p_ros.processing import Frame, FrameError, LocalizerCore, Outcome, undistort
-from ca_i2p_ros.sync import ApproximateSync
-from ca_i2p_ros.tf_buffer import TransformBuffer, TransformError
 from msg_tools import camera_info as mt_camera, images as mt_images, pointcloud as mt_cloud, poses as mt_poses
-from msg_tools.errors import MessageError
 from msg_tools.typestore import NS_PER_S, stamp_to_ns
 
 try:
@@ -49,6 +55,7 @@ except ImportError:                      # no ROS install and `make venv` could 
 
 NODE_NAME = "ca_i2p_localizer"
 RATE_WINDOW_S = 5.0                      # input and processing rates are averaged over this window
+LATENCY_WINDOW = 100                     # frames the latency and stage-time statistics are taken over
 WARN_THROTTLE_S = 5.0
 
 
@@ -68,31 +75,39 @@ class _Rate:
         return len(self._times) / RATE_WINDOW_S
 
 
-class _LatestSlot:
-    """Holds the newest frame for the worker; putting a frame over an untaken one drops the old one."""
+class _WorkQueue:
+    """What the worker does next: the newest pending map, then the newest /initialpose, then the newest
+    frame. Putting an item over an untaken one of its kind replaces it (``put`` says so)."""
+
+    KINDS = ("map", "initial_pose", "frame")
 
     def __init__(self):
         self._cond = threading.Condition()
-        self._item = None
+        self._items: dict = {}
         self._closed = False
 
-    def put(self, item) -> bool:
+    def put(self, kind: str, item) -> bool:
         with self._cond:
-            replaced = self._item is not None
-            self._item = item
+            replaced = kind in self._items
+            self._items[kind] = item
             self._cond.notify()
             return replaced
 
-    def take(self, timeout: float = 0.5):
+    def take(self, timeout: float = 0.5) -> tuple[str, object] | None:
         with self._cond:
-            if self._item is None and not self._closed:
+            if not self._items and not self._closed:
                 self._cond.wait(timeout)
-            item, self._item = self._item, None
-            return item
+            for kind in self.KINDS:
+                if kind in self._items:
+                    return kind, self._items.pop(kind)
+            return None
 
-    def clear(self) -> None:
+    def clear(self, kind: str | None = None) -> None:
         with self._cond:
-            self._item = None
+            if kind is None:
+                self._items.clear()
+            else:
+                self._items.pop(kind, None)
 
     def close(self) -> None:
         with self._cond:
@@ -111,29 +126,54 @@ def _rgb_of(image_msg) -> np.ndarray:
     return mt_images.image_to_rgb(image_msg)
 
 
-class LocalizerLogic:
-    """What the plain and the lifecycle node share; the node classes only say when each step runs."""
+STAT_KEYS = ("frames_received", "frames_localized", "frames_failed", "frames_dropped", "frames_bad_input")
 
-    # --- setup ----------------------------------------------------------------------------------
-    def _declare_parameters(self) -> None:
+
+class LocalizerLogic:
+    """What the plain and the lifecycle node share; the node classes only say when each step runs.
+    Every member is declared here; ``_configure`` fills the ones that need parameters."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)          # rclpy's Node or LifecycleNode
+        self.p: LocalizerParams | None = None
+        self.core: LocalizerCore | None = None
+        self.tf: TransformBuffer | None = None
+        self.sync: ApproximateSync | None = None
+        self.active = False
+        self._subs: list = []
+        self._pubs: dict = {}
+        self._reset_srv = self._diag_timer = None
+        self._work_queue = _WorkQueue()
+        self._worker: threading.Thread | None = None
+        self._lock = threading.Lock()                  # the members below: both threads touch them
+        self.stats = dict.fromkeys(STAT_KEYS, 0)
+        self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
+        self.latencies: deque = deque(maxlen=LATENCY_WINDOW)
+        self.stage_times: deque = deque(maxlen=LATENCY_WINDOW)   # registrar timings of processed frames
+        self.last_outcome: Outcome | None = None
+        self.last_success_time: float | None = None
+        self._warned: dict[str, float] = {}
         docs = LocalizerParams.docs()
         for name, default in LocalizerParams.defaults().items():
             self.declare_parameter(name, default, ParameterDescriptor(description=docs[name]))
-        self._subs, self._pubs, self._worker = [], {}, None
-        self.core = None
-        self._warned: dict[str, float] = {}
 
     def _read_parameters(self) -> LocalizerParams:
         values = {name: self.get_parameter(name).value for name in LocalizerParams.defaults()}
         return LocalizerParams(**values).validate()
 
+    def _count(self, *keys: str) -> None:
+        with self._lock:
+            for key in keys:
+                self.stats[key] += 1
+
     def _warn(self, key: str, text: str, once: bool = False) -> None:
         """Log a warning at most every WARN_THROTTLE_S per key (or once)."""
         now = time.monotonic()
-        last = self._warned.get(key)
-        if last is not None and (once or now - last < WARN_THROTTLE_S):
-            return
-        self._warned[key] = now
+        with self._lock:
+            last = self._warned.get(key)
+            if last is not None and (once or now - last < WARN_THROTTLE_S):
+                return
+            self._warned[key] = now
         self.get_logger().warning(text)
 
     def _configure(self) -> bool:
@@ -146,12 +186,11 @@ class LocalizerLogic:
             return False
         self.core = LocalizerCore(registrar, p)
         self.tf = TransformBuffer(p.tf_cache_s)
-        self.stats = {k: 0 for k in ("frames_received", "frames_localized", "frames_failed", "frames_dropped",
-                                     "frames_bad_input")}
-        self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
-        self.latencies: deque = deque(maxlen=100)
-        self.last_outcome: Outcome | None = None
-        self.last_success_time = None
+        with self._lock:                                  # a new configuration starts its counts afresh
+            self.stats = dict.fromkeys(STAT_KEYS, 0)
+            self.latencies.clear()
+            self.stage_times.clear()
+            self.last_outcome, self.last_success_time = None, None
         self.sync = ApproximateSync("image", ["camera_info"] + (["points"] if p.cloud_mode == "scan" else []),
                                     int(p.sync_slop_s * NS_PER_S), p.sync_queue_size)
         self._pubs = {
@@ -173,7 +212,7 @@ class LocalizerLogic:
         # wall-clock timer: with use_sim_time a paused bag must not stop the diagnostics
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._slot = _LatestSlot()
+        self._work_queue = _WorkQueue()
         self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
         self._worker.start()
         self._publish_status()
@@ -214,7 +253,7 @@ class LocalizerLogic:
             self.destroy_subscription(sub)
         self._subs = []
         self.sync.clear()
-        self._slot.clear()
+        self._work_queue.clear()
 
     def _cleanup(self) -> None:
         self._stop_worker()
@@ -225,9 +264,13 @@ class LocalizerLogic:
         self.destroy_timer(self._diag_timer)
         self.core = None
 
+    def shutdown(self) -> None:
+        self.active = False
+        self._stop_worker()
+
     def _stop_worker(self) -> None:
         if self._worker is not None:
-            self._slot.close()
+            self._work_queue.close()
             self._worker.join(timeout=30)
             self._worker = None
 
@@ -235,20 +278,19 @@ class LocalizerLogic:
     def _add(self, topic: str, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if topic == "image":
-            self.stats["frames_received"] += 1
+            self._count("frames_received")
             if stamp == 0:
-                self.stats["frames_bad_input"] += 1
-                self.stats["frames_failed"] += 1
+                self._count("frames_bad_input", "frames_failed")
                 self._warn("stamp0", "image with stamp 0 ignored: poses carry the image's capture time, so the "
                            "image header must have one")
                 self._publish_status()          # one state per image handled, as for a processed frame
                 return
-        self.rates[topic].tick()
-        frame = self.sync.add(topic, stamp, msg)
-        if frame is not None:
-            if self._slot.put(frame):
-                self.stats["frames_dropped"] += 1
-        elif topic == "image" and self.sync.received["image"] > self.p.sync_queue_size:
+        with self._lock:
+            self.rates[topic].tick()
+        for frame in self.sync.add(topic, stamp, msg):
+            if self._work_queue.put("frame", frame):
+                self._count("frames_dropped")
+        if topic == "image" and self.sync.received["image"] > self.p.sync_queue_size:
             missing = [t for t in self.sync.others if self.sync.received[t] == 0]
             if missing:
                 self._warn("no_partner", f"{self.sync.received['image']} images but nothing yet on "
@@ -265,7 +307,15 @@ class LocalizerLogic:
         self._add("points", msg)
 
     def _on_map(self, msg) -> None:
-        self.rates["points"].tick()
+        with self._lock:
+            self.rates["points"].tick()
+        self._work_queue.put("map", msg)            # converted on the worker: a map can be millions of points
+
+    def _on_initial_pose(self, msg) -> None:
+        self._work_queue.put("initial_pose", msg)   # its TF lookup runs on the worker
+
+    # --- map and initial pose (worker thread) ---------------------------------------------------------
+    def _set_map(self, msg) -> None:
         try:
             cloud = mt_cloud.cloud_to_numpy(msg)
             self.core.set_map(cloud.points, str(msg.header.frame_id))
@@ -275,7 +325,7 @@ class LocalizerLogic:
         self.get_logger().info(f"map received: {len(cloud.points)} points in frame {msg.header.frame_id!r}"
                                + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else ""))
 
-    def _on_initial_pose(self, msg) -> None:
+    def _set_initial_pose(self, msg) -> None:
         try:
             T = mt_poses.pose_to_matrix(msg)
             frame = str(msg.header.frame_id)
@@ -307,7 +357,8 @@ class LocalizerLogic:
 
     def _on_reset(self, request, response):
         self.core.reset()
-        self._slot.clear()
+        self._work_queue.clear("initial_pose")       # a pose sent before the reset is forgotten with it
+        self._work_queue.clear("frame")
         self._publish_status()
         response.success, response.message = True, "prior forgotten; state not_initialized"
         self.get_logger().info("reset: " + response.message)
@@ -335,41 +386,52 @@ class LocalizerLogic:
         return self.p.camera_frame or image_frame or "camera_optical_frame"
 
     def _work(self) -> None:
-        while not self._slot.closed:
-            synced = self._slot.take()
-            if synced is None:
+        while not self._work_queue.closed:
+            item = self._work_queue.take()
+            if item is None:
                 continue
-            camera_frame = ""
+            kind, msg = item
             try:
-                frame, camera_frame = self._frame(synced)
-            except ValueError as err:            # MessageError, FrameError
-                outcome = Outcome(synced["stamp_ns"], False, str(err), self.core.state, bad_input=True)
-            else:
-                outcome = self.core.process(frame)
-            if not getattr(self, "active", False):
-                continue
-            try:
-                self._publish_outcome(outcome, camera_frame, synced)
-            except Exception as err:             # never let one frame kill the worker
-                self.get_logger().error(f"publishing the result of frame {outcome.stamp_ns} failed: {err!r}")
+                if kind == "map":
+                    self._set_map(msg)
+                elif kind == "initial_pose":
+                    self._set_initial_pose(msg)
+                else:
+                    self._process(msg)
+            except Exception as err:             # never let one message stop the worker
+                self.get_logger().error(f"handling a {kind} message failed: {err!r}")
+
+    def _process(self, synced: dict) -> None:
+        camera_frame = ""
+        try:
+            frame, camera_frame = self._frame(synced)
+        except ValueError as err:            # MessageError, FrameError
+            outcome = Outcome(synced["stamp_ns"], False, str(err), self.core.state, bad_input=True)
+        else:
+            outcome = self.core.process(frame)
+        if self.active:
+            self._publish_outcome(outcome, camera_frame, synced)
 
     def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
-        self.rates["processed"].tick()
         latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S
-        self.latencies.append(latency)
-        if out.bad_input:
-            self.stats["frames_bad_input"] += 1
+        with self._lock:                 # counters and last outcome together: diagnostics see them agree
+            self.rates["processed"].tick()
+            self.latencies.append(latency)
+            if not out.bad_input:
+                self.stage_times.append(out.timings)
+            self.stats["frames_bad_input"] += int(out.bad_input)
+            if out.success:
+                self.stats["frames_localized"] += 1
+                self.last_success_time = time.monotonic()
+            else:
+                self.stats["frames_failed"] += 1
+            self.last_outcome = out
         if not out.success:
-            self.stats["frames_failed"] += 1
-            self.last_outcome = out          # after the counters: diagnostics never show a stamp ahead of them
             # throttled per kind of reason: a stream of one bad input does not flood, a new problem shows
             kind = "".join(c for c in out.reason[:48] if not c.isdigit())
             self._warn(f"no_pose:{kind}", f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
             self._publish_status()
             return
-        self.stats["frames_localized"] += 1
-        self.last_success_time = time.monotonic()
-        self.last_outcome = out
         frame_id = self.p.map_frame or out.cloud_frame or "map"
         self._pubs["pose"].publish(mt_poses.pose_stamped(out.T_cloud_cam, frame_id, out.stamp_ns, flavor="rclpy"))
         self._pubs["pose_cov"].publish(mt_poses.pose_with_covariance_stamped(
@@ -426,24 +488,32 @@ class LocalizerLogic:
             self._pubs["status"].publish(String(data=self.core.state))
 
     def diagnostics_values(self) -> dict:
-        core, out = self.core, self.last_outcome
-        lat = sorted(self.latencies)
+        core = self.core
+        with self._lock:
+            out, stats, latencies = self.last_outcome, dict(self.stats), list(self.latencies)
+            stage_times, last_success = list(self.stage_times), self.last_success_time
+            rates = {k: r.hz() for k, r in self.rates.items()}
+        lat = median_p90(latencies)
         values = {
             "state": core.state, "cloud_mode": self.p.cloud_mode, "prior": core.prior_source,
-            **{k: str(v) for k, v in self.stats.items()},
+            **{k: str(v) for k, v in stats.items()},
             "frames_unsynced": str(self.sync.unsynced),
-            "rate_hz": f"{self.rates['processed'].hz():.2f}",
-            "image_rate_hz": f"{self.rates['image'].hz():.2f}",
-            "camera_info_rate_hz": f"{self.rates['camera_info'].hz():.2f}",
-            "points_rate_hz": f"{self.rates['points'].hz():.2f}",
-            "latency_s": f"{self.latencies[-1]:.3f}" if lat else "nan",
-            "latency_median_s": f"{lat[len(lat) // 2]:.3f}" if lat else "nan",
+            "rate_hz": f"{rates['processed']:.2f}",
+            "image_rate_hz": f"{rates['image']:.2f}",
+            "camera_info_rate_hz": f"{rates['camera_info']:.2f}",
+            "points_rate_hz": f"{rates['points']:.2f}",
+            "latency_s": f"{latencies[-1]:.3f}" if latencies else "nan",
+            "latency_median_s": f"{lat['median']:.3f}" if latencies else "nan",
             "inliers": str(out.num_inliers) if out else "0",
-            "last_success_age_s": (f"{time.monotonic() - self.last_success_time:.2f}"
-                                   if self.last_success_time else "never"),
+            "last_success_age_s": f"{time.monotonic() - last_success:.2f}" if last_success else "never",
             "last_reason": out.reason if out and not out.success else "",
             "last_stamp_ns": str(out.stamp_ns) if out else "0",
         }
+        # per-stage registration times over the last LATENCY_WINDOW frames (prepare, backbones, ..., pnp, total)
+        for stage in sorted({k for t in stage_times for k in t}):
+            times = median_p90([t[stage] for t in stage_times if stage in t])
+            values[f"time_{stage}_median_s"] = f"{times['median']:.4f}"
+            values[f"time_{stage}_p90_s"] = f"{times['p90']:.4f}"
         if self.p.cloud_mode == "map":
             values["map_points"] = str(0 if core.map_points is None else len(core.map_points))
             if core.prior is None:
@@ -470,23 +540,14 @@ class LocalizerNode(LocalizerLogic, Node):
     """The plain node: configures and activates itself at start-up."""
 
     def __init__(self, **kwargs):
-        Node.__init__(self, NODE_NAME, **kwargs)
-        self._declare_parameters()
+        super().__init__(**kwargs)
         if not self._configure():
             raise SystemExit(1)
         self._activate()
 
-    def shutdown(self) -> None:
-        self.active = False
-        self._stop_worker()
-
 
 class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
     """Managed node: configure loads the model, activate subscribes, deactivate unsubscribes."""
-
-    def __init__(self, **kwargs):
-        LifecycleNode.__init__(self, NODE_NAME, **kwargs)
-        self._declare_parameters()
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         return TransitionCallbackReturn.SUCCESS if self._configure() else TransitionCallbackReturn.FAILURE
@@ -506,10 +567,6 @@ class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.shutdown()
         return TransitionCallbackReturn.SUCCESS
-
-    def shutdown(self) -> None:
-        self.active = False
-        self._stop_worker()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,10 +16,9 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
 from msg_tools.bag_reader import BagReader
-from msg_tools.typestore import message_class, time_msg
+from msg_tools.typestore import NS_PER_S, message_class, time_msg
 from ca_i2p_ros import qos as node_qos
 
-NS_PER_S = 1_000_000_000
 
 
 def header_stamp_ns(cdr: bytes) -> int:

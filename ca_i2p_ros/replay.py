@@ -3,12 +3,11 @@
     ca-i2p replay BAG_DIR [--checkpoint CKPT] [--json OUT] [--record OUT_BAG] [--rate R | --fast] [--direct]
 
 The node runs as a subprocess on a private ROS_DOMAIN_ID with loopback-only discovery and
-use_sim_time (the player publishes ``/clock``). Poses are matched to ``/ground_truth/pose`` by stamp;
-RR counts frames whose RMSE over the frame's cloud is below 0.1 m, RRE / RTE are averaged over those.
-Frame accounting: every image played is processed (a pose came back), failed (the node processed
-it and published no pose) or dropped (never processed: superseded by a newer frame or lost); the
-three add up to frames_played. ``--fast`` waits for the node's result after each frame, so nothing
-is dropped. ``--direct`` skips DDS and calls the node's processing function on the bag's frames.
+use_sim_time (the player publishes ``/clock``). Poses are matched to ``/ground_truth/pose`` by stamp
+and scored by ``ca_i2p_core.localization.scoring`` (RR, RRE, RTE, frame accounting, latency, per-stage
+times from the node's /diagnostics). ``--fast`` waits for the node's result after each frame, so nothing
+is dropped. ``--direct`` skips DDS and runs the node's processing on the bag's frames
+(``msg_tools.replay.run_direct``).
 """
 from __future__ import annotations
 
@@ -20,38 +19,23 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import MetricConfig
-from ca_i2p_core.metrics.registration import registration_rmse, rotation_translation_errors
-from ca_i2p_core.metrics.report import median_p90
-from ca_i2p_ros.map_crop import frustum_mask
-from ca_i2p_ros.params import LocalizerParams
-from msg_tools.bag_reader import BagReader
-from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
+from ca_i2p_core.figures import trajectory_figure
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.scoring import Result, format_summary, score
+from msg_tools.replay import NODE, bag_layout, ground_truth, run_direct, write_record
+from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC
 
 # the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/
 _SOURCE_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds_profile.xml"
 _INSTALLED_PROFILE = Path(sys.prefix) / "share" / "ca_i2p_ros" / "config" / "fastdds_profile.xml"
 PROFILE = _SOURCE_PROFILE if _SOURCE_PROFILE.is_file() else _INSTALLED_PROFILE
-NODE = "/ca_i2p_localizer"
-NS_PER_S = 1_000_000_000
-
-
-@dataclass
-class Result:
-    """What came back for one played frame."""
-    stamp_ns: int
-    T_cloud_cam: np.ndarray | None = None
-    latency_s: float | None = None
 
 
 class ReplayError(RuntimeError):
-    pass
+    """The run over DDS could not be completed (the node did not start, a result did not come)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,99 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds to wait for the node to start, and for one frame's result")
     parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="extra node parameter (repeatable), e.g. --param min_inliers:=30")
-
-
-# --- the bag --------------------------------------------------------------------------------------------
-def bag_layout(bag_path) -> dict:
-    with BagReader(bag_path) as bag:
-        topics = bag.topics
-        for t in (IMAGE_TOPIC, INFO_TOPIC, GT_TOPIC):
-            bag.require(t)
-    if CLOUD_TOPIC in topics:
-        mode, cloud = "scan", CLOUD_TOPIC
-    elif MAP_TOPIC in topics:
-        mode, cloud = "map", MAP_TOPIC
-    else:
-        raise ReplayError(f"{bag_path}: neither {CLOUD_TOPIC} (pairs mode) nor {MAP_TOPIC} (map mode) in the bag")
-    return {"cloud_mode": mode, "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC, cloud]}
-
-
-def ground_truth(bag_path, layout: dict) -> dict:
-    """stamp -> (T_cloud_cam, the frame's cloud for the RMSE: the scan, or the map seen from the true pose)."""
-    from msg_tools.sync import SampleSync
-    out = {}
-    for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"]):
-        points = np.asarray(s.points, dtype=np.float64)
-        if s.from_map:
-            points = points[frustum_mask(points, geo.invert(s.T_cloud_cam), s.K, s.camera.width, s.camera.height,
-                                         LocalizerParams().map_max_range_m, 0.0)]
-        out[s.stamp_ns] = (s.T_cloud_cam, points, s.cloud_frame)
-    return out
-
-
-# --- scoring --------------------------------------------------------------------------------------------
-def score(results: dict, truth: dict, played: int, failed: int, cfg: MetricConfig | None = None) -> dict:
-    cfg = cfg or MetricConfig()
-    processed = [r for r in results.values() if r.T_cloud_cam is not None]
-    ok, rre, rte, rmse = 0, [], [], {}
-    for r in processed:
-        if r.stamp_ns not in truth:
-            continue
-        T_gt, cloud, _ = truth[r.stamp_ns]
-        gt, est = geo.invert(T_gt), geo.invert(r.T_cloud_cam)         # T_cam_cloud, as the metrics take
-        rmse[r.stamp_ns] = registration_rmse(cloud, gt, est) if len(cloud) else float("inf")
-        if rmse[r.stamp_ns] < cfg.rr_rmse:
-            ok += 1
-            e_r, e_t = rotation_translation_errors(gt, est)
-            rre.append(e_r)
-            rte.append(e_t)
-    latencies = [r.latency_s for r in processed if r.latency_s is not None]
-    dropped = played - len(processed) - failed
-    return {
-        "frames_played": played, "frames_processed": len(processed), "frames_dropped": dropped,
-        "frames_failed": failed,
-        "RR": 100.0 * ok / played if played else 0.0,
-        "RRE": float(np.mean(rre)) if rre else None, "RTE": float(np.mean(rte)) if rte else None,
-        "latency_s": median_p90(latencies),
-    }
-
-
-def format_summary(s: dict, title: str) -> str:
-    f = lambda v, spec: "-" if v is None else format(v, spec)   # noqa: E731
-    lat = s["latency_s"]
-    return "\n".join([
-        title,
-        f"  frames   played {s['frames_played']}  processed {s['frames_processed']}  dropped {s['frames_dropped']}"
-        f"  failed {s['frames_failed']}",
-        f"  RR (%)   {s['RR']:.1f}      (RMSE < 0.1 m over the frame's cloud, of the frames played)",
-        f"  RRE (deg) {f(s['RRE'], '.2f')}   RTE (m) {f(s['RTE'], '.3f')}   (over registered frames)",
-        f"  latency  median {f(lat['median'], '.3f')} s   p90 {f(lat['p90'], '.3f')} s",
-    ])
-
-
-# --- --direct -------------------------------------------------------------------------------------------
-def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, int, int, list]:
-    from ca_i2p_core.registrar import Registrar
-    from msg_tools.sync import SampleSync
-    from ca_i2p_ros.processing import Frame, LocalizerCore, undistort
-    registrar = Registrar.from_checkpoint(params.checkpoint or None, device=params.device)
-    core = LocalizerCore(registrar, params)
-    results, failed, played, outcomes, current_map = {}, 0, 0, [], None
-    for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"]):
-        played += 1
-        if s.from_map and s.points is not current_map:
-            core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
-            current_map = s.points
-        frame = Frame(s.stamp_ns, undistort(s.image, s.camera), s.K, s.camera.width, s.camera.height,
-                      None if s.from_map else np.asarray(s.points, dtype=np.float64), s.cloud_frame)
-        start = time.perf_counter()
-        out = core.process(frame)
-        outcomes.append(out)
-        if out.success:
-            results[s.stamp_ns] = Result(s.stamp_ns, out.T_cloud_cam, time.perf_counter() - start)
-        else:
-            failed += 1
-    return results, played, failed, outcomes
 
 
 # --- over DDS ---------------------------------------------------------------------------------------------
@@ -303,59 +194,6 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
         rclpy.try_shutdown()
 
 
-# --- outputs ----------------------------------------------------------------------------------------------
-def write_record(path, bag_path, recorded: list, outcomes: list, truth: dict) -> None:
-    """The node's outputs beside the ground truth, in one MCAP bag (Foxglove shows both trajectories)."""
-    from msg_tools.bag_writer import BagWriter, qos
-    from msg_tools.poses import pose_stamped, pose_with_covariance_stamped
-    from msg_tools.typestore import make
-    from msg_tools.topics import GT_TOPIC
-    rows = list(recorded)
-    for out in outcomes:                           # --direct: build the messages the node would publish
-        rows.append((f"{NODE}/status", out.stamp_ns, make("std_msgs/msg/String", data=out.state)))
-        if out.success:
-            rows.append((f"{NODE}/pose", out.stamp_ns, pose_stamped(out.T_cloud_cam, out.cloud_frame, out.stamp_ns)))
-            rows.append((f"{NODE}/pose_with_covariance", out.stamp_ns, pose_with_covariance_stamped(
-                out.T_cloud_cam, out.covariance, out.cloud_frame, out.stamp_ns)))
-    types = {f"{NODE}/pose": "geometry_msgs/msg/PoseStamped", f"{NODE}/status": "std_msgs/msg/String",
-             f"{NODE}/pose_with_covariance": "geometry_msgs/msg/PoseWithCovarianceStamped",
-             "/tf": "tf2_msgs/msg/TFMessage", GT_TOPIC: "geometry_msgs/msg/PoseStamped"}
-    with BagReader(bag_path) as bag:
-        gt = [(GT_TOPIC, m.log_time_ns, m.msg) for m in bag.messages([GT_TOPIC], decode=False)]
-    rows = sorted(rows + gt, key=lambda r: r[1])
-    with BagWriter(path) as out:
-        for topic in sorted({r[0] for r in rows}):
-            latched = topic.endswith(("pose_with_covariance", "status"))
-            out.add_topic(topic, types[topic], qos(reliable=True, transient_local=latched, depth=1 if latched else 10))
-        for topic, stamp, msg in rows:
-            out.write(topic, stamp, msg)
-
-
-def plot_trajectories(path, results: dict, truth: dict, title: str) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    stamps = sorted(truth)
-    gt = np.array([truth[s][0][:3, 3] for s in stamps])
-    est = np.array([results[s].T_cloud_cam[:3, 3] for s in stamps if s in results]).reshape(-1, 3)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    for ax, (i, j, names) in zip(axes, [(0, 1, "xy"), (0, 2, "xz")]):
-        ax.plot(gt[:, i], gt[:, j], "-o", color="tab:green", ms=3, label="ground truth")
-        if len(est):
-            ax.plot(est[:, i], est[:, j], "x", color="tab:red", ms=6, label="localizer")
-        ax.set_xlabel(f"{names[0]} (m)")
-        ax.set_ylabel(f"{names[1]} (m)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
-        ax.legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def _params_from_args(args, layout: dict) -> dict:
     params = {"cloud_mode": layout["cloud_mode"], "input_qos": "reliable"}
     if args.checkpoint:
@@ -370,13 +208,6 @@ def _params_from_args(args, layout: dict) -> dict:
     return params
 
 
-def _typed(params: dict) -> LocalizerParams:
-    defaults = LocalizerParams.defaults()
-    typed = {k: type(defaults[k])(v) if not isinstance(defaults[k], bool) else str(v).lower() == "true"
-             for k, v in params.items()}
-    return LocalizerParams(**typed).validate()
-
-
 def run(args) -> int:
     bag_path = Path(args.bag)
     try:
@@ -384,28 +215,39 @@ def run(args) -> int:
             raise ReplayError(f"--record {args.record}: exists already; remove it or choose another path")
         layout = bag_layout(bag_path)
         node_params = _params_from_args(args, layout)
-        truth = ground_truth(bag_path, layout)
+        params = LocalizerParams.from_strings(node_params)      # what the node runs with, --param included
+        truth = ground_truth(bag_path, layout, params)
         if args.direct:
-            results, played, failed, outcomes = run_direct(bag_path, layout, _typed(node_params))
-            recorded, how = [], "direct (no DDS)"
+            results, played, failed, outcomes = run_direct(bag_path, layout, params)
+            recorded, how, diag = [], "direct (no DDS)", {}
         else:
-            results, played, failed, recorded, _ = run_dds(bag_path, layout, node_params, args)
+            results, played, failed, recorded, diag = run_dds(bag_path, layout, node_params, args)
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
     except (ReplayError, ValueError, OSError) as err:
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)
         return 1
-    summary = score(results, truth, played, failed)
+    summary = score(results, truth, played, failed, MetricConfig(), [o.timings for o in outcomes if o.success])
+    if diag:
+        summary["stages_s"] = stage_times_of(diag)
     title = f"ca-i2p replay {bag_path.name} ({layout['cloud_mode']} mode, {how})"
     print(format_summary(summary, title))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
     if args.record:
-        write_record(args.record, bag_path, recorded, outcomes, truth)
+        write_record(args.record, bag_path, recorded, outcomes)
         print(f"recorded the node's outputs and the ground truth into {args.record}")
     plot = args.plot or (str(Path(args.record) / "trajectories.png") if args.record else
                          str(Path(args.json).with_suffix(".png")) if args.json else f"{bag_path.name}_trajectories.png")
-    print(f"trajectory plot: {plot_trajectories(plot, results, truth, title)}")
+    figure = trajectory_figure(plot, {s: r.T_cloud_cam for s, r in results.items()},
+                               {s: t.T_cloud_cam for s, t in truth.items()}, title)
+    print(f"trajectory plot: {figure}")
     return 0
+
+
+def stage_times_of(diag: dict) -> dict:
+    """Per-stage {"median", "p90"} seconds from the node's diagnostics (``time_<stage>_median_s`` / ``_p90_s``)."""
+    stages = sorted(k[len("time_"):-len("_median_s")] for k in diag if k.startswith("time_") and k.endswith("_median_s"))
+    return {s: {q: float(diag[f"time_{s}_{q}_s"]) for q in ("median", "p90")} for s in stages}
 
 
 def main(argv=None) -> int:

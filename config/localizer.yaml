@@ -1,4 +1,4 @@
-# Every parameter of ca_i2p_localizer with its default (ca_i2p_ros/params.py holds the same values).
+# Every parameter of ca_i2p_localizer with its default (ca_i2p_core/localization/params.py holds the same values).
 # Use: ca_i2p_localizer --ros-args --params-file config/localizer.yaml
 /**:
   ros__parameters:

@@ -7,21 +7,10 @@ from datetime import datetime, timezone
 
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
+from ca_i2p_core.data.build_pairs import parse_frames
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
 from msg_tools.errors import BagError
 from msg_tools.typestore import NS_PER_S
-
-
-def parse_frames(text: str | None) -> tuple | None:
-    if not text:
-        return None
-    try:
-        a, b = (int(x) for x in text.split(":"))
-    except ValueError:
-        raise BagError(f"--frames {text!r}: expected A:B with integers 0 <= A < B") from None
-    if not 0 <= a < b:
-        raise BagError(f"--frames {text!r}: expected 0 <= A < B")
-    return a, b
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

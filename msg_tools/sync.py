@@ -1,14 +1,14 @@
 """Synchronized samples from a bag for the replay evaluation: image + camera info + cloud (or the current
 map) + ground truth (+ depth), paired by header stamp.
 
-Pairing: an image waits up to ``window`` seconds of bag time for its partners, then takes, per partner
-topic, the message whose header stamp is nearest to its own, if within ``tolerance``. A latched cloud
-topic (offered transient-local, e.g. ``/map/points``) is not paired by stamp: each image gets the latest
-map received. Images missing a partner are skipped and counted in ``stats``.
+Pairing is the node's (``ca_i2p_core.localization.stamp_sync.ApproximateSync``, in order, nothing
+superseded): per partner topic the message whose header stamp is nearest the image's, within the node's
+``sync_slop_s`` unless told otherwise, so ``replay --direct`` and a replay over DDS pair the same frames.
+A latched cloud topic (offered transient-local, e.g. ``/map/points``) is not paired by stamp: each image
+gets the latest map received. Images missing a partner are skipped and counted in ``stats``.
 """
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -16,7 +16,8 @@ import numpy as np
 from rosbags.interfaces import QosDurability
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.config import BagConfig
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.stamp_sync import NS_PER_S, ApproximateSync
 from msg_tools.bag_reader import BagReader
 from msg_tools.camera_info import CameraModel, camera_info_to_model
 from msg_tools.errors import MessageError
@@ -25,7 +26,10 @@ from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix
 from msg_tools.topics import (CLOUD_TOPIC, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC,
                               TOPIC_TYPES)
-from msg_tools.typestore import NS_PER_S, stamp_to_ns
+from msg_tools.typestore import stamp_to_ns
+
+
+BAG_QUEUE = 256          # messages kept per topic while an image waits for its partners
 
 
 @dataclass
@@ -65,8 +69,7 @@ class SampleSync:
 
     def __init__(self, bag, image_topic: str = IMAGE_TOPIC, info_topic: str = INFO_TOPIC,
                  cloud_topic: str | None = None, gt_topic: str | None = GT_TOPIC, depth_topic: str | None = None,
-                 cfg: BagConfig | None = None):
-        cfg = cfg or BagConfig()
+                 slop_s: float = LocalizerParams.sync_slop_s):
         self.bag = bag if isinstance(bag, BagReader) else BagReader(bag)
         topics = self.bag.topics
         if cloud_topic is None:
@@ -85,63 +88,42 @@ class SampleSync:
         self.latched = cloud_topic == MAP_TOPIC or any(
             q.durability == QosDurability.TRANSIENT_LOCAL for q in info.offered_qos)
         self.partners = [t for t in (info_topic, None if self.latched else cloud_topic, gt_topic, depth_topic) if t]
-        self.tolerance = int(cfg.sync_tolerance * NS_PER_S)
-        self.window = int(cfg.sync_window * NS_PER_S)
+        self.slop_ns = int(slop_s * NS_PER_S)
         self.stats = {"images": 0, "samples": 0} | {f"no {t}": 0 for t in self.partners}
         if self.latched:
             self.stats[f"no {cloud_topic}"] = 0
-        self._map_cache: tuple[int, object] | None = None
+        self._map_cache: tuple[object, np.ndarray] | None = None
 
     def __iter__(self) -> Iterator[Sample]:
-        buffers = {t: deque() for t in self.partners}
-        pending: deque = deque()            # (stamp, log time, image msg, current map msg)
+        # a bag holds every message: queues long enough that no partner is evicted before its image pairs
+        sync = ApproximateSync(self.image_topic, self.partners, self.slop_ns, queue_size=BAG_QUEUE, newest_only=False)
         current_map = None
-        last_stamp = None
         topics = [self.image_topic, self.cloud_topic] + self.partners
         for m in self.bag.messages(sorted(set(topics))):
-            stamp = stamp_to_ns(m.msg.header.stamp)
+            if self.latched and m.topic == self.cloud_topic:
+                current_map = m.msg
+                continue
             if m.topic == self.image_topic:
                 self.stats["images"] += 1
-                pending.append((stamp, m.log_time_ns, m.msg, current_map))
-            elif self.latched and m.topic == self.cloud_topic:
-                current_map = m.msg
-            else:
-                buffers[m.topic].append((stamp, m.msg))
-            while pending and pending[0][1] + self.window < m.log_time_ns:
-                last_stamp = pending[0][0]
-                sample = self._resolve(pending.popleft(), buffers, current_map)
-                if sample is not None:
-                    yield sample
-            oldest = pending[0][0] if pending else last_stamp
-            if oldest is not None:
-                for buf in buffers.values():
-                    while buf and buf[0][0] < oldest - self.tolerance:
-                        buf.popleft()
-        while pending:
-            sample = self._resolve(pending.popleft(), buffers, current_map)
-            if sample is not None:
-                yield sample
+            msg = (m.msg, current_map) if m.topic == self.image_topic else m.msg
+            yield from self._samples(sync.add(m.topic, stamp_to_ns(m.msg.header.stamp), msg), sync)
+        yield from self._samples(sync.flush(), sync)
 
-    def _nearest(self, buf, stamp: int):
-        best = min(buf, key=lambda e: abs(e[0] - stamp), default=None)
-        return best[1] if best is not None and abs(best[0] - stamp) <= self.tolerance else None
-
-    def _resolve(self, entry, buffers, map_now) -> Sample | None:
-        stamp, _, image_msg, map_then = entry
-        found = {t: self._nearest(buffers[t], stamp) for t in self.partners}
-        for topic, msg in found.items():
-            if msg is None:
-                self.stats[f"no {topic}"] += 1
-                return None
-        cloud_msg = (map_then or map_now) if self.latched else found[self.cloud_topic]
-        if cloud_msg is None:
-            self.stats[f"no {self.cloud_topic}"] += 1
-            return None
-        try:
-            return self._sample(stamp, image_msg, found, cloud_msg)
-        except MessageError as err:
-            raise MessageError(f"{self.bag.path}: sample at stamp {stamp} ns (image on {self.image_topic}): "
-                               f"{err}") from None
+    def _samples(self, sets: list[dict], sync: ApproximateSync) -> Iterator[Sample]:
+        for topic in self.partners:
+            self.stats[f"no {topic}"] = sync.missing[topic]
+        for found in sets:
+            image_msg, map_then = found.pop(self.image_topic)
+            stamp = found.pop("stamp_ns")
+            cloud_msg = map_then if self.latched else found[self.cloud_topic]
+            if cloud_msg is None:
+                self.stats[f"no {self.cloud_topic}"] += 1
+                continue
+            try:
+                yield self._sample(stamp, image_msg, found, cloud_msg)
+            except MessageError as err:
+                raise MessageError(f"{self.bag.path}: sample at stamp {stamp} ns (image on {self.image_topic}): "
+                                   f"{err}") from None
 
     def _cloud_points(self, cloud_msg) -> np.ndarray:
         if not self.latched:

@@ -15,11 +15,11 @@ import numpy as np
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
+from ca_i2p_core.localization.stamp_sync import NS_PER_S
 from msg_tools.errors import MessageError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FLAVORS = ("rosbags", "rclpy")
-NS_PER_S = 1_000_000_000
 
 
 def _rclpy_msgtype(msg) -> str | None:

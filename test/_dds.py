@@ -21,19 +21,11 @@ PROFILE = REPO / "config" / "fastdds_profile.xml"
 _domains = itertools.count()
 
 
-ACCURACY_TARGET_RR = 80.0   # issue 4's validation target for the shipped checkpoint
-
-
-def checkpoint_or_skip() -> Path:
-    """Accuracy checks (poses within 10 cm) run against the shipped checkpoint once it meets its
-    validation target; below it they skip with the checkpoint's own measured RR as the reason."""
-    from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
-    if not DEFAULT_CHECKPOINT.exists():
-        pytest.skip(f"no shipped checkpoint at {DEFAULT_CHECKPOINT} yet: an untrained model localizes nothing")
-    rr = load_checkpoint()[2]["metrics"]["eval"]["mean"]["RR"]
-    if rr < ACCURACY_TARGET_RR:
-        pytest.skip(f"shipped checkpoint's validation RR is {rr:.1f} % < the {ACCURACY_TARGET_RR:.0f} % target "
-                    f"(docs/results.md): 10 cm accuracy is not claimed for it")
+def shipped_checkpoint() -> Path:
+    """The shipped checkpoint. Accuracy tests hold it to fixed bars on the sample bags; they never skip
+    on what the checkpoint says about itself."""
+    from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT
+    assert DEFAULT_CHECKPOINT.is_file(), f"the package ships {DEFAULT_CHECKPOINT}; it is missing"
     return DEFAULT_CHECKPOINT
 
 
@@ -140,8 +132,9 @@ def stamp_ns(msg) -> int:
 
 @functools.lru_cache(maxsize=None)
 def _truth(name: str) -> dict:
-    from ca_i2p_ros.replay import bag_layout, ground_truth
-    return ground_truth(BAGS / name, bag_layout(BAGS / name))
+    from ca_i2p_core.localization.params import LocalizerParams
+    from msg_tools.replay import bag_layout, ground_truth
+    return ground_truth(BAGS / name, bag_layout(BAGS / name), LocalizerParams())
 
 
 def pose_error(pose_msg, bag: str, image_stamp: int) -> tuple[float, float]:
@@ -151,7 +144,7 @@ def pose_error(pose_msg, bag: str, image_stamp: int) -> tuple[float, float]:
     from ca_i2p_core import geometry as geo
     from ca_i2p_core.metrics.registration import registration_rmse
     from msg_tools.poses import pose_to_matrix
-    T_gt, cloud, _ = _truth(bag)[image_stamp]
-    T = pose_to_matrix(pose_msg)
-    return (registration_rmse(cloud, geo.invert(T_gt), geo.invert(T)),
+    truth = _truth(bag)[image_stamp]
+    T_gt, T = truth.T_cloud_cam, pose_to_matrix(pose_msg)
+    return (registration_rmse(truth.points, geo.invert(T_gt), geo.invert(T)),
             float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3])))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader, ReaderError
 
-from ca_i2p_core.config import BagConfig
+from ca_i2p_core.localization.params import LocalizerParams
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, make_camera_info
@@ -135,7 +135,7 @@ def test_missing_and_bad_messages_name_topic_and_message(tmp_path):
 
 
 def test_sync_pairs_by_stamp_within_tolerance(tmp_path):
-    tol = int(BagConfig().sync_tolerance * NS_PER_S)
+    tol = int(LocalizerParams().sync_slop_s * NS_PER_S)         # the node's own pairing slop
     jitter = {(INFO_TOPIC, 1): tol // 2, (GT_TOPIC, 2): tol * 3, (CLOUD_TOPIC, 3): tol - 1}
     bag = write_stream(tmp_path / "b", n=6, jitter=jitter, drop={(INFO_TOPIC, 4)})
     sync = SampleSync(bag)

@@ -57,11 +57,12 @@ def test_missing_truncated_and_foreign_files(tmp_path):
         load_checkpoint(tmp_path / "pickled_module.pt")
 
 
-def test_default_path_error_names_the_recipe():
-    if DEFAULT_CHECKPOINT.is_file():
-        pytest.skip("the shipped checkpoint exists")
+def test_default_path_error_names_the_recipe(tmp_path, monkeypatch):
+    """A source tree without the shipped file (a clone without it, a broken install) says how to make it."""
+    import ca_i2p_core.checkpoint as checkpoint
+    monkeypatch.setattr(checkpoint, "DEFAULT_CHECKPOINT", tmp_path / "ca_i2p_compact_m8.pt")
     with pytest.raises(CheckpointError, match="make train-compact"):
-        load_checkpoint()
+        checkpoint.load_checkpoint()
 
 
 def test_mismatch_names_the_differences(tmp_path):
@@ -100,8 +101,7 @@ MEDIUM_PAIRS = ("redkitchen/seq-01/000620/000675-025f", "redkitchen/seq-01/00060
 
 @pytest.fixture(scope="module")
 def shipped():
-    if not DEFAULT_CHECKPOINT.is_file():
-        pytest.skip(f"no shipped checkpoint at {DEFAULT_CHECKPOINT} yet (make train-compact, then eval --export)")
+    assert DEFAULT_CHECKPOINT.is_file(), f"the package ships {DEFAULT_CHECKPOINT}; it is missing"
     return DEFAULT_CHECKPOINT
 
 

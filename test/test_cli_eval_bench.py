@@ -52,7 +52,7 @@ def test_eval_table_json_and_figures(setup, capsys):
 
 
 @pytest.mark.parametrize("item, message", [("gos.readout", "expected SECTION.KEY=VALUE"),
-                                           ("image.base_width=8", "inference setting"),
+                                           ("image.base_width=8", "a key of matching, gos, pnp, metric"),
                                            ("pnp.iterations=many", "pnp.iterations is a int"),
                                            ("gos.enabled=yes", "expected true or false")])
 def test_eval_set_refuses_bad_overrides(setup, capsys, item, message):

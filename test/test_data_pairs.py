@@ -12,7 +12,7 @@ from ca_i2p_core.config import get_config
 from ca_i2p_core.data import load_pair, read_metadata
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.build_pairs import BuildOptions, build
-from ca_i2p_core.data.dataset import PairDataset, collate_single
+from ca_i2p_core.data.dataset import PairDataset
 
 
 def test_slice_pairs_layout_and_overlaps(built_pairs):
@@ -119,7 +119,7 @@ def test_dataset_sample(built_pairs, train):
     cfg = get_config("compact")
     ds = PairDataset(out / "data", out / "metadata" / "slice.pkl", cfg, train=train)
     torch.manual_seed(0)
-    s = collate_single([ds[0]])
+    s = ds[0]
     assert s["image"].shape == (1, 480, 640) and s["image"].dtype == torch.float32
     assert abs(float(s["image"].mean())) < 1e-4
     assert s["depth"].shape == (480, 640) and s["K"].shape == (3, 3) and s["transform"].shape == (4, 4)

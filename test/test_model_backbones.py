@@ -7,10 +7,11 @@ import torch
 from _model_pair import real_pair
 
 from ca_i2p_core.config import get_config
-from ca_i2p_core.model.image_backbone import ImageBackbone, sample_fine
+from ca_i2p_core.model.image_backbone import ImageBackbone
+from ca_i2p_core.ops.sampling import sample_fine
 from ca_i2p_core.model.inputs import prepare_inputs
-from ca_i2p_core.model.kpconv import build_pyramid, kernel_disposition
-from ca_i2p_core.model.patches import image_patches
+from ca_i2p_core.ops.kpconv import build_pyramid, kernel_disposition
+from ca_i2p_core.ops.patches import image_patches
 from ca_i2p_core.model.point_backbone import PointBackbone
 from ca_i2p_core.model.transformer import FourierPosition, FusionTransformer, fourier_embed
 

@@ -8,8 +8,9 @@ from _model_pair import real_pair
 
 from ca_i2p_core.config import ABLATIONS, get_config
 from ca_i2p_core.model import CAI2P
-from ca_i2p_core.model.inputs import training_item
-from ca_i2p_core.model.patches import patch_overlaps
+from ca_i2p_core.registrar import match_features
+from ca_i2p_core.training.items import training_item
+from ca_i2p_core.ops.patches import patch_overlaps
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +104,9 @@ def test_switches_change_what_they_should(item):
         topk.load_state_dict(full.state_dict())
         c = topk(item["inputs"])
         torch.testing.assert_close(a["patch_feats"], c["patch_feats"])
-        pairs_gos, pairs_topk = full.match(a).patch_pairs, topk.match(c).patch_pairs
+        inputs = item["inputs"]
+        pairs_gos = match_features(a, inputs, full.cfg, {}).patch_pairs
+        pairs_topk = match_features(c, inputs, topk.cfg, {}).patch_pairs
         assert not np.array_equal(pairs_gos, pairs_topk)
         # GOS reads the plan's mutual top-k (docs/gos_readout.md): not one-to-one by design (the old mutual
         # arg-max was, and matched patches outside the overlap); an untrained plan is weak: the fallback count

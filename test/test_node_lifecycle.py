@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from _dds import NodeProcess, Peer, bag_frames, checkpoint_or_skip, new_domain, pose_error, stamp_ns, wait_until
+from _dds import NodeProcess, Peer, bag_frames, shipped_checkpoint, new_domain, pose_error, stamp_ns, wait_until
 
 IMAGE, INFO, MAP, GT = "/camera/color/image_raw", "/camera/color/camera_info", "/map/points", "/ground_truth/pose"
 NODE = "/ca_i2p_localizer"
@@ -113,7 +113,7 @@ def test_initial_pose_sets_the_prior_and_frames_are_processed(env):
 
 
 def test_map_mode_poses_are_within_10cm(env):
-    checkpoint_or_skip()
+    shipped_checkpoint()
     errors = []
     for frame in env["frames"][2:]:
         stamp = stamp_ns(frame[IMAGE])

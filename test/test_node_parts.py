@@ -7,11 +7,12 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_ros.map_crop import crop_map, frustum_mask, subsample
-from ca_i2p_ros.params import LocalizerParams
-from ca_i2p_ros.processing import Frame, FrameError, camera_pose_covariance, validate_frame
-from ca_i2p_ros.sync import ApproximateSync
-from ca_i2p_ros.tf_buffer import TransformBuffer, TransformError, interpolate
+from ca_i2p_core.localization.covariance import camera_pose_covariance
+from ca_i2p_core.localization.map_crop import crop_map, frustum_mask
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.stamp_sync import ApproximateSync
+from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError, interpolate
+from ca_i2p_core.localization.tracker import Frame, FrameError, validate_frame
 
 from conftest import REPO
 
@@ -77,20 +78,20 @@ def test_tf_cache_forgets_old_samples():
 # --- approximate-time sync ------------------------------------------------------------------------------
 def test_sync_pairs_exact_stamps_at_once():
     sync = ApproximateSync("image", ["info", "cloud"], slop_ns=S // 100)
-    assert sync.add("image", 10, "img") is None
-    assert sync.add("info", 10, "inf") is None
-    out = sync.add("cloud", 10, "pc")
+    assert sync.add("image", 10, "img") == []
+    assert sync.add("info", 10, "inf") == []
+    [out] = sync.add("cloud", 10, "pc")
     assert out == {"image": "img", "info": "inf", "cloud": "pc", "stamp_ns": 10}
 
 
 def test_sync_waits_for_the_closest_partner_within_slop():
     sync = ApproximateSync("image", ["cloud"], slop_ns=20)
     sync.add("cloud", 90, "early")
-    assert sync.add("image", 100, "img") is None          # a closer cloud may still come
-    out = sync.add("cloud", 101, "close")
+    assert sync.add("image", 100, "img") == []          # a closer cloud may still come
+    [out] = sync.add("cloud", 101, "close")
     assert out["cloud"] == "close"
     sync.add("image", 200, "img2")
-    assert sync.add("cloud", 300, "far") is None           # 100 ns away > slop: never paired
+    assert sync.add("cloud", 300, "far") == []           # 100 ns away > slop: never paired
     assert sync.unsynced == 0
 
 
@@ -98,7 +99,7 @@ def test_sync_keeps_only_the_newest_frame_and_counts_the_rest():
     sync = ApproximateSync("image", ["info"], slop_ns=5)
     for k in range(4):
         sync.add("image", 100 * k, f"img{k}")
-    out = sync.add("info", 300, "inf3")
+    [out] = sync.add("info", 300, "inf3")
     assert out["image"] == "img3"
     assert sync.unsynced == 3                               # images 0..2 can never be used now
     assert sync.pending("image") == 0
@@ -109,6 +110,20 @@ def test_sync_queue_overflow_counts_unsynced_images():
     for k in range(5):
         sync.add("image", 100 * k, k)
     assert sync.unsynced == 2 and sync.pending("image") == 3
+
+
+def test_sync_in_order_mode_emits_every_image_that_has_partners():
+    """Bag reading (newest_only=False): images in order, none superseded; an image whose partner topic has
+    moved past its slop is dropped and counted by topic; flush() resolves the last ones."""
+    sync = ApproximateSync("image", ["info"], slop_ns=5, newest_only=False)
+    for k in range(4):
+        assert sync.add("image", 100 * k, f"img{k}") == []
+    assert [o["image"] for o in sync.add("info", 0, "inf0")] == ["img0"]
+    assert sync.add("info", 98, "inf1") == []              # a closer info may still come for img1
+    assert [o["image"] for o in sync.add("info", 300, "inf3")] == ["img1", "img3"]   # info moved past img2
+    assert sync.missing == {"info": 1} and sync.unsynced == 1
+    assert sync.add("image", 400, "img4") == []            # its info may still come
+    assert sync.flush() == [] and sync.missing == {"info": 2}     # end of the bag: none within the slop
 
 
 # --- map crop -------------------------------------------------------------------------------------------
@@ -124,18 +139,8 @@ def test_frustum_crop_keeps_what_the_camera_sees():
     assert np.all(geo.visible(cam, K, 640, 480, max_depth=6.0))
     wider = frustum_mask(points, T_cam_map, K, 640, 480, max_range=6.0, margin=0.25)
     assert wider.sum() > mask.sum() and np.all(wider[mask])
-    cropped = crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0, max_points=500)
-    assert len(cropped) == 500
-    np.testing.assert_array_equal(cropped, crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0, 500))
-    assert len(crop_map(points, None, K, 640, 480, 6.0, 0.0, 1000)) == 1000     # no prior: whole map
-
-
-def test_subsample_is_deterministic_and_keeps_small_clouds():
-    pts = np.arange(30).reshape(10, 3).astype(float)
-    assert subsample(pts, 20) is pts
-    a, b = subsample(pts, 4), subsample(pts, 4)
-    np.testing.assert_array_equal(a, b)
-    assert len(a) == 4
+    np.testing.assert_array_equal(crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0), points[mask])
+    assert crop_map(points, None, K, 640, 480, 6.0, 0.0) is points       # no prior: the whole map
 
 
 # --- covariance -----------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ import copy
 import numpy as np
 import pytest
 
-from _dds import NodeProcess, Peer, bag_frames, checkpoint_or_skip, new_domain, pose_error, stamp_ns, wait_until
+from _dds import NodeProcess, Peer, bag_frames, shipped_checkpoint, new_domain, pose_error, stamp_ns, wait_until
 
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
@@ -190,7 +190,7 @@ def test_reset_returns_to_not_initialized(env):
 
 
 def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(env):
-    checkpoint_or_skip()
+    shipped_checkpoint()
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from ca_i2p_ros import qos
     from ca_i2p_ros.localizer import TFMessage

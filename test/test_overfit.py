@@ -13,7 +13,7 @@ from _model_pair import real_pair
 from ca_i2p_core.config import get_config
 from ca_i2p_core.metrics.registration import evaluate_pair
 from ca_i2p_core.model import CAI2P
-from ca_i2p_core.model.inputs import training_item
+from ca_i2p_core.training.items import training_item
 from ca_i2p_core.registrar import Registrar
 
 MAX_STEPS = 300

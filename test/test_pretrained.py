@@ -19,7 +19,8 @@ from ca_i2p_core.config import get_config
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model import pretrained_encoders as pe
 from ca_i2p_core.model.image_backbone import ImageBackbone
-from ca_i2p_core.model.inputs import prepare_image, training_item
+from ca_i2p_core.model.inputs import prepare_image
+from ca_i2p_core.training.items import training_item
 
 ENCODERS = sorted(pe.ENCODERS)
 

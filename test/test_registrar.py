@@ -103,7 +103,7 @@ def test_bad_images_raise_clear_errors(registrar, pair, image, message):
         registrar.register(image, pair.K, pair.points)
 
 
-def test_bad_intrinsics_points_and_prior_raise_clear_errors(registrar, pair):
+def test_bad_intrinsics_and_points_raise_clear_errors(registrar, pair):
     with pytest.raises(RegistrationInputError, match="K: .*not invertible"):
         registrar.register(pair.image, np.zeros((3, 3)), pair.points)
     with pytest.raises(RegistrationInputError, match="K: .*3x3"):
@@ -112,9 +112,15 @@ def test_bad_intrinsics_points_and_prior_raise_clear_errors(registrar, pair):
         registrar.register(pair.image, pair.K, pair.points[:, :2])
     with pytest.raises(RegistrationInputError, match="points: expected an Nx3"):
         registrar.register(pair.image, pair.K, [["a", "b", "c"]])
-    with pytest.raises(RegistrationInputError, match="prior"):
-        registrar.register(pair.image, pair.K, pair.points, prior=np.ones((4, 4)))
     assert issubclass(RegistrationInputError, ValueError)
+
+
+def test_one_point_budget_rule(registrar, pair):
+    """The model's data.max_points, lowered (never raised) by a caller's cap; 0 / None keep the model's."""
+    cap = registrar.cfg.data.max_points
+    assert registrar.point_budget() == registrar.point_budget(0) == registrar.point_budget(10 * cap) == cap
+    assert registrar.point_budget(500) == 500
+    assert registrar.register(pair.image, pair.K, pair.points, max_points=500).used_points == 500
 
 
 def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path):

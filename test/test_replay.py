@@ -9,9 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from _dds import BAGS, checkpoint_or_skip, dds_env, new_domain
+from _dds import BAGS, shipped_checkpoint, dds_env, new_domain
 
-KEYS = {"frames_played", "frames_processed", "frames_dropped", "frames_failed", "RR", "RRE", "RTE", "latency_s"}
+KEYS = {"frames_played", "frames_processed", "frames_dropped", "frames_failed", "RR", "rr_rmse_m", "RRE", "RTE",
+        "latency_s", "stages_s"}
 POSE = "/ca_i2p_localizer/pose"
 
 
@@ -48,6 +49,9 @@ def test_accounting_adds_up_and_json_has_every_key(runs):
         assert summary["frames_played"] == (summary["frames_processed"] + summary["frames_dropped"]
                                             + summary["frames_failed"])
         assert summary["frames_dropped"] == 0          # --direct never drops; --fast waits for every result
+        # per-stage times: from the frames' timings (--direct), from the node's /diagnostics (over DDS)
+        assert {"prepare", "point_backbone", "pnp", "total"} <= set(summary["stages_s"])
+        assert 0 < summary["stages_s"]["pnp"]["median"] < summary["stages_s"]["total"]["median"]
     assert direct["frames_processed"] == dds["frames_processed"]
 
 
@@ -72,7 +76,7 @@ def test_record_holds_outputs_beside_ground_truth_and_a_plot(runs):
 
 
 def test_replay_is_accurate_with_the_shipped_checkpoint(runs):
-    checkpoint_or_skip()
+    shipped_checkpoint()
     _, direct, dds = runs
     assert direct["RR"] >= 75.0 and dds["RR"] >= 75.0
 

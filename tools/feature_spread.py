@@ -8,7 +8,7 @@ from ca_i2p_core.checkpoint import load_into_model, read_checkpoint
 from ca_i2p_core.data import read_metadata
 from ca_i2p_core.data.dataset import PairDataset
 from ca_i2p_core.model import CAI2P
-from ca_i2p_core.model.inputs import training_item
+from ca_i2p_core.training.items import training_item
 
 torch.set_num_threads(2)
 recs = read_metadata("work/pairs_xscene/metadata/redkitchen_val.pkl")[::40]

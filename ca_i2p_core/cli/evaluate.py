@@ -41,30 +41,6 @@ def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_")
 
 
-def apply_overrides(cfg, overrides: list[str]) -> None:
-    """``section.key=value`` items onto ``cfg``, each value parsed as the type of the value it replaces."""
-    from ca_i2p_core.checkpoint import ARCHITECTURE_SECTIONS
-
-    for item in overrides:
-        name, sep, text = item.partition("=")
-        section, _, key = name.strip().partition(".")
-        target = getattr(cfg, section, None)
-        if not sep or target is None or not hasattr(target, key) or section in ARCHITECTURE_SECTIONS:
-            raise ValueError(f"--set {item!r}: expected SECTION.KEY=VALUE with an inference setting of the "
-                             f"config (matching, gos, pnp, metric), e.g. gos.readout=mutual_argmax")
-        current = getattr(target, key)
-        if isinstance(current, bool):
-            if text.lower() not in ("true", "false"):
-                raise ValueError(f"--set {item!r}: {name} is a bool, expected true or false")
-            value = text.lower() == "true"
-        else:
-            try:
-                value = type(current)(text)
-            except ValueError as err:
-                raise ValueError(f"--set {item!r}: {name} is a {type(current).__name__}: {err}") from err
-        setattr(target, key, value)
-
-
 def write_overlays(outcomes: list, folder: Path, threshold: float, limit: int) -> list[Path]:
     from ca_i2p_core.figures import correspondence_figure
     from ca_i2p_core.metrics.registration import correspondence_errors
@@ -94,6 +70,7 @@ def run(args) -> int:
     import torch
 
     from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT
+    from ca_i2p_core.config import apply_overrides
     from ca_i2p_core.data import read_metadata
     from ca_i2p_core.metrics import format_table
     from ca_i2p_core.registrar import Registrar

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from ca_i2p_core.config import ABLATIONS, PRESETS, get_config
+from ca_i2p_core.config import ABLATIONS, PRESETS, TRAINING_SECTIONS, apply_overrides, get_config
 
 
 def add_arguments(p) -> None:
@@ -58,6 +58,9 @@ def add_arguments(p) -> None:
     p.add_argument("--lr", type=float, default=None, help="learning rate (default: the config's train.lr)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads of the main process (CPU default: cores per process minus --num-workers)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a training setting of the config (data, augment, loss, train), e.g. "
+                        "augment.enabled=false or train.lr_decay=0.9; repeatable; stored in the run's config")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars (logs still written)")
 
 
@@ -70,8 +73,9 @@ def resolve_config(args):
         asked = get_config(args.config, args.ablation)
         other_image = (args.encoder not in (None, cfg.image.encoder)
                        or args.pretrained not in (None, cfg.image.pretrained))
-        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name) or other_image:
-            print(f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation/--encoder/--pretrained",
+        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name) or other_image or args.set:
+            print(f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation/--encoder/--pretrained"
+                  "/--set",
                   file=sys.stderr)
         return cfg
     if args.resume:
@@ -83,6 +87,7 @@ def resolve_config(args):
         cfg.train.epochs = args.epochs
     if args.lr is not None:
         cfg.train.lr = args.lr
+    apply_overrides(cfg, args.set, TRAINING_SECTIONS)
     return cfg
 
 

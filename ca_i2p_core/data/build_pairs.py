@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -249,6 +249,3 @@ def format_summary(s: dict) -> str:
         lines.append(f"  {bins[i]:.1f}-{bins[i + 1]:.1f}  {k:6d}  {c:10d}")
     return "\n".join(lines)
 
-
-def options_dict(opts: BuildOptions) -> dict:
-    return asdict(opts)

@@ -1,6 +1,6 @@
 """Training / evaluation samples from a pairs metadata file (2D3D-MATR layout).
 
-A sample is a dict of tensors (batch size 1 in the paper; ``collate_single`` unwraps)::
+A sample is a dict of tensors (batch size 1, as in the paper)::
 
     image        (C, H, W) float32   gray in [0, 1] minus its own mean (C = 1), or RGB minus each
                                      channel's mean (C = 3) when ``cfg.data.gray`` is False
@@ -44,19 +44,7 @@ from ca_i2p_core.config import Config
 from ca_i2p_core.data import augment as aug
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
-
-GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721], dtype=np.float32)   # ITU-R BT.709 luma, as skimage
-
-
-def image_tensor(rgb: np.ndarray, gray: bool) -> torch.Tensor:
-    """(H, W, 3) uint8 -> (C, H, W) float32 zero-mean input of the image backbone."""
-    img = rgb.astype(np.float32) / 255.0
-    if gray:
-        g = img @ GRAY_WEIGHTS
-        return torch.from_numpy((g - g.mean())[None].copy())
-    img = img - img.reshape(-1, 3).mean(axis=0)
-    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
-
+from ca_i2p_core.ops.images import image_tensor
 
 def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
     axis = rng.normal(size=3)
@@ -141,10 +129,3 @@ class PairDataset(Dataset):
             "pair_id": pair_id_of(record),
             "overlap": float(pair.overlap),
         }
-
-
-def collate_single(batch: list[dict]) -> dict:
-    """Batch size 1: the sample itself."""
-    if len(batch) != 1:
-        raise ValueError(f"collate_single takes batches of one sample, got {len(batch)}")
-    return batch[0]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ca_i2p_core.cloud_io import CloudFormatError, read_cloud
 from ca_i2p_core.data.frames import (DataError, check_pose, read_color, read_depth, read_intrinsics_txt,
                                      require_file)
 
@@ -80,15 +81,15 @@ def write_metadata(path, records: list[dict]) -> None:
         pickle.dump(list(records), f, protocol=4)
 
 
-def read_cloud(path: Path) -> np.ndarray:
-    path = require_file(path, "point cloud (.npy)")
+def _fragment_cloud(path: Path) -> np.ndarray:
+    """A pair's fragment cloud: float32, non-empty and finite (build-pairs writes it so)."""
     try:
-        pts = np.load(path, allow_pickle=False)
-    except ValueError as err:
-        raise DataError(f"{path}: not a readable .npy array ({err})") from None
-    if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0 or not np.all(np.isfinite(pts[:, :3])):
+        pts = read_cloud(require_file(path, "point cloud (.npy)"), np.float32)
+    except CloudFormatError as err:
+        raise DataError(str(err)) from None
+    if len(pts) == 0 or not np.all(np.isfinite(pts)):
         raise DataError(f"{path}: cloud has shape {pts.shape}; expected a non-empty finite (N, 3) array")
-    return np.ascontiguousarray(pts[:, :3], dtype=np.float32)
+    return pts
 
 
 def load_pair(data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_depth: float = MAX_DEPTH,
@@ -102,7 +103,7 @@ def load_pair(data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_dep
         image = read_color(data_root / record["image_file"], depth.shape)
     else:
         image = np.zeros(depth.shape + (3,), np.uint8)
-    return Pair(image=image, depth=depth, K=K, points=read_cloud(data_root / record["cloud_file"]),
+    return Pair(image=image, depth=depth, K=K, points=_fragment_cloud(data_root / record["cloud_file"]),
                 cloud_to_image=check_pose(np.asarray(record["cloud_to_image"], dtype=np.float64),
                                           f"metadata entry {pair_id_of(record)}: cloud_to_image"),
                 scene=str(record["scene_name"]), pair_id=pair_id_of(record), overlap=float(record["overlap"]),

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ca_i2p_core.model.image_backbone import sample_fine
+from ca_i2p_core.ops.sampling import sample_fine
 
 
 @dataclass
@@ -31,11 +31,16 @@ def _mutual_topk_batched(sim: torch.Tensor, k: int) -> torch.Tensor:
     return row & col
 
 
-def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -> Matches:
-    inputs, mc = out["inputs"], cfg.matching
+def fine_match(image_fine: torch.Tensor, point_fine: torch.Tensor, inputs: dict, pairs: torch.Tensor,
+               pair_scores: torch.Tensor, mc) -> Matches:
+    """Pixel-point matches inside the coarse ``pairs`` (K, 2) [image patch, node].
+
+    ``image_fine`` (1, C, h, w) and ``point_fine`` (N, C) are the network's fine features; ``inputs`` is
+    the geometry ``prepare_inputs`` built (lattice, patch_pixels, patch_level, node_points, points,
+    image_size); ``mc`` is the MatchingConfig."""
     lattice = inputs["lattice"]
     points = inputs["points"][0]
-    point_fine = F.normalize(out["point_fine"].float(), dim=1)                        # float32 also under AMP
+    point_fine = F.normalize(point_fine.float(), dim=1)                               # float32 also under AMP
     point_fine = torch.cat([point_fine, point_fine.new_zeros(1, point_fine.shape[1])])
     found_pix, found_pts, found_scores = [], [], []
     for level in torch.unique(inputs["patch_level"]).tolist():
@@ -48,7 +53,7 @@ def fine_match(out: dict, pairs: torch.Tensor, pair_scores: torch.Tensor, cfg) -
         pt_idx = inputs["node_points"][sel[:, 1]]                                      # (B, Q) into points
         pix_valid, pt_valid = pix_idx < len(lattice), pt_idx < len(points)
         needed, local = torch.unique(pix_idx[pix_valid], return_inverse=True)
-        feats = F.normalize(sample_fine(out["image_fine"].float(), lattice[needed].float(), inputs["image_size"]), dim=1)
+        feats = F.normalize(sample_fine(image_fine.float(), lattice[needed].float(), inputs["image_size"]), dim=1)
         pix_feats = feats.new_zeros(*pix_idx.shape, feats.shape[1])
         pix_feats[pix_valid] = feats[local]
         sim = (1.0 + pix_feats @ point_fine[pt_idx].transpose(1, 2)) / 2.0             # (B, P, Q)

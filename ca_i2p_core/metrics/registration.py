@@ -15,18 +15,16 @@ import numpy as np
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import MetricConfig
-
-def _np(x) -> np.ndarray:
-    return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
+from ca_i2p_core.ops.tensors import to_numpy
 
 
 def correspondence_errors(pixels, points, cloud_to_image, depth, K) -> np.ndarray:
     """3D error per correspondence; +inf where the pixel has no depth or lies outside the image."""
-    pixels = _np(pixels).reshape(-1, 2).astype(np.float64)
-    points = _np(points).reshape(-1, 3).astype(np.float64)
+    pixels = to_numpy(pixels).reshape(-1, 2).astype(np.float64)
+    points = to_numpy(points).reshape(-1, 3).astype(np.float64)
     if len(pixels) != len(points):
         raise ValueError(f"correspondences: {len(pixels)} pixels but {len(points)} points; expected equal counts")
-    depth = _np(depth)
+    depth = to_numpy(depth)
     h, w = depth.shape
     errors = np.full(len(pixels), np.inf)
     px = np.round(pixels).astype(np.int64)
@@ -35,11 +33,11 @@ def correspondence_errors(pixels, points, cloud_to_image, depth, K) -> np.ndarra
     has_depth = depth[px[rows, 1], px[rows, 0]] > 0
     rows = rows[has_depth]
     if len(rows):
-        K = _np(K).astype(np.float64)
+        K = to_numpy(K).astype(np.float64)
         z = depth[px[rows, 1], px[rows, 0]].astype(np.float64)
         # back-project the (sub-pixel) pixel with the depth of the pixel it falls in
         backproj = np.stack([(pixels[rows, 0] - K[0, 2]) * z / K[0, 0], (pixels[rows, 1] - K[1, 2]) * z / K[1, 1], z], 1)
-        moved = geo.transform(_np(cloud_to_image).astype(np.float64), points[rows])
+        moved = geo.transform(to_numpy(cloud_to_image).astype(np.float64), points[rows])
         errors[rows] = np.linalg.norm(moved - backproj, axis=1)
     return errors
 
@@ -50,23 +48,23 @@ def inlier_ratio(pixels, points, cloud_to_image, depth, K, threshold: float) -> 
 
 
 def registration_rmse(cloud, gt_transform, est_transform) -> float:
-    cloud = _np(cloud).astype(np.float64)
-    diff = geo.transform(_np(gt_transform).astype(np.float64), cloud) - geo.transform(
-        _np(est_transform).astype(np.float64), cloud)
+    cloud = to_numpy(cloud).astype(np.float64)
+    diff = geo.transform(to_numpy(gt_transform).astype(np.float64), cloud) - geo.transform(
+        to_numpy(est_transform).astype(np.float64), cloud)
     return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
 
 
 def rotation_translation_errors(gt_transform, est_transform) -> tuple[float, float]:
     """(RRE degrees, RTE metres)."""
-    gt, est = _np(gt_transform).astype(np.float64), _np(est_transform).astype(np.float64)
+    gt, est = to_numpy(gt_transform).astype(np.float64), to_numpy(est_transform).astype(np.float64)
     return geo.rotation_angle_deg(gt[:3, :3].T @ est[:3, :3]), float(np.linalg.norm(gt[:3, 3] - est[:3, 3]))
 
 
 def patch_inlier_ratio(patch_pairs, patch_overlap) -> float:
     """``patch_pairs`` (P, 2) predicted (image patch, point patch) indices; ``patch_overlap``
     (num image patches, num point patches) ground-truth overlaps. Empty prediction -> 0."""
-    pairs = _np(patch_pairs).reshape(-1, 2).astype(np.int64)
-    overlap = _np(patch_overlap)
+    pairs = to_numpy(patch_pairs).reshape(-1, 2).astype(np.int64)
+    overlap = to_numpy(patch_overlap)
     if overlap.ndim != 2:
         raise ValueError(f"patch_overlap: expected a 2-D (image patches, point patches) array, got {overlap.shape}")
     if len(pairs) == 0:
@@ -79,7 +77,7 @@ def patch_inlier_ratio(patch_pairs, patch_overlap) -> float:
 def _pair_fields(pair):
     """A data.pairs.Pair or a PairDataset sample dict -> (depth, K, points, T_gt, scene, pair_id)."""
     if isinstance(pair, dict):
-        return (_np(pair["depth"]), _np(pair["K"]), _np(pair["points"]), _np(pair["transform"]),
+        return (to_numpy(pair["depth"]), to_numpy(pair["K"]), to_numpy(pair["points"]), to_numpy(pair["transform"]),
                 pair["scene"], pair["pair_id"])
     return pair.depth, pair.K, pair.points, pair.cloud_to_image, pair.scene, pair.pair_id
 
@@ -89,7 +87,7 @@ def evaluate_pair(pixels, points, est_transform, pair, cfg: MetricConfig | None 
     """Metrics of one registration. ``est_transform`` None = registration failed."""
     cfg = cfg or MetricConfig()
     depth, K, cloud, gt_T, scene, pair_id = _pair_fields(pair)
-    n = len(_np(pixels).reshape(-1, 2))
+    n = len(to_numpy(pixels).reshape(-1, 2))
     ir = inlier_ratio(pixels, points, gt_T, depth, K, cfg.ir_threshold) if n else 0.0
     out = {"scene": scene, "pair_id": pair_id, "num_correspondences": n, "IR": ir,
            "FMR": bool(ir >= cfg.fmr_threshold), "RR": False, "RMSE": None, "RRE": None, "RTE": None,

@@ -11,7 +11,7 @@ same way. Outputs:
 - ``coarse`` (1, coarse_dim, H/8, W/8), resized to the token grid by the network;
 - ``fine`` (1, fine_dim, H/2, W/2): the last layer is a 1x1 convolution, which commutes with bilinear
   upsampling, so the full-resolution fine map is obtained exactly by bilinear sampling of this map
-  (``sample_fine``) at any pixel, without materialising an H x W x C tensor. (2D3D-MATR runs its last
+  (``ops.sampling.sample_fine``) at any pixel, without materialising an H x W x C tensor. (2D3D-MATR runs its last
   two 3x3 convolutions after upsampling to full resolution; here they run at 1/2, which costs 1/4.)
 """
 from __future__ import annotations
@@ -125,16 +125,3 @@ class FeaturePyramid(nn.Module):
         for down in self.down:
             maps.append(down(maps[-1]))
         return [proj(m) for proj, m in zip(self.out, maps)]
-
-
-def sample_fine(fine: torch.Tensor, pixels: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
-    """Features (M, C) of the full-resolution fine map at full-resolution pixels (M, 2) (u, v).
-
-    Equals upsampling ``fine`` to ``image_size`` with bilinear align_corners=True and reading the
-    pixels, because align_corners maps pixel 0 and pixel W-1 onto the map's first and last column.
-    """
-    height, width = image_size
-    grid = torch.stack([2.0 * pixels[:, 0] / max(width - 1, 1) - 1.0,
-                        2.0 * pixels[:, 1] / max(height - 1, 1) - 1.0], dim=-1).to(fine.dtype)
-    out = F.grid_sample(fine, grid[None, None], mode="bilinear", align_corners=True)   # (1, C, 1, M)
-    return out[0, :, 0].t()

@@ -1,6 +1,6 @@
 """Everything the network needs that is not learned, built outside autograd (numpy / scipy).
 
-``prepare_inputs(image, K, points, cfg)`` is called by the training collate and by ``Registrar``;
+``prepare_inputs(image, K, points, cfg)`` is called by ``training.items.training_item`` and by ``Registrar``;
 the network itself only runs torch ops on its result. It uses no depth.
 """
 from __future__ import annotations
@@ -9,9 +9,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ca_i2p_core.data.dataset import image_tensor
-from ca_i2p_core.model.kpconv import build_pyramid
-from ca_i2p_core.model.patches import image_patches, node_patches, patch_overlaps
+from ca_i2p_core.ops.images import image_tensor
+from ca_i2p_core.ops.kpconv import build_pyramid
+from ca_i2p_core.ops.patches import image_patches, node_patches
+
 
 def prepare_image(image, cfg) -> torch.Tensor:
     """Image -> (1, C, h, w) float32 at ``image.input_scale``.
@@ -52,29 +53,13 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
     nodes = node_patches(points, pyramid["points"][-1], cfg.matching.patch_max_points, cfg.matching.patch_min_points)
     patches = image_patches((height, width), cfg.transformer.token_grid, cfg.transformer.pyramid_levels,
                             cfg.matching.patch_pixel_stride)
-    inputs = {"image": prepare_image(image, cfg), "K": torch.as_tensor(np.asarray(K, dtype=np.float64)),
+    inputs = {"image": prepare_image(image, cfg), "K": torch.tensor(np.asarray(K, dtype=np.float64)),
               "image_size": (int(height), int(width))}
     for key, arrays in pyramid.items():
         inputs[key] = [torch.from_numpy(a) for a in arrays]
     for key, value in {**nodes, **patches}.items():
         inputs[key] = torch.from_numpy(np.asarray(value))
     return inputs
-
-
-def training_item(sample: dict, cfg) -> dict:
-    """A ``PairDataset`` sample -> {"inputs": prepare_inputs(...), "gt": the keys ``CAI2P.loss`` reads}.
-
-    The patch overlaps of the coarse loss depend on geometry only, so they are computed here (in the
-    DataLoader worker) as gt["overlap_2d"], gt["overlap_3d"] (P, Nn) tensors."""
-    inputs = prepare_inputs(sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg)
-    gt = {k: _numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
-    gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"],
-                                                        cfg.matching.patch_pixel_stride)
-    return {"inputs": inputs, "gt": gt}
-
-
-def _numpy(x) -> np.ndarray:
-    return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
 def inputs_to(inputs: dict, device) -> dict:

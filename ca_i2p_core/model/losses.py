@@ -11,14 +11,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ca_i2p_core.model.image_backbone import sample_fine
-from ca_i2p_core.model.patches import patch_overlaps
+from ca_i2p_core.ops.sampling import sample_fine
+from ca_i2p_core.ops.patches import patch_overlaps
+from ca_i2p_core.ops.tensors import to_numpy
 
 BIG = 1e5
 
-
-def _numpy(x) -> np.ndarray:
-    return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
 def feature_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -51,7 +49,7 @@ def coarse_loss(out: dict, gt: dict, cfg) -> torch.Tensor:
     if "overlap_2d" in gt:                                    # precomputed by training_item
         o2d, o3d = gt["overlap_2d"].cpu(), gt["overlap_3d"].cpu()
     else:
-        o2d, o3d = patch_overlaps(inputs, _numpy(gt["corr_pixels"]), _numpy(gt["corr_points"]), _numpy(gt["depth"]),
+        o2d, o3d = patch_overlaps(inputs, to_numpy(gt["corr_pixels"]), to_numpy(gt["corr_points"]), to_numpy(gt["depth"]),
                                   cfg.matching.patch_pixel_stride)
     valid = inputs["node_valid"].cpu()
     o2d, o3d = o2d[:, valid], o3d[:, valid]
@@ -69,17 +67,17 @@ def fine_loss(out: dict, gt: dict, cfg, generator: torch.Generator | None = None
     2D > fine_neg_dist_2d. 3D distance: the pixel back-projected with depth vs the point moved by the
     ground truth; 2D distance: the pixel vs the projected point."""
     inputs, lc = out["inputs"], cfg.loss
-    corr_pixels = torch.as_tensor(_numpy(gt["corr_pixels"]), dtype=torch.long)
-    corr_points = torch.as_tensor(_numpy(gt["corr_points"]), dtype=torch.long)
+    corr_pixels = torch.as_tensor(to_numpy(gt["corr_pixels"]), dtype=torch.long)
+    corr_points = torch.as_tensor(to_numpy(gt["corr_points"]), dtype=torch.long)
     device = out["point_fine"].device
     if len(corr_points) == 0:
         return out["point_fine"].sum() * 0.0
     count = min(lc.fine_samples, len(corr_points))
     pick = torch.randperm(len(corr_points), generator=generator)[:count]
     pixels, point_idx = corr_pixels[pick], corr_points[pick]
-    depth = torch.as_tensor(_numpy(gt["depth"]), dtype=torch.float64)
-    K = torch.as_tensor(_numpy(gt["K"]), dtype=torch.float64)
-    T = torch.as_tensor(_numpy(gt["transform"]), dtype=torch.float64)
+    depth = torch.as_tensor(to_numpy(gt["depth"]), dtype=torch.float64)
+    K = torch.as_tensor(to_numpy(gt["K"]), dtype=torch.float64)
+    T = torch.as_tensor(to_numpy(gt["transform"]), dtype=torch.float64)
     z = depth[pixels[:, 1], pixels[:, 0]]
     uv = pixels.double()
     cam_pix = torch.stack([(uv[:, 0] - K[0, 2]) * z / K[0, 0], (uv[:, 1] - K[1, 2]) * z / K[1, 1], z], 1)

@@ -1,34 +1,21 @@
-"""CAI2P: backbones -> fusion transformer -> CAA (ICE, PCE, CMCF) -> patch features; match; loss.
+"""CAI2P: backbones -> fusion transformer -> CAA (ICE, PCE, CMCF) -> patch features; loss.
 
 The network handles one image / cloud pair at a time (2D3D-MATR trains with batch size 1); a trainer
 with a larger batch sums the per-pair losses. Switches: ``caa.ice``, ``caa.pce``, ``caa.cmcf``
-build or skip their modules; ``gos.enabled`` picks GOS or mutual top-k in ``match``.
+build or skip their modules. Matching the features is ``ca_i2p_core.matching`` (the registrar calls it).
 """
 from __future__ import annotations
-
-import time
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ca_i2p_core.matching.coarse import coarse_match
-from ca_i2p_core.matching.fine import Matches, fine_match
 from ca_i2p_core.model.caa import CMCF, ICE, PCE, WeightedSum
 from ca_i2p_core.model.image_backbone import FeaturePyramid, ImageBackbone
 from ca_i2p_core.model.losses import coarse_loss, fine_loss
 from ca_i2p_core.model.point_backbone import PointBackbone
 from ca_i2p_core.model.transformer import FourierPosition, FusionTransformer
-
-
-class _Timer:
-    def __init__(self, timings: dict):
-        self.timings, self.last = timings, time.perf_counter()
-
-    def lap(self, name: str):
-        now = time.perf_counter()
-        self.timings[name] = self.timings.get(name, 0.0) + now - self.last
-        self.last = now
+from ca_i2p_core.ops.timing import StageTimer
 
 
 class CAI2P(nn.Module):
@@ -65,7 +52,7 @@ class CAI2P(nn.Module):
         image_fine (1, Cf, h/2, w/2) (sample with ``sample_fine``); point_fine (N, Cf); node_valid (Nn,);
         cmcf_loss (scalar, 0 without CMCF); timings {stage: s}; inputs (the given dict)."""
         timings: dict = {}
-        timer = _Timer(timings)
+        timer = StageTimer(timings)
         gh, gw = self.cfg.transformer.token_grid
         coarse_map, image_fine = self.image_backbone(inputs["image"])
         timer.lap("image_backbone")
@@ -97,18 +84,6 @@ class CAI2P(nn.Module):
         return {"patch_feats": patch_feats, "node_feats": node_feats, "image_fine": image_fine,
                 "point_fine": point_fine, "node_valid": inputs["node_valid"], "cmcf_loss": cmcf_loss,
                 "timings": timings, "inputs": inputs}
-
-    @torch.no_grad()
-    def match(self, out: dict) -> Matches:
-        """Coarse pairs (GOS or mutual top-k), then fine matches inside them; stage times go to
-        out["timings"] as coarse_matching / fine_matching."""
-        timer = _Timer(out["timings"])
-        with torch.autocast(out["patch_feats"].device.type, enabled=False):   # Sinkhorn and scores in float32
-            pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], out["node_valid"], self.cfg)
-            timer.lap("coarse_matching")
-            matches = fine_match(out, pairs, scores, self.cfg)
-        timer.lap("fine_matching")
-        return matches
 
     def loss(self, out: dict, gt: dict, generator: torch.Generator | None = None) -> dict:
         """Losses of one pair. ``gt`` holds the data layer's sample keys depth (H, W) metres,

@@ -1,4 +1,4 @@
-"""KPConv-FPN point backbone ("KPFCNN") over the grid pyramid of ``kpconv.build_pyramid``.
+"""KPConv-FPN point backbone ("KPFCNN") over the grid pyramid of ``ops.kpconv.build_pyramid``.
 
 Widths w0..w4: level 0 runs a KPConv (1 -> w0) and a residual block (w0 -> w1); each coarser level l
 runs a strided residual block (max-pool shortcut) from level l-1 and two residual blocks
@@ -11,9 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ca_i2p_core.model.kpconv import (KPConv, gather_rows, kernel_disposition, kernel_influence, stage_radius,
-                                      stage_sigma)
-from ca_i2p_core.model.layers import PointGroupNorm
+from ca_i2p_core.model.layers import KPConv, PointGroupNorm
+from ca_i2p_core.ops.kpconv import gather_rows, kernel_disposition, kernel_influence, stage_radius, stage_sigma
 
 
 class Unary(nn.Module):

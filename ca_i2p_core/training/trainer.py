@@ -40,7 +40,8 @@ from ca_i2p_core.data.attribution import attributions
 from ca_i2p_core.data.dataset import PairDataset
 from ca_i2p_core.figures import training_curves
 from ca_i2p_core.model import CAI2P
-from ca_i2p_core.model.inputs import inputs_to, training_item
+from ca_i2p_core.model.inputs import inputs_to
+from ca_i2p_core.training.items import training_item
 from ca_i2p_core.model.pretrained_encoders import load_pretrained, pretrained_entry
 from ca_i2p_core.registrar import Registrar
 from ca_i2p_core.training import distributed

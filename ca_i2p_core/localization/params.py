@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 CLOUD_MODES = ("scan", "map")
 IMAGE_TRANSPORTS = ("raw", "compressed")
 TF_MODES = ("map_camera", "map_base", "map_odom", "none")
-STATES = ("not_initialized", "tracking", "lost")
 
 
 def _p(default, doc: str, choices: tuple = ()):
@@ -70,6 +69,24 @@ class LocalizerParams:
         if self.covariance_floor_position_m2 <= 0 or self.covariance_floor_rotation_rad2 <= 0:
             raise ValueError("parameters covariance_floor_*: must be > 0 so that no covariance is all zero")
         return self
+
+    @classmethod
+    def from_strings(cls, values: dict) -> "LocalizerParams":
+        """Validated parameters from NAME -> value pairs given as text (``--param``, ``-p name:=value``)."""
+        defaults = cls.defaults()
+        unknown = sorted(set(values) - set(defaults))
+        if unknown:
+            raise ValueError(f"unknown parameters {unknown}; expected names of {list(defaults)}")
+        typed = {}
+        for name, text in values.items():
+            kind = type(defaults[name])
+            try:
+                if kind is bool and str(text).lower() not in ("true", "false"):
+                    raise ValueError(text)
+                typed[name] = str(text).lower() == "true" if kind is bool else kind(text)
+            except ValueError as err:
+                raise ValueError(f"parameter {name}: {text!r} is not a {kind.__name__}") from err
+        return cls(**typed).validate()
 
     @classmethod
     def defaults(cls) -> dict:

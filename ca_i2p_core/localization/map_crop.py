@@ -1,21 +1,14 @@
 """Map mode: cut a large prior map down to what the camera can see, so cost does not grow with the map.
 
 Around a prior pose the map is cropped to the camera frustum (widened by a margin for the prior's
-error) and a range, then subsampled to the model's point budget. Without a prior, a subsample of
-the whole map is used.
+error) and a range. Without a prior the whole map is used. Either way the registrar then subsamples
+to the point budget (the one place that does).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ca_i2p_core import geometry as geo
-
-
-def subsample(points: np.ndarray, max_points: int, seed: int = 0) -> np.ndarray:
-    """At most ``max_points`` of ``points``, the same ones every time for the same input (order kept)."""
-    if max_points <= 0 or len(points) <= max_points:
-        return points
-    return points[geo.random_subset(len(points), max_points, seed)]
 
 
 def frustum_mask(points_map: np.ndarray, T_cam_map: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -28,8 +21,8 @@ def frustum_mask(points_map: np.ndarray, T_cam_map: np.ndarray, K: np.ndarray, w
 
 
 def crop_map(points_map: np.ndarray, T_cam_map: np.ndarray | None, K: np.ndarray, width: int, height: int,
-             max_range: float, margin: float, max_points: int) -> np.ndarray:
-    """The map points to register against: frustum crop around the prior (if any), then subsample."""
-    if T_cam_map is not None:
-        points_map = points_map[frustum_mask(points_map, T_cam_map, K, width, height, max_range, margin)]
-    return subsample(points_map, max_points)
+             max_range: float, margin: float) -> np.ndarray:
+    """The map points to register against: the frustum crop around the prior, or the whole map."""
+    if T_cam_map is None:
+        return points_map
+    return points_map[frustum_mask(points_map, T_cam_map, K, width, height, max_range, margin)]

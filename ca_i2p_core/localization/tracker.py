@@ -2,8 +2,15 @@
 
 The node converts messages into a ``Frame`` (with msg_tools) and publishes the ``Outcome``;
 ``ca-i2p replay --direct`` calls the same ``LocalizerCore.process`` on frames read from a bag. The
-core keeps the tracking state (``not_initialized`` -> ``tracking`` <-> ``lost``), the prior pose and,
-in map mode, the map.
+core keeps the tracking state, the prior pose and, in map mode, the map:
+
+    not_initialized --pose--> tracking --no pose--> lost --pose--> tracking
+    reset: any state -> not_initialized (prior forgotten); /initialpose: the prior is replaced.
+
+Reset and a new initial pose bump a generation counter: a frame that was being registered while
+either happened returns no pose (its result belongs to the old state). In map mode the prior crops
+the map to the camera's frustum; after ``map_global_after_failures`` failures in a row (or with no
+prior) the whole map is searched.
 """
 from __future__ import annotations
 
@@ -12,14 +19,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_ros.map_crop import crop_map, subsample
-from ca_i2p_ros.params import LocalizerParams
+from ca_i2p_core.localization.covariance import camera_pose_covariance
+from ca_i2p_core.localization.map_crop import crop_map
+from ca_i2p_core.localization.params import LocalizerParams
 
-# how far each parameter is nudged to propagate the covariance numerically (m, rad)
-_COV_STEP = 1e-6
+NOT_INITIALIZED, TRACKING, LOST = "not_initialized", "tracking", "lost"
 
 
 class FrameError(ValueError):
@@ -43,7 +49,7 @@ class Outcome:
     stamp_ns: int
     success: bool
     reason: str = ""
-    state: str = "not_initialized"
+    state: str = NOT_INITIALIZED
     T_cloud_cam: np.ndarray | None = None      # the camera's pose in the cloud (map) frame
     covariance: np.ndarray | None = None       # 6x6 of that pose, in the cloud frame (ROS order)
     cloud_frame: str = ""
@@ -55,46 +61,6 @@ class Outcome:
     pixels: np.ndarray | None = None           # correspondences, for the debug image
     inlier_mask: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
-
-
-def _pose_params(T_out: np.ndarray, T_ref: np.ndarray) -> np.ndarray:
-    """(x, y, z, rx, ry, rz): position, and rotation as a left perturbation of T_ref's rotation."""
-    rot = Rotation.from_matrix(T_out[:3, :3] @ T_ref[:3, :3].T).as_rotvec()
-    return np.concatenate([T_out[:3, 3], rot])
-
-
-def _perturbed(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """Left perturbation: translation delta[:3] and rotation vector delta[3:] applied in T's target frame."""
-    D = geo.make_pose(Rotation.from_rotvec(delta[3:]).as_matrix(), delta[:3])
-    return D @ T
-
-
-def camera_pose_covariance(T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, floor_position: float,
-                           floor_rotation: float) -> np.ndarray:
-    """Covariance of the camera pose in the cloud frame (what PoseWithCovariance carries).
-
-    ``cov_cam_cloud`` is the registration's 6x6 covariance of T_cam_cloud, as a left perturbation
-    (x y z rx ry rz) in the camera frame. It is propagated through the inverse by a numerical
-    Jacobian; non-finite entries fall back to the floors, and each variance is at least its floor,
-    so the result is never all zero and never NaN.
-    """
-    cov = np.asarray(cov_cam_cloud, dtype=np.float64) if cov_cam_cloud is not None else np.zeros((6, 6))
-    floors = np.array([floor_position] * 3 + [floor_rotation] * 3)
-    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
-        return np.diag(floors)
-    T_ref = geo.invert(T_cam_cloud)
-    J = np.zeros((6, 6))
-    for i in range(6):
-        step = np.zeros(6)
-        step[i] = _COV_STEP
-        plus = _pose_params(geo.invert(_perturbed(T_cam_cloud, step)), T_ref)
-        minus = _pose_params(geo.invert(_perturbed(T_cam_cloud, -step)), T_ref)
-        J[:, i] = (plus - minus) / (2 * _COV_STEP)
-    out = J @ (0.5 * (cov + cov.T)) @ J.T
-    out = 0.5 * (out + out.T)
-    idx = np.arange(6)
-    out[idx, idx] = np.maximum(out[idx, idx], floors)
-    return out
 
 
 def undistort(image: np.ndarray, cam) -> np.ndarray:
@@ -135,10 +101,10 @@ class LocalizerCore:
     def __init__(self, registrar, params: LocalizerParams):
         self.registrar = registrar
         self.params = params.validate()
-        self.point_budget = params.max_points or registrar.cfg.data.max_points
+        self.point_budget = registrar.point_budget(params.max_points)
         self._lock = threading.Lock()
         self._generation = 0          # bumped by reset / initial pose: results of older frames are stale
-        self.state = "not_initialized"
+        self.state = NOT_INITIALIZED
         self.prior = None             # T_cam_cloud of the last good pose or /initialpose
         self.prior_source = "none"
         self.prior_frame = ""
@@ -167,28 +133,28 @@ class LocalizerCore:
     def reset(self) -> None:
         with self._lock:
             self._generation += 1
-            self.state, self.prior, self.prior_source, self.prior_frame = "not_initialized", None, "none", ""
+            self.state, self.prior, self.prior_source, self.prior_frame = NOT_INITIALIZED, None, "none", ""
             self.failures = 0
 
     # --- one frame (worker thread) ------------------------------------------------------------------
-    def _inputs(self, frame: Frame) -> tuple[np.ndarray, str, np.ndarray | None, str]:
-        """The cloud to register against, its frame, the prior (T_cam_cloud) and where it came from."""
+    def _inputs(self, frame: Frame) -> tuple[np.ndarray, str, str]:
+        """The cloud to register against, its frame, and where the prior that cropped it came from."""
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
             map_points, map_frame, failures = self.map_points, self.map_frame, self.failures
         if p.cloud_mode == "scan":
-            return subsample(frame.points, self.point_budget), frame.cloud_frame, None, "none"
+            return frame.points, frame.cloud_frame, "none"
         if map_points is None:
             raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
         if prior is not None and (prior_frame not in ("", map_frame) or failures >= p.map_global_after_failures):
             prior, source = None, "none"
         points = crop_map(map_points, prior, frame.K, frame.width, frame.height, p.map_max_range_m,
-                          p.map_frustum_margin, self.point_budget)
+                          p.map_frustum_margin)
         if len(points) == 0:
             raise FrameError(f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
                              f"of the prior ({source}); is the prior in the map frame {map_frame!r}?")
-        return points, map_frame, prior, source
+        return points, map_frame, source
 
     def process(self, frame: Frame) -> Outcome:
         start = time.perf_counter()
@@ -196,13 +162,13 @@ class LocalizerCore:
             generation = self._generation
         try:
             validate_frame(frame, self.params)
-            points, cloud_frame, prior, source = self._inputs(frame)
-            result = self.registrar.register(frame.image, frame.K, points, prior=prior)
+            points, cloud_frame, source = self._inputs(frame)
+            result = self.registrar.register(frame.image, frame.K, points, max_points=self.params.max_points)
         except ValueError as err:      # FrameError, the registrar's own input errors, msg_tools errors
             return Outcome(frame.stamp_ns, False, str(err), self.state, bad_input=True,
                            timings={"total": time.perf_counter() - start})
         out = Outcome(frame.stamp_ns, False, state=self.state, cloud_frame=cloud_frame, prior=source,
-                      points_used=len(points), num_inliers=int(result.num_inliers),
+                      points_used=int(result.used_points), num_inliers=int(result.num_inliers),
                       num_correspondences=int(result.num_correspondences),
                       pixels=getattr(result, "pixels", None), inlier_mask=getattr(result, "inliers", None),
                       timings=dict(getattr(result, "timings", {}) or {}))
@@ -221,15 +187,15 @@ class LocalizerCore:
                 out.reason = "reset or new initial pose while this frame was being registered; result discarded"
                 out.success, out.state = False, self.state
             elif good:
-                self.state, self.failures = "tracking", 0
+                self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
-                out.success, out.state = True, "tracking"
+                out.success, out.state = True, TRACKING
                 out.T_cloud_cam = geo.invert(T_cam_cloud)
                 out.covariance = camera_pose_covariance(T_cam_cloud, getattr(result, "covariance", None),
                                                         self.params.covariance_floor_position_m2,
                                                         self.params.covariance_floor_rotation_rad2)
             else:
-                self.state, self.failures = "lost", self.failures + 1
-                out.state = "lost"
+                self.state, self.failures = LOST, self.failures + 1
+                out.state = LOST
         out.timings["total"] = time.perf_counter() - start
         return out

@@ -1,4 +1,4 @@
-"""Rigid KPConv and the grid-subsampled point pyramid it runs on.
+"""Geometry of rigid KPConv: the grid-subsampled point pyramid, the kernel and its influences.
 
 The pyramid (grid subsampling, radius neighbours, nearest-node upsampling) is pure geometry: it is
 built with numpy / scipy's cKDTree outside autograd, once per cloud, so no compiled extension is
@@ -12,7 +12,6 @@ import math
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
-from torch import nn
 
 from ca_i2p_core.geometry import voxel_downsample
 
@@ -96,21 +95,3 @@ def kernel_influence(queries: torch.Tensor, support: torch.Tensor, neighbors: to
     influence = torch.clamp(1.0 - dist / sigma, min=0.0)
     count = (neighbors < len(support)).sum(1).clamp(min=1).to(influence.dtype)
     return influence / count[:, None, None]
-
-
-class KPConv(nn.Module):
-    """Rigid kernel point convolution: out_i = sum_k sum_j h(x_j - x_i, k) W_k f_j."""
-
-    def __init__(self, in_dim: int, out_dim: int, kernel_points: int):
-        super().__init__()
-        self.in_dim, self.out_dim, self.kernel_points = in_dim, out_dim, kernel_points
-        self.weight = nn.Parameter(torch.empty(kernel_points * in_dim, out_dim))
-        # influences of one output sum to about 1, so the fan-in that matters is in_dim
-        bound = 1.0 / math.sqrt(in_dim)
-        nn.init.uniform_(self.weight, -bound, bound)
-
-    def forward(self, features: torch.Tensor, neighbors: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
-        padded = torch.cat([features, features.new_zeros(1, features.shape[1])])
-        gathered = gather_rows(padded, neighbors)                                     # (M, k, C)
-        weighted = torch.einsum("mkp,mkc->mpc", influence, gathered)                  # (M, K, C)
-        return weighted.reshape(len(neighbors), -1) @ self.weight

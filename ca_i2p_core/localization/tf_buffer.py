@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ca_i2p_core import geometry as geo
-
-NS_PER_S = 1_000_000_000
+from ca_i2p_core.localization.stamp_sync import NS_PER_S
 
 
 class TransformError(LookupError):

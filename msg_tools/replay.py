@@ -1,0 +1,105 @@
+"""The bag side of ``ca-i2p replay``: what a bag holds, its ground truth, the node's processing run on its
+frames without DDS (``--direct``), and the record of a run. The DDS side is ``ca_i2p_ros.replay``."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.map_crop import frustum_mask
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.scoring import Result, Truth
+from msg_tools.bag_reader import BagReader
+from msg_tools.errors import MissingTopicError
+from msg_tools.sync import SampleSync
+from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
+
+NODE = "/ca_i2p_localizer"
+RECORD_TYPES = {f"{NODE}/pose": "geometry_msgs/msg/PoseStamped", f"{NODE}/status": "std_msgs/msg/String",
+                f"{NODE}/pose_with_covariance": "geometry_msgs/msg/PoseWithCovarianceStamped",
+                "/tf": "tf2_msgs/msg/TFMessage", GT_TOPIC: "geometry_msgs/msg/PoseStamped"}
+
+
+def bag_layout(bag_path) -> dict:
+    """{"cloud_mode": scan | map, "cloud_topic", "topics" to play} of a bag written by ``ca-i2p bag convert``."""
+    with BagReader(bag_path) as bag:
+        topics = bag.topics
+        for t in (IMAGE_TOPIC, INFO_TOPIC, GT_TOPIC):
+            bag.require(t)
+    if CLOUD_TOPIC in topics:
+        mode, cloud = "scan", CLOUD_TOPIC
+    elif MAP_TOPIC in topics:
+        mode, cloud = "map", MAP_TOPIC
+    else:
+        raise MissingTopicError(f"{bag_path}: neither {CLOUD_TOPIC} (pairs mode) nor {MAP_TOPIC} (map mode) in "
+                                "the bag")
+    return {"cloud_mode": mode, "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC, cloud]}
+
+
+def ground_truth(bag_path, layout: dict, params: LocalizerParams) -> dict[int, Truth]:
+    """stamp -> Truth; the RMSE cloud is the scan, or the map seen from the true pose within the node's range.
+    Frames pair as the node pairs them (its ``sync_slop_s``)."""
+    out = {}
+    for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
+        points = np.asarray(s.points, dtype=np.float64)
+        if s.from_map:
+            points = points[frustum_mask(points, geo.invert(s.T_cloud_cam), s.K, s.camera.width, s.camera.height,
+                                         params.map_max_range_m, 0.0)]
+        out[s.stamp_ns] = Truth(s.T_cloud_cam, points, s.cloud_frame)
+    return out
+
+
+def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, int, int, list]:
+    """The node's processing on every synchronized frame of the bag, in order, in this process.
+    Returns (results by stamp, frames played, frames failed, outcomes)."""
+    from ca_i2p_core.localization.tracker import Frame, LocalizerCore, undistort
+    from ca_i2p_core.registrar import Registrar
+    core = LocalizerCore(Registrar.from_checkpoint(params.checkpoint or None, device=params.device), params)
+    results, failed, played, outcomes, current_map = {}, 0, 0, [], None
+    for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
+        played += 1
+        if s.from_map and s.points is not current_map:
+            core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
+            current_map = s.points
+        frame = Frame(s.stamp_ns, undistort(s.image, s.camera), s.K, s.camera.width, s.camera.height,
+                      None if s.from_map else np.asarray(s.points, dtype=np.float64), s.cloud_frame)
+        start = time.perf_counter()
+        out = core.process(frame)
+        outcomes.append(out)
+        if out.success:
+            results[s.stamp_ns] = Result(s.stamp_ns, out.T_cloud_cam, time.perf_counter() - start)
+        else:
+            failed += 1
+    return results, played, failed, outcomes
+
+
+def _outcome_rows(outcomes: list) -> list:
+    """The messages the node would have published for these outcomes (``--direct`` has no node)."""
+    from msg_tools.poses import pose_stamped, pose_with_covariance_stamped
+    from msg_tools.typestore import make
+    rows = []
+    for out in outcomes:
+        rows.append((f"{NODE}/status", out.stamp_ns, make("std_msgs/msg/String", data=out.state)))
+        if out.success:
+            rows.append((f"{NODE}/pose", out.stamp_ns, pose_stamped(out.T_cloud_cam, out.cloud_frame, out.stamp_ns)))
+            rows.append((f"{NODE}/pose_with_covariance", out.stamp_ns, pose_with_covariance_stamped(
+                out.T_cloud_cam, out.covariance, out.cloud_frame, out.stamp_ns)))
+    return rows
+
+
+def write_record(path, bag_path, recorded: list, outcomes: list) -> None:
+    """The node's outputs (``recorded`` (topic, stamp, msg) rows from DDS, or ``outcomes`` of ``--direct``)
+    beside the bag's ground truth, in one MCAP bag (Foxglove shows both trajectories)."""
+    from msg_tools.bag_writer import BagWriter, qos
+    rows = list(recorded) + _outcome_rows(outcomes)
+    with BagReader(bag_path) as bag:
+        gt = [(GT_TOPIC, m.log_time_ns, m.msg) for m in bag.messages([GT_TOPIC], decode=False)]
+    rows = sorted(rows + gt, key=lambda r: r[1])
+    with BagWriter(path) as out:
+        for topic in sorted({r[0] for r in rows}):
+            latched = topic.endswith(("pose_with_covariance", "status"))
+            out.add_topic(topic, RECORD_TYPES[topic], qos(reliable=True, transient_local=latched,
+                                                          depth=1 if latched else 10))
+        for topic, stamp, msg in rows:
+            out.write(topic, stamp, msg)

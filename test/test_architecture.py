@@ -1,0 +1,80 @@
+"""The import graph: imports run one way (ops below model and matching, inference never reaching into
+training, the library never importing ROS), there is no cycle, and every module of the ROS package needs
+rclpy. Read from the source with ``ast``, lazy (function-level) imports included."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+from import_graph import MODULES, RANK, graph, imports, stage  # noqa: E402  (tools/ is not a package)
+
+GRAPH = graph()
+FORBIDDEN = {("model", "matching"), ("matching", "model"), ("model", "data"), ("matching", "data"),
+             ("registrar", "training"), ("localization", "training"), ("ops", "model")}
+ROS_ROOTS = {"rclpy", "rosgraph_msgs", "sensor_msgs", "geometry_msgs", "std_msgs", "nav_msgs", "diagnostic_msgs",
+             "std_srvs", "tf2_msgs", "rcl_interfaces"}
+
+
+def test_no_import_cycle():
+    """Depth-first search over the repository's own modules; a back edge is a cycle, reported as a path."""
+    state, stack = {}, []
+
+    def visit(m):
+        state[m] = "open"
+        stack.append(m)
+        for n in sorted(GRAPH[m]):
+            if state.get(n) == "open":
+                cycle = stack[stack.index(n):] + [n]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = "done"
+
+    for m in sorted(GRAPH):
+        if m not in state:
+            visit(m)
+
+
+def test_library_imports_run_one_way():
+    wrong = []
+    for m, targets in GRAPH.items():
+        if not m.startswith("ca_i2p_core."):
+            continue
+        for t in targets:
+            if t == "ca_i2p_core":
+                continue
+            if not t.startswith("ca_i2p_core."):
+                wrong.append(f"{m} -> {t} (the library imports neither msg_tools nor the ROS package)")
+                continue
+            a, b = stage(m), stage(t)
+            if a == b:
+                continue
+            if RANK[b] > RANK[a] or (a, b) in FORBIDDEN:
+                wrong.append(f"{m} -> {t} ({a} may not import {b})")
+    assert not wrong, "imports that run back up:\n" + "\n".join(sorted(wrong))
+
+
+def test_every_stage_has_a_rank():
+    assert {stage(m) for m in MODULES if m.startswith("ca_i2p_core.")} <= set(RANK)
+
+
+def test_library_and_msg_tools_never_import_ros():
+    """The library never does; msg_tools not at import time (it builds rclpy's classes, and its benchmark
+    times rclpy's serializer, only when asked)."""
+    for m in MODULES:
+        if m.startswith(("ca_i2p_core", "msg_tools")):
+            imported = imports(m, top_level_only=m.startswith("msg_tools"))
+            ros = {i for i in imported if i.split(".")[0] in ROS_ROOTS | {"ca_i2p_ros"}}
+            assert not ros, f"{m} imports {sorted(ros)}"
+
+
+def test_every_ros_package_module_needs_rclpy():
+    """ROS-free logic belongs in ca_i2p_core.localization; ca_i2p_ros keeps only what talks to rclpy."""
+    for m in MODULES:
+        if m.startswith("ca_i2p_ros.") and MODULES[m].read_text().strip():
+            roots = {i.split(".")[0] for i in imports(m)}
+            assert roots & ROS_ROOTS, f"{m} imports nothing of ROS: move it into ca_i2p_core.localization"

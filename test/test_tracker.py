@@ -1,0 +1,103 @@
+"""The localizer's state machine (ca_i2p_core.localization.tracker) on the real map sample bag with the
+shipped checkpoint, without ROS: tracking, lost, the global fallback after failures, reset, and the
+generation check that discards a frame registered across a reset."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _dds import BAGS, shipped_checkpoint
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.tracker import LOST, NOT_INITIALIZED, TRACKING, Frame, LocalizerCore
+from ca_i2p_core.registrar import Registrar
+from msg_tools.sync import SampleSync
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return list(SampleSync(BAGS / "redkitchen_map"))
+
+
+@pytest.fixture(scope="module")
+def registrar():
+    return Registrar.from_checkpoint(shipped_checkpoint())
+
+
+def _frame(s, image=None) -> Frame:
+    return Frame(s.stamp_ns, s.image if image is None else image, s.K, s.camera.width, s.camera.height, None,
+                 s.cloud_frame)
+
+
+def _core(registrar, samples, **params) -> LocalizerCore:
+    core = LocalizerCore(registrar, LocalizerParams(cloud_mode="map", **params))
+    core.set_map(np.asarray(samples[0].points, dtype=np.float64), samples[0].cloud_frame)
+    return core
+
+
+def _unrelated(s) -> np.ndarray:
+    """A frame that matches nothing: the image mirrored and its rows reversed (same texture, no geometry)."""
+    return np.ascontiguousarray(s.image[::-1, ::-1])
+
+
+def _first_good(core, samples):
+    for s in samples:
+        out = core.process(_frame(s))
+        if out.success:
+            return s, out
+    pytest.fail("no frame of the map bag localized with the shipped checkpoint")
+
+
+def test_tracking_then_lost_then_tracking_again(registrar, samples):
+    core = _core(registrar, samples)
+    assert core.state == NOT_INITIALIZED and core.prior is None
+    s, out = _first_good(core, samples)
+    assert out.state == core.state == TRACKING and out.prior == "none"       # the first pose needs no prior
+    assert np.linalg.norm(out.T_cloud_cam[:3, 3] - s.T_cloud_cam[:3, 3]) < 0.15
+    assert core.prior_source == "last_pose"
+    lost = core.process(_frame(s, _unrelated(s)))
+    assert not lost.success and lost.state == core.state == LOST and core.failures == 1
+    assert lost.prior == "last_pose"                  # the map was cropped around the last pose
+    again = core.process(_frame(s))
+    assert again.success and again.state == TRACKING and core.failures == 0
+
+
+def test_global_fallback_after_failures(registrar, samples):
+    core = _core(registrar, samples, map_global_after_failures=2)
+    s, _ = _first_good(core, samples)
+    priors = [core.process(_frame(s, _unrelated(s))).prior for _ in range(3)]
+    assert priors == ["last_pose", "last_pose", "none"]      # third failure in a row: the whole map
+    assert core.process(_frame(s)).success and core.prior_source == "last_pose"
+
+
+def test_reset_forgets_the_prior_and_discards_a_frame_in_flight(registrar, samples):
+    core = _core(registrar, samples)
+    s, _ = _first_good(core, samples)
+
+    class ResetDuringRegistration:
+        """The real registrar; a reset arrives (as from ~/reset on the executor) while it runs."""
+        cfg = registrar.cfg
+
+        def point_budget(self, max_points=None):
+            return registrar.point_budget(max_points)
+
+        def register(self, *args, **kwargs):
+            core.reset()
+            return registrar.register(*args, **kwargs)
+
+    core.registrar = ResetDuringRegistration()
+    out = core.process(_frame(s))
+    assert not out.success and "reset" in out.reason and out.T_cloud_cam is None
+    assert core.state == NOT_INITIALIZED and core.prior is None and core.prior_source == "none"
+    core.registrar = registrar
+    assert core.process(_frame(s)).success and core.state == TRACKING
+
+
+def test_initial_pose_replaces_the_prior(registrar, samples):
+    core = _core(registrar, samples)
+    s = samples[1]
+    core.set_initial_pose(s.T_cloud_cam, s.cloud_frame)
+    assert core.prior_source == "initialpose"
+    np.testing.assert_allclose(core.prior, geo.invert(s.T_cloud_cam), atol=1e-9)
+    out = core.process(_frame(s))
+    assert out.prior == "initialpose" and out.success
