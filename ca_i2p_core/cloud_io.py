@@ -159,7 +159,7 @@ def _read_pcd(path: Path) -> np.ndarray:
         points = data[:, [offsets[c] for c in cols]]
     elif mode == "binary":
         parts = []
-        for name, size, typ, count in zip(names, sizes, types, counts):
+        for name, size, typ, count in zip(names, sizes, types, counts, strict=True):
             if (typ.upper(), size) not in _PCD_TYPES:
                 raise CloudFormatError(f"point cloud {path}: field {name} has unknown TYPE {typ} SIZE {size}")
             parts.append((name, "<" + _PCD_TYPES[(typ.upper(), size)], (count,) if count > 1 else ()))

@@ -269,7 +269,7 @@ class Config:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Config":
+    def from_dict(cls, d: dict) -> Config:
         """Inverse of ``to_dict``; unknown keys are an error so a stale checkpoint is caught."""
         names = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(d) - set(names)

@@ -39,7 +39,7 @@ def correspondence_figure(path, image: np.ndarray, K: np.ndarray, cloud: np.ndar
     if len(pixels):
         pick = np.random.default_rng(seed).permutation(len(pixels))[:max_lines]
         p_uv, _ = geometry.project(geometry.transform(cloud_to_image, points[pick]), K)
-        for i, (a, b) in enumerate(zip(pixels[pick], p_uv)):
+        for i, (a, b) in enumerate(zip(pixels[pick], p_uv, strict=True)):
             if np.all(np.isfinite(b)):
                 ax.plot([a[0], b[0] + w], [a[1], b[1]], lw=0.5, color="lime" if inliers[pick[i]] else "red")
     n_in = int(inliers.sum())
@@ -155,7 +155,7 @@ def trajectory_figure(path, estimated: dict, truth: dict, title: str) -> Path:
     gt = np.array([truth[s][:3, 3] for s in stamps]).reshape(-1, 3)
     est = np.array([estimated[s][:3, 3] for s in stamps if s in estimated]).reshape(-1, 3)
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    for ax, (i, j, names) in zip(axes, [(0, 1, "xy"), (0, 2, "xz")]):
+    for ax, (i, j, names) in zip(axes, [(0, 1, "xy"), (0, 2, "xz")], strict=True):
         ax.plot(gt[:, i], gt[:, j], "-o", color="tab:green", ms=3, label="ground truth")
         if len(est):
             ax.plot(est[:, i], est[:, j], "x", color="tab:red", ms=6, label="localizer")

@@ -107,7 +107,7 @@ class Registrar:
         self.warning = warning
 
     @classmethod
-    def from_checkpoint(cls, path=None, device="cpu") -> "Registrar":
+    def from_checkpoint(cls, path=None, device="cpu") -> Registrar:
         """Load a checkpoint (None = the shipped one). With no path and no shipped checkpoint yet, an
         untrained compact model is built (seeded) and every result carries that warning."""
         from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, load_into_model

@@ -29,11 +29,11 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -45,7 +45,10 @@ from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
 from ca_i2p_core.localization.tracker import Frame, FrameError, LocalizerCore, Outcome, undistort
 from ca_i2p_core.metrics.report import median_p90
 from ca_i2p_ros import qos
-from msg_tools import camera_info as mt_camera, images as mt_images, pointcloud as mt_cloud, poses as mt_poses
+from msg_tools import camera_info as mt_camera
+from msg_tools import images as mt_images
+from msg_tools import pointcloud as mt_cloud
+from msg_tools import poses as mt_poses
 from msg_tools.typestore import NS_PER_S, stamp_to_ns
 
 try:
@@ -477,7 +480,7 @@ class LocalizerLogic:
         image = np.ascontiguousarray(_rgb_of(synced["image"]))
         if out.pixels is not None and len(out.pixels):
             inliers = out.inlier_mask if out.inlier_mask is not None else np.ones(len(out.pixels), bool)
-            for (u, v), ok in zip(np.round(out.pixels).astype(int), inliers):
+            for (u, v), ok in zip(np.round(out.pixels).astype(int), inliers, strict=True):
                 cv2.circle(image, (int(u), int(v)), 2, (0, 255, 0) if ok else (255, 0, 0), -1)
         self._pubs["debug"].publish(mt_images.numpy_to_image(image, "rgb8", camera_frame, out.stamp_ns,
                                                              flavor="rclpy"))

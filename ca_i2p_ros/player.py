@@ -8,17 +8,16 @@ from __future__ import annotations
 
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
+from ca_i2p_ros import qos as node_qos
 from msg_tools.bag_reader import BagReader
 from msg_tools.typestore import NS_PER_S, message_class, time_msg
-from ca_i2p_ros import qos as node_qos
-
 
 
 def header_stamp_ns(cdr: bytes) -> int:

@@ -1,8 +1,7 @@
 """QoS profiles of the node's topics, in one place (the replay tool and the tests use them too)."""
 from __future__ import annotations
 
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 INPUT_QOS = ("sensor", "reliable")
 

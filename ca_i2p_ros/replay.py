@@ -82,9 +82,10 @@ class _Collector:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
         from std_msgs.msg import String
+
         from ca_i2p_ros import qos
-        from ca_i2p_ros.player import BagPlayer
         from ca_i2p_ros.localizer import TFMessage
+        from ca_i2p_ros.player import BagPlayer
         self.rclpy = rclpy
         self.node = rclpy.create_node("ca_i2p_replay")
         self.player = BagPlayer(self.node, bag_path, layout["topics"], IMAGE_TOPIC)

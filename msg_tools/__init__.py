@@ -8,11 +8,16 @@ from msg_tools.bag_reader import BagMessage, BagReader, TopicInfo
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, camera_info_to_model, make_camera_info
 from msg_tools.errors import BagError, BagTruncatedError, MessageError, MissingTopicError
-from msg_tools.images import (compressed_to_numpy, image_to_numpy, image_to_rgb, numpy_to_compressed,
-                              numpy_to_image)
+from msg_tools.images import compressed_to_numpy, image_to_numpy, image_to_rgb, numpy_to_compressed, numpy_to_image
 from msg_tools.pointcloud import Cloud, cloud_to_numpy, cloud_to_points, numpy_to_cloud
-from msg_tools.poses import (covariance_of, matrix_to_pose, pose_stamped, pose_to_matrix,
-                             pose_with_covariance_stamped, transform_stamped)
+from msg_tools.poses import (
+                              covariance_of,
+                              matrix_to_pose,
+                              pose_stamped,
+                              pose_to_matrix,
+                              pose_with_covariance_stamped,
+                              transform_stamped,
+)
 from msg_tools.sync import Sample, SampleSync
 
 __all__ = ["BagMessage", "BagReader", "TopicInfo", "BagWriter", "qos", "CameraModel", "camera_info_to_model",

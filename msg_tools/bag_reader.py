@@ -7,11 +7,12 @@ scan of its records instead: every complete message before the cut is yielded, t
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import zstandard
 from rosbags.rosbag2 import Reader, ReaderError
@@ -116,10 +117,8 @@ def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, s
         except _Cut as cut:
             # the messages of a chunk cut short are still before the cut: read what it holds
             if cut.op == OP_CHUNK and len(cut.partial) > 40:
-                try:
+                with contextlib.suppress(_Cut, struct.error, UnicodeDecodeError, zstandard.ZstdError):
                     yield from records(io.BytesIO(_chunk_records(cut.partial, where, partial=True)), where)
-                except (_Cut, struct.error, UnicodeDecodeError, zstandard.ZstdError):
-                    pass
             raise
         return footer
 
@@ -207,7 +206,7 @@ class BagReader:
             self.truncation = str(err)
         self._topics = {topic: TopicInfo(topic, msgtype, counts.get(topic, 0)) for topic, msgtype in channels.values()}
 
-    def __enter__(self) -> "BagReader":
+    def __enter__(self) -> BagReader:
         return self
 
     def __exit__(self, *exc) -> bool:

@@ -67,7 +67,7 @@ class BagWriter:
         self._connections: dict = {}
         self.counts: dict[str, int] = {}
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         self._writer.open()
         return self
 

@@ -47,26 +47,26 @@ def main(argv=None) -> int:
     for flavor in flavors:
         cloud = numpy_to_cloud(points, "map", 0, rgb=rgb, flavor=flavor)
         rows.append((f"PointCloud2 xyz {args.points} -> msg", flavor,
-                     median_ms(lambda: numpy_to_cloud(points, "map", 0, flavor=flavor), args.repeat)))
+                     median_ms(lambda flavor=flavor: numpy_to_cloud(points, "map", 0, flavor=flavor), args.repeat)))
         rows.append((f"PointCloud2 xyz+rgb {args.points} -> msg", flavor,
-                     median_ms(lambda: numpy_to_cloud(points, "map", 0, rgb=rgb, flavor=flavor), args.repeat)))
+                     median_ms(lambda flavor=flavor: numpy_to_cloud(points, "map", 0, rgb=rgb, flavor=flavor), args.repeat)))
         rows.append((f"PointCloud2 msg -> xyz {args.points}", flavor,
-                     median_ms(lambda: cloud_to_numpy(cloud), args.repeat)))
+                     median_ms(lambda cloud=cloud: cloud_to_numpy(cloud), args.repeat)))
         rows.append((f"PointCloud2 msg -> xyz+rgb {args.points}", flavor,
-                     median_ms(lambda: cloud_to_numpy(cloud, rgb=True), args.repeat)))
+                     median_ms(lambda cloud=cloud: cloud_to_numpy(cloud, rgb=True), args.repeat)))
         img = numpy_to_image(image, "rgb8", "cam", 0, flavor=flavor)
         rows.append(("Image rgb8 640x480 -> msg", flavor,
-                     median_ms(lambda: numpy_to_image(image, "rgb8", "cam", 0, flavor=flavor), args.repeat)))
-        rows.append(("Image rgb8 640x480 msg -> numpy", flavor, median_ms(lambda: image_to_numpy(img), args.repeat)))
+                     median_ms(lambda flavor=flavor: numpy_to_image(image, "rgb8", "cam", 0, flavor=flavor), args.repeat)))
+        rows.append(("Image rgb8 640x480 msg -> numpy", flavor, median_ms(lambda img=img: image_to_numpy(img), args.repeat)))
         dimg = numpy_to_image(depth, "16UC1", "cam", 0, flavor=flavor)
         rows.append(("Image 16UC1 640x480 msg -> numpy", flavor,
-                     median_ms(lambda: image_to_numpy(dimg), args.repeat)))
+                     median_ms(lambda dimg=dimg: image_to_numpy(dimg), args.repeat)))
         cdr = bytes(serialize(cloud))
         rows.append((f"PointCloud2 xyz+rgb {args.points} serialize CDR", flavor,
-                     median_ms(lambda: serialize(cloud), args.repeat)))
+                     median_ms(lambda cloud=cloud: serialize(cloud), args.repeat)))
         if flavor == "rosbags":
             rows.append((f"PointCloud2 xyz+rgb {args.points} deserialize CDR", flavor,
-                         median_ms(lambda: deserialize(cdr, msgtype_of(cloud)), args.repeat)))
+                         median_ms(lambda cdr=cdr, cloud=cloud: deserialize(cdr, msgtype_of(cloud)), args.repeat)))
     width = max(len(r[0]) for r in rows)
     print(f"{'conversion':<{width}}  {'flavour':<8}  median ms")
     for name, flavor, ms in rows:

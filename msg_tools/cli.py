@@ -3,13 +3,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
+from ca_i2p_core.data.build_pairs import parse_frames
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
-from ca_i2p_core.data.build_pairs import parse_frames
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
-from msg_tools.errors import BagError
 from msg_tools.typestore import NS_PER_S
 
 
@@ -41,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _time(ns: int) -> str:
     sec, rest = divmod(int(ns), NS_PER_S)
-    text = datetime.fromtimestamp(sec, tz=timezone.utc).strftime("%b %d %Y %H:%M:%S")
+    text = datetime.fromtimestamp(sec, tz=UTC).strftime("%b %d %Y %H:%M:%S")
     return f"{text}.{rest:09d} UTC ({sec}.{rest:09d})"
 
 

@@ -38,8 +38,19 @@ from msg_tools.errors import BagError
 from msg_tools.images import numpy_to_image
 from msg_tools.pointcloud import numpy_to_cloud
 from msg_tools.poses import pose_stamped
-from msg_tools.topics import (CAMERA_FRAME, CLOUD_TOPIC, DEPTH_TOPIC, FRAGMENT_FRAME, GT_TOPIC, IMAGE_TOPIC,
-                              INFO_TOPIC, MAP_FRAME, MAP_TOPIC, TOPIC_TYPES, WORLD_FRAME)
+from msg_tools.topics import (
+    CAMERA_FRAME,
+    CLOUD_TOPIC,
+    DEPTH_TOPIC,
+    FRAGMENT_FRAME,
+    GT_TOPIC,
+    IMAGE_TOPIC,
+    INFO_TOPIC,
+    MAP_FRAME,
+    MAP_TOPIC,
+    TOPIC_TYPES,
+    WORLD_FRAME,
+)
 from msg_tools.typestore import NS_PER_S
 
 DATASETS = ("7scenes", "rgbdv2", "frames", "pairs")

@@ -170,11 +170,11 @@ def numpy_to_cloud(points: np.ndarray, frame_id: str = "", stamp_ns: int = 0, rg
     flat = points.reshape(n, 3)
     for i, axis in enumerate("xyz"):
         records[axis] = flat[:, i]
-    for name, values in zip(names[3:], columns):
+    for name, values in zip(names[3:], columns, strict=True):
         records[name] = values
     point_fields = [make("sensor_msgs/msg/PointField", flavor, name=nm, offset=int(off),
                          datatype=DATATYPE_OF[np.dtype(fmt)], count=1)
-                    for nm, fmt, off in zip(names, formats, offsets)]
+                    for nm, fmt, off in zip(names, formats, offsets, strict=True)]
     return make("sensor_msgs/msg/PointCloud2", flavor, header=header(frame_id, stamp_ns, flavor),
                 height=int(height), width=int(width), fields=point_fields, is_bigendian=False,
                 point_step=int(point_step), row_step=int(point_step * width),

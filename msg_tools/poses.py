@@ -65,7 +65,7 @@ def _validated(T, flavor: str):
         raise MessageError(str(err)) from None
     w, x, y, z = geo.matrix_to_quat(T[:3, :3])
     q = make("geometry_msgs/msg/Quaternion", flavor, x=float(x), y=float(y), z=float(z), w=float(w))
-    return {k: float(v) for k, v in zip("xyz", T[:3, 3])}, q
+    return {k: float(v) for k, v in zip("xyz", T[:3, 3], strict=True)}, q
 
 
 def matrix_to_pose(T, flavor: str = "rosbags"):

@@ -9,8 +9,8 @@ gets the latest map received. Images missing a partner are skipped and counted i
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 from rosbags.interfaces import QosDurability
@@ -24,10 +24,8 @@ from msg_tools.errors import MessageError
 from msg_tools.images import image_to_numpy, image_to_rgb
 from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix
-from msg_tools.topics import (CLOUD_TOPIC, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC,
-                              TOPIC_TYPES)
+from msg_tools.topics import CLOUD_TOPIC, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC, TOPIC_TYPES
 from msg_tools.typestore import stamp_to_ns
-
 
 BAG_QUEUE = 256          # messages kept per topic while an image waits for its partners
 

@@ -25,8 +25,16 @@ from msg_tools.images import image_to_numpy
 from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix
 from msg_tools.sync import SampleSync
-from msg_tools.topics import (CAMERA_FRAME, CLOUD_TOPIC, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC,
-                              MAP_TOPIC, TOPIC_TYPES)
+from msg_tools.topics import (
+    CAMERA_FRAME,
+    CLOUD_TOPIC,
+    DEPTH_TOPIC,
+    GT_TOPIC,
+    IMAGE_TOPIC,
+    INFO_TOPIC,
+    MAP_TOPIC,
+    TOPIC_TYPES,
+)
 from msg_tools.typestore import NS_PER_S, stamp_to_ns
 
 CFG = BagConfig()
@@ -128,7 +136,7 @@ def test_rosbags_and_mcap_ros2_read_the_same_messages(bags):
             ours = [(m.topic, m.log_time_ns, m.msg) for m in reader.messages()]
         theirs = _mcap_ros2_messages(bag)
         assert [(t, s) for t, s, _ in ours] == [(t, s) for t, s, _ in theirs]
-        for (topic, _, a), (_, _, b) in zip(ours, theirs):
+        for (topic, _, a), (_, _, b) in zip(ours, theirs, strict=True):
             _same(topic, a, b)
 
 
@@ -142,7 +150,7 @@ def test_rclpy_deserializes_the_cdr(bags):
         with BagReader(bag) as reader:
             raw = list(reader.messages(decode=False))
             decoded = list(reader.messages())
-        for r, d in zip(raw, decoded):
+        for r, d in zip(raw, decoded, strict=True):
             msg = deserialize_message(r.msg, classes[r.msgtype])
             assert type(msg).__module__.startswith(r.msgtype.split("/")[0])
             _same(r.topic, msg, d.msg)
@@ -233,7 +241,7 @@ def test_pairs_metadata_bag_uses_the_records_ground_truth(tmp_path, sevenscenes_
     assert summary["counts"][CLOUD_TOPIC] == len(records) > 0
     samples = list(SampleSync(tmp_path / "bag"))
     assert len(samples) == len(records)
-    for s, r in zip(samples, records):
+    for s, r in zip(samples, records, strict=True):
         assert s.cloud_frame == "fragment"
         np.testing.assert_allclose(s.cloud_to_image, r["cloud_to_image"], atol=1e-9)
         np.testing.assert_array_equal(s.points, np.load(out / "data" / r["cloud_file"]))

@@ -45,8 +45,8 @@ def write_stream(path, n=6, compression="zstd", map_mode=False, jitter=None, dro
             bag.write(IMAGE_TOPIC, t, numpy_to_image(image_of(i, image_shape), "rgb8", "cam", t))
             for topic, msg_of in ((INFO_TOPIC, lambda s: make_camera_info(CameraModel(K, image_shape[1], image_shape[0],
                                                                                       frame_id="cam"), s)),
-                                  (GT_TOPIC, lambda s: pose_stamped(_pose(i), "map", s)),
-                                  (CLOUD_TOPIC, lambda s: numpy_to_cloud(np.full((5, 3), float(i)), "map", s))):
+                                  (GT_TOPIC, lambda s, i=i: pose_stamped(_pose(i), "map", s)),
+                                  (CLOUD_TOPIC, lambda s, i=i: numpy_to_cloud(np.full((5, 3), float(i)), "map", s))):
                 if (topic == CLOUD_TOPIC and map_mode) or (topic, i) in drop:
                     continue
                 s = t + jitter.get((topic, i), 0)
@@ -83,9 +83,8 @@ def test_truncated_mcap_reads_messages_before_the_cut_then_fails_clearly(tmp_pat
     data = mcap.read_bytes()
     cut = int(len(data) * 0.6)
     mcap.write_bytes(data[:cut])
-    with pytest.raises(ReaderError):                    # rosbags alone gives up on the whole file
-        with Reader(bag) as r:
-            list(r.messages())
+    with pytest.raises(ReaderError), Reader(bag) as r:  # rosbags alone gives up on the whole file
+        list(r.messages())
     reader = BagReader(bag)
     assert reader.truncated and "truncated" in reader.truncation
     got = []
@@ -102,7 +101,7 @@ def test_truncated_mcap_reads_messages_before_the_cut_then_fails_clearly(tmp_pat
     if compression == "none":
         # independent count: every message whose CDR bytes lie wholly before the cut is read
         ends = [data.find(raw) + len(raw) for _, _, raw in full]
-        assert all(e > len(raw) for e, (_, _, raw) in zip(ends, full))
+        assert all(e > len(raw) for e, (_, _, raw) in zip(ends, full, strict=True))
         assert len(got) == sum(e <= cut for e in ends)
     else:
         assert len(got) >= 3 * len(full) // 10       # at least the complete chunks of the first 60 %

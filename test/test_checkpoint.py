@@ -4,8 +4,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ca_i2p_core.checkpoint import (DEFAULT_CHECKPOINT, CheckpointError, config_differences, load_checkpoint,
-                                    load_into_model, save_checkpoint)
+from ca_i2p_core.checkpoint import (
+    DEFAULT_CHECKPOINT,
+    CheckpointError,
+    config_differences,
+    load_checkpoint,
+    load_into_model,
+    save_checkpoint,
+)
 from ca_i2p_core.config import get_config
 
 

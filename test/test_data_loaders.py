@@ -7,8 +7,15 @@ import pytest
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
-from ca_i2p_core.data import (DataError, FramesSequence, RGBDScenesV2, SevenScenes, load_pair, read_metadata,
-                              write_metadata)
+from ca_i2p_core.data import (
+    DataError,
+    FramesSequence,
+    RGBDScenesV2,
+    SevenScenes,
+    load_pair,
+    read_metadata,
+    write_metadata,
+)
 from ca_i2p_core.data.sevenscenes import SCENES, split_sequences
 
 

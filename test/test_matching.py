@@ -147,7 +147,7 @@ def test_fine_match_recovers_planted_pairs():
               "patch_pixels": torch.arange(64)[None], "node_points": torch.tensor([[0, 1, 2, 3]]),
               "image_size": (h, w)}
     matches = fine_match(fine_map, point_fine, inputs, torch.tensor([[0, 0]]), torch.tensor([0.9]), cfg.matching)
-    found = {(int(p[0]), int(p[1]), int(i)) for p, i in zip(matches.pixels, matches.point_indices)}
+    found = {(int(p[0]), int(p[1]), int(i)) for p, i in zip(matches.pixels, matches.point_indices, strict=True)}
     for lat, pt in planted:
         assert (int(lattice[lat][0]), int(lattice[lat][1]), pt) in found
     assert np.all(matches.scores > cfg.matching.fine_threshold)

@@ -4,8 +4,8 @@ import pytest
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import MetricConfig
-from ca_i2p_core.data import load_pair
 from ca_i2p_core.data import ground_truth as gt
+from ca_i2p_core.data import load_pair
 from ca_i2p_core.metrics import aggregate, evaluate_pair, format_table, patch_inlier_ratio, to_json
 
 
@@ -72,6 +72,7 @@ def test_aggregate_averages_scenes_then_across(tmp_path):
     a, b = rep["per_scene"]["a"], rep["per_scene"]["b"]
     assert a["IR"] == pytest.approx(25.0) and a["FMR"] == pytest.approx(50.0) and a["RR"] == pytest.approx(50.0)
     assert a["RRE"] == pytest.approx(2.0) and a["RTE"] == pytest.approx(0.1)      # successful pairs only
+    assert b["pairs"] == 3 and b["RR"] == pytest.approx(100.0) and b["RRE"] == pytest.approx(4.0)
     assert rep["mean"]["RR"] == pytest.approx(75.0)                                 # scenes weigh equally
     assert rep["mean"]["PIR"] == pytest.approx((30.0 + 60.0) / 2)
     assert '"per_scene"' in to_json(rep, tmp_path / "r.json") and (tmp_path / "r.json").is_file()

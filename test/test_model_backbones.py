@@ -8,12 +8,12 @@ from _model_pair import real_pair
 
 from ca_i2p_core.config import get_config
 from ca_i2p_core.model.image_backbone import ImageBackbone
-from ca_i2p_core.ops.sampling import sample_fine
 from ca_i2p_core.model.inputs import prepare_inputs
-from ca_i2p_core.ops.kpconv import build_pyramid, kernel_disposition
-from ca_i2p_core.ops.patches import image_patches
 from ca_i2p_core.model.point_backbone import PointBackbone
 from ca_i2p_core.model.transformer import FourierPosition, FusionTransformer, fourier_embed
+from ca_i2p_core.ops.kpconv import build_pyramid, kernel_disposition
+from ca_i2p_core.ops.patches import image_patches
+from ca_i2p_core.ops.sampling import sample_fine
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,7 @@ def test_pyramid_levels_are_grid_subsampled(sample, cfg):
     for level, voxel in enumerate(cfg.point.voxel_sizes, start=1):
         keys = np.floor(pyr["points"][level] / voxel)              # means of distinct voxels: few collide
         assert len(np.unique(keys, axis=0)) > 0.9 * sizes[level]
-    for level, (p, nbr) in enumerate(zip(pyr["points"], pyr["neighbors"])):
+    for level, (p, nbr) in enumerate(zip(pyr["points"], pyr["neighbors"], strict=True)):
         assert nbr.shape[1] <= cfg.point.neighbor_limits[level]
         real = nbr < len(p)
         assert real[:, 0].all() and (nbr[:, 0] == np.arange(len(p))).mean() > 0.99   # itself first

@@ -8,9 +8,9 @@ from _model_pair import real_pair
 
 from ca_i2p_core.config import ABLATIONS, get_config
 from ca_i2p_core.model import CAI2P
+from ca_i2p_core.ops.patches import patch_overlaps
 from ca_i2p_core.registrar import match_features
 from ca_i2p_core.training.items import training_item
-from ca_i2p_core.ops.patches import patch_overlaps
 
 
 @pytest.fixture(scope="module")

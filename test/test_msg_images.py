@@ -6,8 +6,14 @@ import pytest
 
 from ca_i2p_core.data import SevenScenes
 from msg_tools.errors import MessageError
-from msg_tools.images import (ENCODINGS, compressed_to_numpy, image_to_numpy, image_to_rgb, numpy_to_compressed,
-                              numpy_to_image)
+from msg_tools.images import (
+    ENCODINGS,
+    compressed_to_numpy,
+    image_to_numpy,
+    image_to_rgb,
+    numpy_to_compressed,
+    numpy_to_image,
+)
 from msg_tools.typestore import TYPESTORE, make, serialize
 
 FLAVORS = ("rosbags", "rclpy")

@@ -7,8 +7,15 @@ import pytest
 from ca_i2p_core import geometry as geo
 from msg_tools.camera_info import CameraModel, camera_info_to_model, make_camera_info
 from msg_tools.errors import MessageError
-from msg_tools.poses import (covariance_of, matrix_to_pose, pose_stamped, pose_to_matrix,
-                             pose_with_covariance_stamped, stamp_of, transform_stamped)
+from msg_tools.poses import (
+    covariance_of,
+    matrix_to_pose,
+    pose_stamped,
+    pose_to_matrix,
+    pose_with_covariance_stamped,
+    stamp_of,
+    transform_stamped,
+)
 from msg_tools.typestore import TYPESTORE, make, serialize
 
 FLAVORS = ("rosbags", "rclpy")

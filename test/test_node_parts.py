@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO
 from scipy.spatial.transform import Rotation
 
 from ca_i2p_core import geometry as geo
@@ -13,8 +14,6 @@ from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError, interpolate
 from ca_i2p_core.localization.tracker import Frame, FrameError, validate_frame
-
-from conftest import REPO
 
 S = 1_000_000_000
 

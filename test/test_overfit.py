@@ -13,8 +13,8 @@ from _model_pair import real_pair
 from ca_i2p_core.config import get_config
 from ca_i2p_core.metrics.registration import evaluate_pair
 from ca_i2p_core.model import CAI2P
-from ca_i2p_core.training.items import training_item
 from ca_i2p_core.registrar import Registrar
+from ca_i2p_core.training.items import training_item
 
 MAX_STEPS = 300
 CHECK_EVERY = 25

@@ -96,7 +96,7 @@ def test_encoder_equals_the_packages_own_model_on_a_real_image(name, image):
     want = {"xfeat": _xfeat_oracle, "efficientnet_lite0": _efficientnet_oracle}[name](image)
     assert [o.shape for o in ours] == [w.shape for w in want]
     assert [o.shape[-1] for o in ours][:3] == [160, 80, 40]              # 1/2, 1/4, 1/8 of 320
-    for level, (o, w) in enumerate(zip(ours, want)):
+    for level, (o, w) in enumerate(zip(ours, want, strict=True)):
         assert w.abs().max() > 1.0                                       # a live map, not zeros
         torch.testing.assert_close(o, w, atol=1e-5 * float(w.abs().max()), rtol=1e-4, msg=f"level {level}")
 
@@ -120,7 +120,7 @@ def test_cai2p_trains_with_each_encoder_at_compact_settings(name, tmp_path_facto
     with torch.no_grad():
         train_mode = model.image_backbone(item["inputs"]["image"])
         eval_mode = model.image_backbone.eval()(item["inputs"]["image"])
-    assert all(torch.equal(a, b) for a, b in zip(train_mode, eval_mode))
+    assert all(torch.equal(a, b) for a, b in zip(train_mode, eval_mode, strict=True))
 
 
 def test_odd_input_sizes_keep_the_strides():

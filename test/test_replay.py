@@ -8,8 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-
-from _dds import BAGS, shipped_checkpoint, dds_env, new_domain
+from _dds import BAGS, dds_env, new_domain, shipped_checkpoint
 
 KEYS = {"frames_played", "frames_processed", "frames_dropped", "frames_failed", "RR", "rr_rmse_m", "RRE", "RTE",
         "latency_s", "stages_s"}

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _dds import BAGS, shipped_checkpoint
+
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.tracker import LOST, NOT_INITIALIZED, TRACKING, Frame, LocalizerCore

@@ -38,7 +38,7 @@ def _wait(rclpy, node, condition, timeout: float, what: str):
 
 
 def subscriber(args) -> None:
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile, DurabilityPolicy, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from std_msgs.msg import UInt32
     rclpy, node = _node("bench_image_sub")
@@ -60,7 +60,7 @@ def subscriber(args) -> None:
 
 def publisher(args) -> None:
     import numpy as np
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile, DurabilityPolicy, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from std_msgs.msg import UInt32
     rclpy, node = _node("bench_image_pub")

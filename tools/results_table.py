@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 KEYS = ("IR", "FMR", "RR", "PIR", "RRE", "RTE")
 
 
 def row(label: str, path: str) -> str:
-    report = json.loads(open(path).read())
+    report = json.loads(Path(path).read_text())
     mean = report["mean"]
     cells = [f"{mean[k]:.3f}" if k == "RTE" and mean.get(k) is not None
              else f"{mean[k]:.1f}" if mean.get(k) is not None else "-" for k in KEYS]

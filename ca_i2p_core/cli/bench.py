@@ -84,8 +84,7 @@ def build_registrars(args) -> tuple[object, str, dict]:
     import torch
 
     from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
-    from ca_i2p_core.config import apply_overrides
-    from ca_i2p_core.config import get_config
+    from ca_i2p_core.config import apply_overrides, get_config
     from ca_i2p_core.model import CAI2P
     from ca_i2p_core.pose.pnp import check_config
     from ca_i2p_core.registrar import Registrar

@@ -29,8 +29,8 @@ from tqdm import tqdm
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
-from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data import frames_layout, rgbdv2, sevenscenes
+from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.frames import DataError, read_intrinsics_txt, write_depth_mm, write_intrinsics_txt
 from ca_i2p_core.data.pairs import write_metadata
 
@@ -226,8 +226,10 @@ def _summary(opts, records, overlaps, cloud_sizes, fragment_counts, params) -> d
     for r in records:
         per_scene[r["scene_name"]] = per_scene.get(r["scene_name"], 0) + 1
     hist = lambda a: np.histogram(a, bins=HIST_BINS)[0].tolist()  # noqa: E731
-    stats = lambda a: ({"min": int(np.min(a)), "median": int(np.median(a)), "max": int(np.max(a))}  # noqa: E731
-                       if len(a) else {})
+
+    def stats(a):
+        return {"min": int(np.min(a)), "median": int(np.median(a)), "max": int(np.max(a))} if len(a) else {}
+
     return dict(
         dataset=opts.dataset, root=str(opts.root), split=opts.split, frames=list(opts.frames) if opts.frames else None,
         **params, pairs=len(records), candidates=len(overlaps), per_scene=per_scene,
@@ -245,7 +247,7 @@ def format_summary(s: dict) -> str:
              f"clouds: {s['clouds']}, points per cloud {s['points_per_cloud']}, frames per cloud "
              f"{s['frames_per_cloud']}", "overlap      kept  candidates"]
     bins = s["overlap_bins"]
-    for i, (k, c) in enumerate(zip(s["overlap_hist_kept"], s["overlap_hist_candidates"])):
+    for i, (k, c) in enumerate(zip(s["overlap_hist_kept"], s["overlap_hist_candidates"], strict=True)):
         lines.append(f"  {bins[i]:.1f}-{bins[i + 1]:.1f}  {k:6d}  {c:10d}")
     return "\n".join(lines)
 

@@ -46,6 +46,7 @@ from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
 from ca_i2p_core.ops.images import image_tensor
 
+
 def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)

@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ca_i2p_core.cloud_io import CloudFormatError, read_cloud
-from ca_i2p_core.data.frames import (DataError, check_pose, read_color, read_depth, read_intrinsics_txt,
-                                     require_file)
+from ca_i2p_core.data.frames import DataError, check_pose, read_color, read_depth, read_intrinsics_txt, require_file
 
 REQUIRED_KEYS = ("scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image")
 DEPTH_SCALE = 1000.0          # the layout stores depth in millimetres

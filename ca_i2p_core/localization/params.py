@@ -51,7 +51,7 @@ class LocalizerParams:
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
     diagnostics_period_s: float = _p(1.0, "period of /diagnostics")
 
-    def validate(self) -> "LocalizerParams":
+    def validate(self) -> LocalizerParams:
         for f in dataclasses.fields(self):
             value, choices = getattr(self, f.name), f.metadata["choices"]
             if choices and value not in choices:
@@ -71,7 +71,7 @@ class LocalizerParams:
         return self
 
     @classmethod
-    def from_strings(cls, values: dict) -> "LocalizerParams":
+    def from_strings(cls, values: dict) -> LocalizerParams:
         """Validated parameters from NAME -> value pairs given as text (``--param``, ``-p name:=value``)."""
         defaults = cls.defaults()
         unknown = sorted(set(values) - set(defaults))

@@ -136,7 +136,7 @@ class CMCF(nn.Module):
         """(HW, C), (N, C) -> filtered (HW, C), (N, C) and L_f."""
         cfg, losses = self.cfg, []
         image, points = image.float(), points.float()      # statistics in float32 also under AMP
-        for image_fusion, point_fusion in zip(self.image_fusion, self.point_fusion):
+        for image_fusion, point_fusion in zip(self.image_fusion, self.point_fusion, strict=True):
             image_n, points_n = instance_norm(image, cfg.cmcf_eps), instance_norm(points, cfg.cmcf_eps)
             cov_image = image_n.t() @ image_n / len(image_n)
             cov_points = points_n.t() @ points_n / len(points_n)

@@ -103,7 +103,7 @@ class ImageBackbone(nn.Module):
         coarse = self.lateral3(x3)
         if deep:
             top = self.lateral_deep[-1](deep[-1])
-            for lateral, x in zip(reversed(self.lateral_deep[:-1]), reversed(deep[:-1])):
+            for lateral, x in zip(reversed(self.lateral_deep[:-1]), reversed(deep[:-1]), strict=True):
                 top = lateral(x) + _up(top, x)
             coarse = coarse + _up(top, x3)
         y2 = self.smooth2(self.lateral2(x2) + _up(coarse, x2))
@@ -124,4 +124,4 @@ class FeaturePyramid(nn.Module):
         maps = [grid]
         for down in self.down:
             maps.append(down(maps[-1]))
-        return [proj(m) for proj, m in zip(self.out, maps)]
+        return [proj(m) for proj, m in zip(self.out, maps, strict=True)]

@@ -7,12 +7,11 @@ side as anchor) and columns (point side as anchor) and averaged.
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ca_i2p_core.ops.sampling import sample_fine
 from ca_i2p_core.ops.patches import patch_overlaps
+from ca_i2p_core.ops.sampling import sample_fine
 from ca_i2p_core.ops.tensors import to_numpy
 
 BIG = 1e5

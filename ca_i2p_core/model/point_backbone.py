@@ -87,10 +87,11 @@ class PointBackbone(nn.Module):
     def influences(self, inputs) -> tuple[list, list]:
         """Kernel influences per level (self neighbourhoods) and per strided step (geometry only)."""
         pts, kernel = inputs["points"], self.kernel
-        own = [kernel_influence(p, p, n, kernel * stage_radius(self.cfg, l), stage_sigma(self.cfg, l))
-               for l, (p, n) in enumerate(zip(pts, inputs["neighbors"]))]
-        down = [kernel_influence(pts[l + 1], pts[l], n, kernel * stage_radius(self.cfg, l), stage_sigma(self.cfg, l))
-                for l, n in enumerate(inputs["subsampling"])]
+        own = [kernel_influence(p, p, n, kernel * stage_radius(self.cfg, lv), stage_sigma(self.cfg, lv))
+               for lv, (p, n) in enumerate(zip(pts, inputs["neighbors"], strict=True))]
+        down = [kernel_influence(pts[lv + 1], pts[lv], n, kernel * stage_radius(self.cfg, lv),
+                                 stage_sigma(self.cfg, lv))
+                for lv, n in enumerate(inputs["subsampling"])]
         return own, down
 
     def forward(self, inputs) -> tuple[torch.Tensor, torch.Tensor]:
@@ -100,13 +101,10 @@ class PointBackbone(nn.Module):
         x = self.stem(x, nbrs[0], own[0])
         skips = []
         for level, blocks in enumerate(self.encoders):
-            for i, block in enumerate(blocks):
-                if block.strided:
-                    x = block(x, subs[level - 1], down[level - 1])
-                else:
-                    x = block(x, nbrs[level], own[level])
+            for block in blocks:
+                x = block(x, subs[level - 1], down[level - 1]) if block.strided else block(x, nbrs[level], own[level])
             skips.append(x)
         coarse = x
-        for decoder, level in zip(self.decoders, range(len(skips) - 2, -1, -1)):
+        for decoder, level in zip(self.decoders, range(len(skips) - 2, -1, -1), strict=True):
             x = decoder(torch.cat([x.index_select(0, inputs["upsampling"][level]), skips[level]], 1))
         return coarse, x

@@ -52,7 +52,7 @@ class FusionTransformer(nn.Module):
         self.layers = nn.ModuleList([AttentionLayer(cfg.d_model, cfg.num_heads, cfg.ffn_dim) for _ in self.blocks])
 
     def forward(self, image: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        for kind, layer in zip(self.blocks, self.layers):
+        for kind, layer in zip(self.blocks, self.layers, strict=True):
             if kind == "self":
                 image, points = layer(image, image), layer(points, points)
             else:

@@ -17,8 +17,8 @@ from scipy.spatial import cKDTree
 
 def pyramid_grids(token_grid: tuple, levels: int) -> list[tuple[int, int]]:
     gh, gw = token_grid
-    grids = [(gh >> l, gw >> l) for l in range(levels)]
-    if any(h < 1 or w < 1 for h, w in grids) or any((gh % (1 << l)) or (gw % (1 << l)) for l in range(levels)):
+    grids = [(gh >> lv, gw >> lv) for lv in range(levels)]
+    if any(h < 1 or w < 1 for h, w in grids) or any((gh % (1 << lv)) or (gw % (1 << lv)) for lv in range(levels)):
         raise ValueError(f"transformer.token_grid {token_grid} must halve evenly {levels - 1} times")
     return grids
 

@@ -41,11 +41,11 @@ from ca_i2p_core.data.dataset import PairDataset
 from ca_i2p_core.figures import training_curves
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model.inputs import inputs_to
-from ca_i2p_core.training.items import training_item
 from ca_i2p_core.model.pretrained_encoders import load_pretrained, pretrained_entry
 from ca_i2p_core.registrar import Registrar
 from ca_i2p_core.training import distributed
 from ca_i2p_core.training.evaluation import evaluate_records, spread_subset
+from ca_i2p_core.training.items import training_item
 from ca_i2p_core.training.log import CsvLog
 
 LOSS_KEYS = ("total", "coarse", "fine", "cmcf")
