@@ -1,4 +1,5 @@
 """ament_python package: installs the ament index marker, package.xml, config and launch files."""
+
 from glob import glob
 
 from setuptools import find_packages, setup
@@ -9,8 +10,16 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["ca_i2p_core*", "ca_i2p_ros*", "msg_tools*"]),
-    package_data={"ca_i2p_core": ["checkpoints/*.pt", "checkpoints/*.md", "bench_pairs/*.md", "bench_pairs/metadata/*",
-                                  "bench_pairs/data/*/*.txt", "bench_pairs/data/*/*/*"]},
+    package_data={
+        "ca_i2p_core": [
+            "checkpoints/*.pt",
+            "checkpoints/*.md",
+            "bench_pairs/*.md",
+            "bench_pairs/metadata/*",
+            "bench_pairs/data/*/*.txt",
+            "bench_pairs/data/*/*/*",
+        ]
+    },
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -2,4 +2,5 @@
 
 Pipeline, one sub-package a stage: data -> model -> matching -> pose -> metrics.
 """
+
 __version__ = "0.1.0"

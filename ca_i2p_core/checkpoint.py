@@ -11,6 +11,7 @@ checkpoint stores weights only, optionally as float16 (``half=True``) to halve i
 gives float32 weights back. Writes are atomic (temp file + rename), so an interrupt never leaves a
 truncated checkpoint behind.
 """
+
 from __future__ import annotations
 
 import os
@@ -31,8 +32,15 @@ class CheckpointError(ValueError):
     """A checkpoint file is missing, damaged, not ours, or does not fit the model it is loaded into."""
 
 
-def save_checkpoint(path, state_dict: dict, cfg: Config, metadata: dict | None = None, *,
-                    half: bool = False, training_state: dict | None = None) -> Path:
+def save_checkpoint(
+    path,
+    state_dict: dict,
+    cfg: Config,
+    metadata: dict | None = None,
+    *,
+    half: bool = False,
+    training_state: dict | None = None,
+) -> Path:
     """Write ``state_dict`` (a model's, or a module to take it from) with its config and metadata."""
     if isinstance(state_dict, torch.nn.Module):
         state_dict = state_dict.state_dict()
@@ -40,8 +48,13 @@ def save_checkpoint(path, state_dict: dict, cfg: Config, metadata: dict | None =
     metadata = dict(metadata or {})
     metadata["storage_dtype"] = "float16" if half else "float32"
     metadata.setdefault("torch_version", str(torch.__version__))
-    payload = {"format": FORMAT, "version": VERSION, "config": cfg.to_dict(), "state_dict": weights,
-               "metadata": metadata}
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": cfg.to_dict(),
+        "state_dict": weights,
+        "metadata": metadata,
+    }
     if training_state is not None:
         payload["training_state"] = training_state
     path = Path(path)
@@ -64,24 +77,31 @@ def read_checkpoint(path=None, map_location="cpu") -> dict:
     """The raw checkpoint dict (validated), float32 weights. ``path=None`` = the shipped checkpoint."""
     path = Path(path) if path is not None else DEFAULT_CHECKPOINT
     if not path.is_file():
-        hint = (" (the shipped checkpoint: train it with `make train-compact` or pass --checkpoint)"
-                if path == DEFAULT_CHECKPOINT else "")
+        hint = (
+            " (the shipped checkpoint: train it with `make train-compact` or pass --checkpoint)"
+            if path == DEFAULT_CHECKPOINT
+            else ""
+        )
         raise CheckpointError(f"checkpoint {path} does not exist{hint}")
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
         if "Weights only load failed" not in str(err):
             raise CheckpointError(f"checkpoint {path} is truncated or corrupt: {err}") from err
-        raise CheckpointError(f"{path} is not a CA-I2P checkpoint: it holds Python objects that a safe "
-                              f"(weights_only) load refuses") from err
+        raise CheckpointError(
+            f"{path} is not a CA-I2P checkpoint: it holds Python objects that a safe (weights_only) load refuses"
+        ) from err
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as err:
-        raise CheckpointError(f"checkpoint {path} ({path.stat().st_size} bytes) is truncated or corrupt: "
-                              f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}") from err
+        raise CheckpointError(
+            f"checkpoint {path} ({path.stat().st_size} bytes) is truncated or corrupt: "
+            f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        ) from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a CA-I2P checkpoint (expected a dict with format={FORMAT!r})")
     if payload.get("version") != VERSION:
-        raise CheckpointError(f"checkpoint {path} has format version {payload.get('version')}; "
-                              f"this code reads version {VERSION}")
+        raise CheckpointError(
+            f"checkpoint {path} has format version {payload.get('version')}; this code reads version {VERSION}"
+        )
     for key in ("config", "state_dict", "metadata"):
         if key not in payload:
             raise CheckpointError(f"checkpoint {path} has no {key!r} entry")
@@ -143,8 +163,14 @@ def dropped_modules(ckpt_cfg: Config, model_cfg: Config) -> list[str]:
     return [m for m in MODULE_PREFIXES if getattr(ckpt_cfg.caa, m) and not getattr(model_cfg.caa, m)]
 
 
-def load_into_model(model: torch.nn.Module, state_dict: dict, ckpt_cfg: Config,
-                    model_cfg: Config | None = None, source: str = "checkpoint", drop_modules: bool = False) -> None:
+def load_into_model(
+    model: torch.nn.Module,
+    state_dict: dict,
+    ckpt_cfg: Config,
+    model_cfg: Config | None = None,
+    source: str = "checkpoint",
+    drop_modules: bool = False,
+) -> None:
     """Load weights strictly; a config or shape mismatch raises CheckpointError naming the differences.
 
     ``drop_modules``: a model without some of the checkpoint's CAA modules (an ablation row below it, e.g.
@@ -153,19 +179,25 @@ def load_into_model(model: torch.nn.Module, state_dict: dict, ckpt_cfg: Config,
         dropped = dropped_modules(ckpt_cfg, model_cfg)
         prefixes = tuple(p for m in dropped for p in MODULE_PREFIXES[m])
         state_dict = {k: v for k, v in state_dict.items() if not k.startswith(prefixes)} if prefixes else state_dict
-        ckpt_cfg = Config.from_dict({**ckpt_cfg.to_dict(), "caa": {**ckpt_cfg.to_dict()["caa"],
-                                                                  **{m: False for m in dropped}}})
+        ckpt_cfg = Config.from_dict(
+            {**ckpt_cfg.to_dict(), "caa": {**ckpt_cfg.to_dict()["caa"], **{m: False for m in dropped}}}
+        )
     if model_cfg is not None:
         diffs = [d for d in config_differences(ckpt_cfg, model_cfg) if d.split(".")[0] in ARCHITECTURE_SECTIONS]
         if diffs:
-            raise CheckpointError(f"{source} was trained with another architecture than this model "
-                                  f"(checkpoint != model): {'; '.join(diffs[:8])}"
-                                  + (f"; ... {len(diffs) - 8} more" if len(diffs) > 8 else ""))
+            raise CheckpointError(
+                f"{source} was trained with another architecture than this model "
+                f"(checkpoint != model): {'; '.join(diffs[:8])}"
+                + (f"; ... {len(diffs) - 8} more" if len(diffs) > 8 else "")
+            )
     own = model.state_dict()
     missing = sorted(set(own) - set(state_dict))
     unexpected = sorted(set(state_dict) - set(own))
-    shapes = [f"{k}: {tuple(state_dict[k].shape)} != {tuple(own[k].shape)}"
-              for k in own if k in state_dict and state_dict[k].shape != own[k].shape]
+    shapes = [
+        f"{k}: {tuple(state_dict[k].shape)} != {tuple(own[k].shape)}"
+        for k in own
+        if k in state_dict and state_dict[k].shape != own[k].shape
+    ]
     if missing or unexpected or shapes:
         parts = []
         if missing:

@@ -2,6 +2,7 @@
 (ascii / binary). Only x, y, z are read; other properties and elements are skipped. Written here
 because neither Open3D nor PCL is available as a pinned dependency.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,9 +14,24 @@ class CloudFormatError(ValueError):
     """A point-cloud file that cannot be read; the message names the file and what was expected."""
 
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 
 def read_cloud(path, dtype=np.float64) -> np.ndarray:
@@ -61,7 +77,7 @@ def _read_ply(path: Path) -> np.ndarray:
         if f.readline().strip() != b"ply":
             raise CloudFormatError(f"point cloud {path}: missing the 'ply' magic line")
         header = _header_lines(f, path, b"end_header")
-        fmt, elements = None, []           # elements: [name, count, [(prop name, dtype | ('list', ct, it))]]
+        fmt, elements = None, []  # elements: [name, count, [(prop name, dtype | ('list', ct, it))]]
         for line in header:
             words = line.split()
             if not words or words[0] in ("comment", "obj_info", "end_header"):
@@ -111,8 +127,10 @@ def _ply_vertices(body: bytes, fmt: str, count: int, props: list, path: Path) ->
     order = "<" if fmt == "binary_little_endian" else ">"
     dtype = np.dtype([(n, order + t) for n, t in props])
     if len(body) < count * dtype.itemsize:
-        raise CloudFormatError(f"point cloud {path}: truncated: {count} vertices of {dtype.itemsize} bytes "
-                               f"need {count * dtype.itemsize} bytes, file has {len(body)}")
+        raise CloudFormatError(
+            f"point cloud {path}: truncated: {count} vertices of {dtype.itemsize} bytes "
+            f"need {count * dtype.itemsize} bytes, file has {len(body)}"
+        )
     data = np.frombuffer(body, dtype=dtype, count=count)
     return np.stack([data[c].astype(np.float64) for c in "xyz"], axis=1)
 
@@ -125,11 +143,21 @@ def _skip_ply_element(body: bytes, fmt: str, count: int, props: list, path: Path
     if any(isinstance(p[1], tuple) for p in props):
         raise CloudFormatError(f"point cloud {path}: a binary list element before 'vertex' is not supported")
     size = sum(np.dtype(t).itemsize for _, t in props)
-    return body[count * size:]
+    return body[count * size :]
 
 
-_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8",
-              ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+_PCD_TYPES = {
+    ("F", 4): "f4",
+    ("F", 8): "f8",
+    ("I", 1): "i1",
+    ("I", 2): "i2",
+    ("I", 4): "i4",
+    ("I", 8): "i8",
+    ("U", 1): "u1",
+    ("U", 2): "u2",
+    ("U", 4): "u4",
+    ("U", 8): "u8",
+}
 
 
 def _read_pcd(path: Path) -> np.ndarray:
@@ -165,11 +193,14 @@ def _read_pcd(path: Path) -> np.ndarray:
             parts.append((name, "<" + _PCD_TYPES[(typ.upper(), size)], (count,) if count > 1 else ()))
         dtype = np.dtype([(nm, t, shape) if shape else (nm, t) for nm, t, shape in parts])
         if len(body) < n * dtype.itemsize:
-            raise CloudFormatError(f"point cloud {path}: truncated: {n} points need {n * dtype.itemsize} bytes, "
-                                   f"file has {len(body)}")
+            raise CloudFormatError(
+                f"point cloud {path}: truncated: {n} points need {n * dtype.itemsize} bytes, file has {len(body)}"
+            )
         data = np.frombuffer(body, dtype=dtype, count=n)
         points = np.stack([data[c].astype(np.float64) for c in "xyz"], axis=1)
     else:
-        raise CloudFormatError(f"point cloud {path}: PCD DATA {mode!r} is not supported; expected ascii or binary "
-                               f"(re-save binary_compressed clouds as binary)")
-    return points                     # NaN points (organized clouds) are left for the Registrar to drop
+        raise CloudFormatError(
+            f"point cloud {path}: PCD DATA {mode!r} is not supported; expected ascii or binary "
+            f"(re-save binary_compressed clouds as binary)"
+        )
+    return points  # NaN points (organized clouds) are left for the Registrar to drop

@@ -4,6 +4,7 @@ Values come from the CA-I2P paper and, where it is silent, from 2D3D-MATR (see
 ``../shared/reference/design-notes.md``). Code reads numbers from these dataclasses; it never
 hard-codes them. ``Config.to_dict`` / ``Config.from_dict`` round-trip through checkpoints and YAML.
 """
+
 from __future__ import annotations
 
 import copy
@@ -13,104 +14,105 @@ from dataclasses import dataclass, field
 
 @dataclass
 class DataConfig:
-    gray: bool = True              # 2D3D-MATR feeds grayscale minus its own mean; False = RGB
-    max_points: int = 30000        # training cloud cap (random subsampling)
+    gray: bool = True  # 2D3D-MATR feeds grayscale minus its own mean; False = RGB
+    max_points: int = 30000  # training cloud cap (random subsampling)
     aug_rotation_deg: float = 10.0
     aug_translation_sigma: float = 0.06
     aug_jitter: float = 0.0025
     # ground-truth pixel-point correspondence: 3D distance AND 2D distance
     gt_dist_3d: float = 0.0375
     gt_dist_2d: float = 8.0
-    pixel_stride: int = 2          # pixels of a 2D patch are taken at this stride
-    max_depth: float = 6.0         # metres; farther depth values are dropped
+    pixel_stride: int = 2  # pixels of a 2D patch are taken at this stride
+    max_depth: float = 6.0  # metres; farther depth values are dropped
     # 7-Scenes (raw release): depth camera K, and the 'community' colour calibration
     sevenscenes_depth_scale: float = 1000.0
-    sevenscenes_intrinsics: tuple = (585.0, 585.0, 320.0, 240.0)          # fx fy cx cy
+    sevenscenes_intrinsics: tuple = (585.0, 585.0, 320.0, 240.0)  # fx fy cx cy
     sevenscenes_community_intrinsics: tuple = (525.0, 525.0, 320.0, 240.0)
     sevenscenes_community_shift: tuple = (-0.025, 0.0, 0.0)  # depth point -> colour camera, metres
     # RGB-D Scenes V2 (UW release): depth in 0.1 mm, intrinsics not shipped (see shared/data/README.md)
     rgbdv2_depth_scale: float = 10000.0
     rgbdv2_intrinsics: tuple = (525.0, 525.0, 320.0, 240.0)
     # plain "frames" layout (shared/data/README.md): registered depth, per-scene camera-intrinsics.txt
-    frames_depth_scale: float = 1000.0     # depth PNG units a metre (millimetres)
+    frames_depth_scale: float = 1000.0  # depth PNG units a metre (millimetres)
     # pair building (ca-i2p build-pairs): fragments of N frames, one image every S frames
     fragment_frames: int = 25
     image_stride: int = 25
-    fragment_voxel: float = 0.02           # metres, grid of the fused fragment cloud (model input grid is coarser)
-    fragment_pixel_stride: int = 3         # depth pixels fused into a fragment, every k-th row/column
-    overlap_pixel_stride: int = 8          # image pixels tested when scoring a pair's overlap (4800 at 640x480)
+    fragment_voxel: float = 0.02  # metres, grid of the fused fragment cloud (model input grid is coarser)
+    fragment_pixel_stride: int = 3  # depth pixels fused into a fragment, every k-th row/column
+    overlap_pixel_stride: int = 8  # image pixels tested when scoring a pair's overlap (4800 at 640x480)
     min_overlap_7scenes: float = 0.5
     min_overlap_rgbdv2: float = 0.3
-    min_overlap_frames: float = 0.3        # wide-baseline keyframes (apt0) as RGB-D V2
+    min_overlap_frames: float = 0.3  # wide-baseline keyframes (apt0) as RGB-D V2
 
 
 @dataclass
 class AugmentConfig:
     """Training augmentation beyond the rigid cloud move (ca_i2p_core/data/augment.py; training only).
     Each op is drawn on its own with its probability (*_prob); ranges are (low, high)."""
+
     enabled: bool = True
     # photometric, image only
     brightness_prob: float = 0.5
-    brightness: float = 0.3                   # intensity x (1 +- this)
+    brightness: float = 0.3  # intensity x (1 +- this)
     contrast_prob: float = 0.5
-    contrast: float = 0.3                     # deviation from the mean x (1 +- this)
+    contrast: float = 0.3  # deviation from the mean x (1 +- this)
     saturation_prob: float = 0.3
-    saturation: float = 0.3                   # chroma x (1 +- this)
+    saturation: float = 0.3  # chroma x (1 +- this)
     hue_prob: float = 0.2
-    hue_deg: float = 10.0                     # hue rotation (YIQ chroma plane), degrees +- this
+    hue_deg: float = 10.0  # hue rotation (YIQ chroma plane), degrees +- this
     gamma_prob: float = 0.3
-    gamma: tuple = (0.7, 1.5)                 # exponent, log-uniform in this range
+    gamma: tuple = (0.7, 1.5)  # exponent, log-uniform in this range
     blur_prob: float = 0.2
-    blur_sigma: tuple = (0.5, 1.5)            # Gaussian blur sigma, pixels
+    blur_sigma: tuple = (0.5, 1.5)  # Gaussian blur sigma, pixels
     motion_blur_prob: float = 0.1
-    motion_blur_length: tuple = (3, 9)        # line kernel length, pixels (random direction)
+    motion_blur_length: tuple = (3, 9)  # line kernel length, pixels (random direction)
     noise_prob: float = 0.3
-    noise_sigma: tuple = (1.0, 6.0)           # Gaussian noise sigma, grey levels of 255
+    noise_sigma: tuple = (1.0, 6.0)  # Gaussian noise sigma, grey levels of 255
     jpeg_prob: float = 0.3
-    jpeg_quality: tuple = (30, 90)            # JPEG re-encoding quality
+    jpeg_quality: tuple = (30, 90)  # JPEG re-encoding quality
     # view: image + depth + K + pose change together
     zoom_prob: float = 0.5
-    zoom_range: tuple = (1.0, 1.3)            # scale, then a random crop back to the input size
+    zoom_range: tuple = (1.0, 1.3)  # scale, then a random crop back to the input size
     rotation_prob: float = 0.5
-    rotation_deg: float = 5.0                 # camera roll about its optical axis, degrees +- this
+    rotation_deg: float = 5.0  # camera roll about its optical axis, degrees +- this
     # cloud (after the max_points cap, before ground truth)
     density_prob: float = 0.5
-    density_keep: tuple = (0.5, 1.0)          # share of the points kept
+    density_keep: tuple = (0.5, 1.0)  # share of the points kept
     dropout_prob: float = 0.3
-    dropout_balls: tuple = (1, 2)             # number of balls removed
-    dropout_radius: tuple = (0.1, 0.3)        # ball radius, metres (centred on a random point)
-    dropout_max_share: float = 0.3            # a ball that would take the removed share above this is skipped
+    dropout_balls: tuple = (1, 2)  # number of balls removed
+    dropout_radius: tuple = (0.1, 0.3)  # ball radius, metres (centred on a random point)
+    dropout_max_share: float = 0.3  # a ball that would take the removed share above this is skipped
     depth_noise_prob: float = 0.5
-    depth_noise: float = 0.003                # sigma along the camera ray, as a share of the range (3 mm at 1 m)
+    depth_noise: float = 0.003  # sigma along the camera ray, as a share of the range (3 mm at 1 m)
 
 
 @dataclass
 class ImageBackboneConfig:
     in_channels: int = 1
-    base_width: int = 128          # resnet widths base, 2*base, 4*base; decoder widths 2*base (1/4), base (1/2)
+    base_width: int = 128  # resnet widths base, 2*base, 4*base; decoder widths 2*base (1/4), base (1/2)
     num_blocks: tuple = (2, 2, 2)
     fine_dim: int = 128
     coarse_dim: int = 512
     norm_groups: int = 32
     min_group_channels: int = 8
     leaky_slope: float = 0.2
-    decoder_convs: int = 2         # 3x3 convs a decoder level (2D3D-MATR); 0 = one 1x1 conv
-    input_scale: float = 1.0       # compact presets may downscale the image internally
+    decoder_convs: int = 2  # 3x3 convs a decoder level (2D3D-MATR); 0 = one 1x1 conv
+    input_scale: float = 1.0  # compact presets may downscale the image internally
     # "resnet" (from scratch), or a pretrained layout: "xfeat", "efficientnet_lite0" (model/pretrained_encoders.py)
     encoder: str = "resnet"
-    pretrained: str = ""           # weights that initialise the encoder of a fresh training run ("": none)
+    pretrained: str = ""  # weights that initialise the encoder of a fresh training run ("": none)
 
 
 @dataclass
 class PointBackboneConfig:
-    voxel_sizes: tuple = (0.05, 0.10, 0.20)   # grid subsampling of levels 1..3
+    voxel_sizes: tuple = (0.05, 0.10, 0.20)  # grid subsampling of levels 1..3
     kernel_points: int = 15
-    kernel_radius: float = 0.0625             # stage 1, doubles each stage
+    kernel_radius: float = 0.0625  # stage 1, doubles each stage
     kernel_sigma: float = 0.05
     widths: tuple = (64, 128, 256, 512, 1024)
     fine_dim: int = 128
     neighbor_limits: tuple = (32, 32, 32, 32)  # calibrated on training data
-    kernel_shell: float = 0.66                # kernel points: centre + a sphere of this x radius
+    kernel_shell: float = 0.66  # kernel points: centre + a sphere of this x radius
     norm_groups: int = 32
     min_group_channels: int = 8
     leaky_slope: float = 0.1
@@ -122,9 +124,9 @@ class TransformerConfig:
     num_heads: int = 4
     ffn_dim: int = 512
     blocks: tuple = ("self", "cross", "self", "cross", "self", "cross")
-    fourier_frequencies: int = 10             # 2^0 .. 2^9, raw input kept
-    token_grid: tuple = (24, 32)              # coarse image tokens (h, w)
-    pyramid_levels: int = 3                   # 24x32 -> 12x16 -> 6x8 image patches
+    fourier_frequencies: int = 10  # 2^0 .. 2^9, raw input kept
+    token_grid: tuple = (24, 32)  # coarse image tokens (h, w)
+    pyramid_levels: int = 3  # 24x32 -> 12x16 -> 6x8 image patches
 
 
 @dataclass
@@ -133,13 +135,13 @@ class CAAConfig:
     pce: bool = True
     cmcf: bool = True
     ice_kernel: int = 7
-    pce_mode: str = "channel"                 # "channel": C x C attention (paper text); "point": N x N
+    pce_mode: str = "channel"  # "channel": C x C attention (paper text); "point": N x N
     cmcf_iterations: int = 1
     cmcf_groups: int = 3
     cmcf_kmeans_iterations: int = 10
-    cmcf_eps: float = 1e-5                    # the paper's "small perturbation" in the variance
-    fusion_init: tuple = (1.0, 1.0)           # (alpha, beta) / (lambda, mu) of F <- a F + b F'
-    cmcf_fusion_init: tuple = (1.0, 1.0)      # original and filtered features
+    cmcf_eps: float = 1e-5  # the paper's "small perturbation" in the variance
+    fusion_init: tuple = (1.0, 1.0)  # (alpha, beta) / (lambda, mu) of F <- a F + b F'
+    cmcf_fusion_init: tuple = (1.0, 1.0)  # original and filtered features
 
 
 @dataclass
@@ -151,15 +153,15 @@ class GOSConfig:
     # of the plan), "mutual_argmax" (the first readout: matches patches outside the overlap, IR 38.5 vs 52.6),
     # "dustbin" (SuperGlue's unmatched bin: few pairs, RR 81 vs 91 on redkitchen val)
     readout: str = "mutual_topk"
-    readout_threshold: float = 0.7            # row-normalised plan mass (share of a patch's mass) to keep a pair
-    readout_fallback: int = 96                # fewer pass the threshold: the best this many by plan mass
-                                              # (= matching.coarse_fallback, so GOS keeps as many pairs as top-k)
-    dustbin_score: float = 0.3                # readout "dustbin": similarity of the unmatched row / column
+    readout_threshold: float = 0.7  # row-normalised plan mass (share of a patch's mass) to keep a pair
+    readout_fallback: int = 96  # fewer pass the threshold: the best this many by plan mass
+    # (= matching.coarse_fallback, so GOS keeps as many pairs as top-k)
+    dustbin_score: float = 0.3  # readout "dustbin": similarity of the unmatched row / column
 
 
 @dataclass
 class MatchingConfig:
-    patch_pixel_stride: int = 2               # full-res pixel lattice of 2D patches (multiple of data.pixel_stride)
+    patch_pixel_stride: int = 2  # full-res pixel lattice of 2D patches (multiple of data.pixel_stride)
     patch_max_points: int = 128
     patch_min_points: int = 5
     coarse_topk: int = 3
@@ -172,35 +174,36 @@ class MatchingConfig:
 @dataclass
 class PnPConfig:
     """PnP-RANSAC (ca_i2p_core/pose/pnp.py); measurements behind these numbers: docs/latency.md."""
-    solver: str = "usac"                      # usac | usac_magsac | usac_prosac | usac_accurate (OpenCV presets)
-                                              # | legacy (the solver before issue 11, for before/after runs)
-    reprojection_error: float = 8.0           # pixels, inlier threshold of every solver
-    confidence: float = 0.99                  # RANSAC stops once it is this sure that no better pose is left
+
+    solver: str = "usac"  # usac | usac_magsac | usac_prosac | usac_accurate (OpenCV presets)
+    # | legacy (the solver before issue 11, for before/after runs)
+    reprojection_error: float = 8.0  # pixels, inlier threshold of every solver
+    confidence: float = 0.99  # RANSAC stops once it is this sure that no better pose is left
     min_correspondences: int = 4
     # legacy: classic OpenCV RANSAC over all matches, then LM. It runs towards `iterations` whenever the
     # inlier ratio is low (0.7-1.0 s on frames that fail here, docs/latency.md)
     method: str = "P3P"
     iterations: int = 50000
-    refine: bool = True                       # Levenberg-Marquardt on the inliers (legacy)
-    refine_iterations: int = 100              # OpenCV's default (20) stops short of the optimum
+    refine: bool = True  # Levenberg-Marquardt on the inliers (legacy)
+    refine_iterations: int = 100  # OpenCV's default (20) stops short of the optimum
     refine_eps: float = 1e-10
-    refine_rounds: int = 5                    # LM -> re-select inliers under the refined pose -> LM ...
+    refine_rounds: int = 5  # LM -> re-select inliers under the refined pose -> LM ...
     # usac: matches sorted by score, PROSAC sampling, MSAC score, local optimisation (inner + iterative)
-    usac_sampler: str = "prosac"              # prosac (best-scored matches tried first) | uniform
-    usac_score: str = "msac"                  # msac | magsac (RR 88 vs 97 % on 80 redkitchen val pairs)
-    usac_local_optim: str = "inner_iter"      # none | inner | inner_iter | gc | sigma; inner: RR 93 %, inner_iter 97-98 %
-    usac_lo_iterations: int = 2               # OpenCV's 5 costs 2x the time (p90 90 vs 45 ms), RR 97.0 vs 97.8 %
-    usac_max_iterations: int = 5000           # budget: ~25 ms on matches without a pose; P3P samples for a 10 %
-                                              # inlier ratio at 99 %: log(0.01) / log(1 - 0.1^3) = 4603
-    usac_refine: bool = False                 # LM after USAC does not pay: RR 97.0 vs 97.8 % without (5 seeds)
-    max_correspondences: int = 2000           # best-scored matches RANSAC sees (the compact model gives 50-900); the
-                                              # top 300 / 400 alone lose RR (80-92 %): sorting, not cutting, is the win
-    seed: int = 0                             # USAC's random state: a registration is reproducible
+    usac_sampler: str = "prosac"  # prosac (best-scored matches tried first) | uniform
+    usac_score: str = "msac"  # msac | magsac (RR 88 vs 97 % on 80 redkitchen val pairs)
+    usac_local_optim: str = "inner_iter"  # none | inner | inner_iter | gc | sigma; inner: RR 93 %, inner_iter 97-98 %
+    usac_lo_iterations: int = 2  # OpenCV's 5 costs 2x the time (p90 90 vs 45 ms), RR 97.0 vs 97.8 %
+    usac_max_iterations: int = 5000  # budget: ~25 ms on matches without a pose; P3P samples for a 10 %
+    # inlier ratio at 99 %: log(0.01) / log(1 - 0.1^3) = 4603
+    usac_refine: bool = False  # LM after USAC does not pay: RR 97.0 vs 97.8 % without (5 seeds)
+    max_correspondences: int = 2000  # best-scored matches RANSAC sees (the compact model gives 50-900); the
+    # top 300 / 400 alone lose RR (80-92 %): sorting, not cutting, is the win
+    seed: int = 0  # USAC's random state: a registration is reproducible
     # "no reliable pose" (usac solvers): a failure with a reason instead of a wrong pose
-    min_inliers: int = 40                     # chance consensus on unrelated frames here: 4-22 inliers; good pairs 82+
-    min_inlier_ratio: float = 0.1             # of all matches; chance: 0.03-0.15 (0.06 at 366 matches), good 0.16+
-    verdict_score: float = 0.9                # early verdict before RANSAC: fewer than verdict_min_confident
-    verdict_min_confident: int = 10           # matches scoring >= verdict_score (good pairs: 137+, failing: 0-19)
+    min_inliers: int = 40  # chance consensus on unrelated frames here: 4-22 inliers; good pairs 82+
+    min_inlier_ratio: float = 0.1  # of all matches; chance: 0.03-0.15 (0.06 at 366 matches), good 0.16+
+    verdict_score: float = 0.9  # early verdict before RANSAC: fewer than verdict_min_confident
+    verdict_min_confident: int = 10  # matches scoring >= verdict_score (good pairs: 137+, failing: 0-19)
 
 
 @dataclass
@@ -223,7 +226,7 @@ class LossConfig:
 class TrainConfig:
     lr: float = 1e-4
     weight_decay: float = 1e-6
-    lr_decay: float = 0.95                    # per epoch
+    lr_decay: float = 0.95  # per epoch
     epochs: int = 20
     batch_size: int = 1
     seed: int = 0
@@ -231,22 +234,23 @@ class TrainConfig:
 
 @dataclass
 class MetricConfig:
-    ir_threshold: float = 0.05                # metres
-    fmr_threshold: float = 0.1                # IR share
-    rr_rmse: float = 0.1                      # metres
-    min_correspondences: int = 4              # fewer is a registration failure
+    ir_threshold: float = 0.05  # metres
+    fmr_threshold: float = 0.1  # IR share
+    rr_rmse: float = 0.1  # metres
+    min_correspondences: int = 4  # fewer is a registration failure
 
 
 @dataclass
 class BagConfig:
     """Dataset -> rosbag2 conversion (``ca-i2p bag convert``) and bag reading (msg_tools); not model config."""
-    frame_rate: float = 30.0                  # Hz, both datasets' sequences
-    epoch_sec: int = 1_700_000_000            # stamp of frame 0 (2023-11-14T22:13:20Z): deterministic bags
-    map_voxel: float = 0.025                  # metres, grid of the fused --mode map cloud
-    map_pixel_stride: int = 2                 # depth pixels fused into the map, every k-th row/column
-    sensor_qos_depth: int = 10                # offered keep-last depth of image / info / cloud / pose topics
-    map_qos_depth: int = 1                    # /map/points: reliable + transient-local, latest map only
-    jpeg_quality: int = 95                    # CompressedImage jpeg
+
+    frame_rate: float = 30.0  # Hz, both datasets' sequences
+    epoch_sec: int = 1_700_000_000  # stamp of frame 0 (2023-11-14T22:13:20Z): deterministic bags
+    map_voxel: float = 0.025  # metres, grid of the fused --mode map cloud
+    map_pixel_stride: int = 2  # depth pixels fused into the map, every k-th row/column
+    sensor_qos_depth: int = 10  # offered keep-last depth of image / info / cloud / pose topics
+    map_qos_depth: int = 1  # /map/points: reliable + transient-local, latest map only
+    jpeg_quality: int = 95  # CompressedImage jpeg
 
 
 @dataclass
@@ -280,7 +284,7 @@ class Config:
             factory = names[key].default_factory
             is_section = factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
             kwargs[key] = _section_from_dict(factory, value) if is_section else value
-        if "augment" not in d:               # written before augmentation existed: it was trained without it
+        if "augment" not in d:  # written before augmentation existed: it was trained without it
             kwargs["augment"] = AugmentConfig(enabled=False)
         return cls(**kwargs)
 
@@ -331,8 +335,8 @@ def compact() -> Config:
     cfg.image.decoder_convs = 0
     cfg.point.widths = (32, 64, 128, 256, 256)
     cfg.point.fine_dim = 64
-    cfg.point.neighbor_limits = (20, 28, 32, 32)   # ~85th percentile at 8000 points a fragment
-    cfg.matching.patch_pixel_stride = 4       # the fine map is at 1/4 of full resolution here
+    cfg.point.neighbor_limits = (20, 28, 32, 32)  # ~85th percentile at 8000 points a fragment
+    cfg.matching.patch_pixel_stride = 4  # the fine map is at 1/4 of full resolution here
     cfg.transformer.d_model = 128
     cfg.transformer.ffn_dim = 256
     cfg.data.max_points = 8000
@@ -361,8 +365,10 @@ def apply_overrides(cfg: Config, overrides: list[str], sections: tuple = INFEREN
         section, _, key = name.strip().partition(".")
         target = getattr(cfg, section, None)
         if not sep or section not in sections or not hasattr(target, key):
-            raise ValueError(f"--set {item!r}: expected SECTION.KEY=VALUE with a key of {', '.join(sections)}, "
-                             f"e.g. {sections[0]}.{dataclasses.fields(getattr(cfg, sections[0]))[0].name}=...")
+            raise ValueError(
+                f"--set {item!r}: expected SECTION.KEY=VALUE with a key of {', '.join(sections)}, "
+                f"e.g. {sections[0]}.{dataclasses.fields(getattr(cfg, sections[0]))[0].name}=..."
+            )
         setattr(target, key, _parse_like(getattr(target, key), text, item, name))
 
 
@@ -375,8 +381,9 @@ def _parse_like(current, text: str, item: str, name: str):
         try:
             return tuple(type(v)(t) for v, t in zip(current, text.split(","), strict=True))
         except ValueError as err:
-            raise ValueError(f"--set {item!r}: {name} is a tuple of {len(current)}, e.g. "
-                             f"{','.join(map(str, current))}: {err}") from err
+            raise ValueError(
+                f"--set {item!r}: {name} is a tuple of {len(current)}, e.g. {','.join(map(str, current))}: {err}"
+            ) from err
     try:
         return type(current)(text)
     except ValueError as err:

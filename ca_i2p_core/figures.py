@@ -2,6 +2,7 @@
 
 matplotlib runs headless (Agg) and is imported only here, so the library itself does not need it.
 """
+
 from __future__ import annotations
 
 import csv
@@ -14,14 +15,26 @@ from ca_i2p_core import geometry
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
-def correspondence_figure(path, image: np.ndarray, K: np.ndarray, cloud: np.ndarray, cloud_to_image: np.ndarray,
-                          pixels: np.ndarray, points: np.ndarray, inliers: np.ndarray, title: str = "",
-                          max_lines: int = 300, seed: int = 0) -> Path:
+def correspondence_figure(
+    path,
+    image: np.ndarray,
+    K: np.ndarray,
+    cloud: np.ndarray,
+    cloud_to_image: np.ndarray,
+    pixels: np.ndarray,
+    points: np.ndarray,
+    inliers: np.ndarray,
+    title: str = "",
+    max_lines: int = 300,
+    seed: int = 0,
+) -> Path:
     """Image (left) beside the cloud seen from the ground-truth camera (right, coloured by depth); a line
     per correspondence from its pixel to its point, green for inliers and red for outliers."""
     plt = _plt()
@@ -67,8 +80,9 @@ def _unit(a: np.ndarray) -> np.ndarray:
     return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
 
 
-def tsne_figure(path, image_features: np.ndarray, point_features: np.ndarray, title: str = "",
-                max_samples: int = 500, seed: int = 0) -> float:
+def tsne_figure(
+    path, image_features: np.ndarray, point_features: np.ndarray, title: str = "", max_samples: int = 500, seed: int = 0
+) -> float:
     """2-D t-SNE of image (blue) and point (orange) features in one embedding; returns their MMD."""
     from sklearn.manifold import TSNE
 
@@ -78,11 +92,12 @@ def tsne_figure(path, image_features: np.ndarray, point_features: np.ndarray, ti
     pts = np.asarray(point_features)[rng.permutation(len(point_features))[:max_samples]]
     value = mmd(img, pts)
     both = _unit(np.concatenate([img, pts]).astype(np.float64))
-    emb = TSNE(n_components=2, perplexity=min(30.0, (len(both) - 1) / 3), init="pca",
-               random_state=seed).fit_transform(both)
+    emb = TSNE(n_components=2, perplexity=min(30.0, (len(both) - 1) / 3), init="pca", random_state=seed).fit_transform(
+        both
+    )
     fig, ax = plt.subplots(figsize=(5, 5), dpi=100)
-    ax.scatter(emb[:len(img), 0], emb[:len(img), 1], s=4, label=f"image ({len(img)})")
-    ax.scatter(emb[len(img):, 0], emb[len(img):, 1], s=4, label=f"points ({len(pts)})")
+    ax.scatter(emb[: len(img), 0], emb[: len(img), 1], s=4, label=f"image ({len(img)})")
+    ax.scatter(emb[len(img) :, 0], emb[len(img) :, 1], s=4, label=f"points ({len(pts)})")
     ax.legend(loc="best")
     ax.set_title(f"{title}  MMD = {value:.4f}".strip())
     ax.set_xticks([])
@@ -113,7 +128,7 @@ def training_curves(path, train_csv, val_csv) -> Path:
     a.set_xlabel("step")
     a.set_ylabel("loss (moving average)")
     a.grid(alpha=0.3)
-    for name in dict.fromkeys(r.get("set") or "val" for r in val):        # validation sets, in log order
+    for name in dict.fromkeys(r.get("set") or "val" for r in val):  # validation sets, in log order
         rows = [r for r in val if (r.get("set") or "val") == name]
         steps = [float(r["step"]) for r in rows]
         for key, style in (("RR", "-o"), ("IR", "--s")):
@@ -134,7 +149,7 @@ def _smooth(v: np.ndarray, window: int = 25) -> np.ndarray:
         return v
     out = np.empty_like(v)
     for i in range(len(v)):
-        seg = v[max(0, i - window + 1): i + 1]
+        seg = v[max(0, i - window + 1) : i + 1]
         out[i] = np.nanmean(seg) if np.any(np.isfinite(seg)) else np.nan
     return out
 

@@ -6,6 +6,7 @@ Conventions used everywhere in the package:
 - pixels are ``(u, v)`` = (column, row), as OpenCV takes them;
 - depth maps are float metres with 0 meaning "no depth".
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,10 @@ def validate_rotation(R: np.ndarray, atol: float = ROTATION_TOLERANCE, what: str
         raise GeometryError(f"{what}: expected a finite 3x3 rotation matrix, got shape {R.shape}")
     err = np.abs(R @ R.T - np.eye(3)).max()
     if err > atol or np.linalg.det(R) < 0:
-        raise GeometryError(f"{what}: not orthonormal with det +1 (|R R^T - I| = {err:.2e}, "
-                            f"det = {np.linalg.det(R):.4f}, tolerance {atol:g})")
+        raise GeometryError(
+            f"{what}: not orthonormal with det +1 (|R R^T - I| = {err:.2e}, "
+            f"det = {np.linalg.det(R):.4f}, tolerance {atol:g})"
+        )
     return R
 
 
@@ -81,11 +84,13 @@ def quat_to_matrix(q, order: str = "wxyz") -> np.ndarray:
     if not np.isfinite(n) or n < 1e-12:
         raise GeometryError(f"quaternion {q.tolist()} has zero (or non-finite) norm; expected a rotation")
     w, x, y, z = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def matrix_to_quat(R: np.ndarray, order: str = "wxyz") -> np.ndarray:
@@ -145,15 +150,17 @@ def in_image(uv: np.ndarray, width: int, height: int, margin: float = 0.0) -> np
         return (u >= -0.5 + margin) & (u < width - 0.5 - margin) & (v >= -0.5 + margin) & (v < height - 0.5 - margin)
 
 
-def visible(points_cam: np.ndarray, K: np.ndarray, width: int, height: int,
-            min_depth: float = 1e-3, max_depth: float = np.inf) -> np.ndarray:
+def visible(
+    points_cam: np.ndarray, K: np.ndarray, width: int, height: int, min_depth: float = 1e-3, max_depth: float = np.inf
+) -> np.ndarray:
     """Frustum test: points in front of the camera, within range, projecting inside the image."""
     uv, z = project(points_cam, K)
     return in_image(uv, width, height) & (z > min_depth) & (z <= max_depth)
 
 
-def depth_to_meters(depth_raw: np.ndarray, scale: float, max_depth: float = 6.0,
-                    invalid_values=(0, 65535)) -> np.ndarray:
+def depth_to_meters(
+    depth_raw: np.ndarray, scale: float, max_depth: float = 6.0, invalid_values=(0, 65535)
+) -> np.ndarray:
     """uint16 depth PNG -> float32 metres; invalid and too-far values become 0."""
     depth_raw = np.asarray(depth_raw)
     invalid = np.isin(depth_raw, np.asarray(invalid_values, dtype=depth_raw.dtype))
@@ -198,7 +205,7 @@ def voxel_downsample(points: np.ndarray, voxel: float, *extra: np.ndarray):
     keys = np.floor(points / voxel).astype(np.int64)
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
-    if np.prod(dims.astype(np.float64)) < 2.0 ** 62:
+    if np.prod(dims.astype(np.float64)) < 2.0**62:
         # one int64 a voxel (x-major, so the order equals the lexicographic one): 1-D unique is ~10x faster
         linear = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
         _, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
@@ -208,8 +215,9 @@ def voxel_downsample(points: np.ndarray, voxel: float, *extra: np.ndarray):
 
     def mean(a):
         flat = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
-        sums = np.stack([np.bincount(inverse, weights=flat[:, c], minlength=len(counts))
-                         for c in range(flat.shape[1])], axis=1)
+        sums = np.stack(
+            [np.bincount(inverse, weights=flat[:, c], minlength=len(counts)) for c in range(flat.shape[1])], axis=1
+        )
         return (sums / counts[:, None]).reshape((len(counts),) + a.shape[1:]).astype(a.dtype)
 
     down = mean(points)

@@ -11,6 +11,7 @@ give ``success=False`` with a ``reason``. Non-finite points are dropped and coun
 above the point budget (``point_budget``: ``data.max_points``, or a caller's lower cap) are subsampled
 deterministically, here and nowhere else.
 """
+
 from __future__ import annotations
 
 import time
@@ -38,27 +39,41 @@ class RegistrationInputError(ValueError):
 
 @dataclass
 class RegistrationResult:
-    transform: np.ndarray                 # (4, 4) T_cam_cloud; identity when success is False
+    transform: np.ndarray  # (4, 4) T_cam_cloud; identity when success is False
     success: bool
-    reason: str                           # "" on success, else why it failed
+    reason: str  # "" on success, else why it failed
     num_correspondences: int
     num_inliers: int
-    pixels: np.ndarray                    # (M, 2) full-resolution (u, v)
-    points: np.ndarray                    # (M, 3) cloud frame
-    inliers: np.ndarray                   # (M,) bool, PnP inliers
-    scores: np.ndarray                    # (M,) fine matching scores
-    patch_pairs: np.ndarray               # (K, 2) coarse [image patch, node] pairs (for PIR)
-    covariance: np.ndarray                # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
-    timings: dict = field(default_factory=dict)   # stage -> seconds
-    dropped_points: int = 0               # non-finite input points removed
-    used_points: int = 0                  # points that went into the network
+    pixels: np.ndarray  # (M, 2) full-resolution (u, v)
+    points: np.ndarray  # (M, 3) cloud frame
+    inliers: np.ndarray  # (M,) bool, PnP inliers
+    scores: np.ndarray  # (M,) fine matching scores
+    patch_pairs: np.ndarray  # (K, 2) coarse [image patch, node] pairs (for PIR)
+    covariance: np.ndarray  # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
+    timings: dict = field(default_factory=dict)  # stage -> seconds
+    dropped_points: int = 0  # non-finite input points removed
+    used_points: int = 0  # points that went into the network
     warnings: list = field(default_factory=list)
 
 
 def _failed(reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=()) -> RegistrationResult:
-    return RegistrationResult(np.eye(4), False, reason, 0, 0, np.zeros((0, 2)), np.zeros((0, 3)),
-                              np.zeros(0, dtype=bool), np.zeros(0), np.zeros((0, 2), dtype=np.int64),
-                              np.full((6, 6), np.nan), timings, dropped, used, list(notes))
+    return RegistrationResult(
+        np.eye(4),
+        False,
+        reason,
+        0,
+        0,
+        np.zeros((0, 2)),
+        np.zeros((0, 3)),
+        np.zeros(0, dtype=bool),
+        np.zeros(0),
+        np.zeros((0, 2), dtype=np.int64),
+        np.full((6, 6), np.nan),
+        timings,
+        dropped,
+        used,
+        list(notes),
+    )
 
 
 def check_image(image, cfg: Config) -> np.ndarray:
@@ -72,8 +87,9 @@ def check_image(image, cfg: Config) -> np.ndarray:
     stride = cfg.matching.patch_pixel_stride
     min_h, min_w = gh * stride, gw * stride
     if image.shape[0] < min_h or image.shape[1] < min_w:
-        raise RegistrationInputError(f"image: {image.shape[1]}x{image.shape[0]} is smaller than the "
-                                     f"{min_w}x{min_h} this model needs")
+        raise RegistrationInputError(
+            f"image: {image.shape[1]}x{image.shape[0]} is smaller than the {min_w}x{min_h} this model needs"
+        )
     return image
 
 
@@ -92,7 +108,7 @@ def match_features(out: dict, inputs: dict, cfg: Config, timings: dict) -> Match
     """Coarse pairs (GOS or mutual top-k, ``gos.enabled``), then fine matches inside them, from the
     network's features ``out`` of ``inputs``; stage times go to ``timings`` (coarse_matching, fine_matching)."""
     timer = StageTimer(timings)
-    with torch.autocast(out["patch_feats"].device.type, enabled=False):   # Sinkhorn and scores in float32
+    with torch.autocast(out["patch_feats"].device.type, enabled=False):  # Sinkhorn and scores in float32
         pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], inputs["node_valid"], cfg)
         timer.lap("coarse_matching")
         matches = fine_match(out["image_fine"], out["point_fine"], inputs, pairs, scores, cfg.matching)
@@ -115,8 +131,10 @@ class Registrar:
         if path is None and not DEFAULT_CHECKPOINT.exists():
             cfg = get_config("compact")
             torch.manual_seed(cfg.train.seed)
-            note = (f"no shipped checkpoint at {DEFAULT_CHECKPOINT}: using an UNTRAINED compact model "
-                    f"(random weights); poses will be wrong")
+            note = (
+                f"no shipped checkpoint at {DEFAULT_CHECKPOINT}: using an UNTRAINED compact model "
+                f"(random weights); poses will be wrong"
+            )
             warnings.warn(note, stacklevel=2)
             return cls(CAI2P(cfg), cfg, device, warning=note)
         state, cfg, _ = load_checkpoint(path, map_location="cpu")
@@ -156,8 +174,9 @@ class Registrar:
         return K, points, dropped, notes, inputs
 
     # ------------------------------------------------------------------------------------------ calls
-    def register(self, image: np.ndarray, K: np.ndarray, points: np.ndarray, max_points: int | None = None
-                 ) -> RegistrationResult:
+    def register(
+        self, image: np.ndarray, K: np.ndarray, points: np.ndarray, max_points: int | None = None
+    ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
         The matcher is global: it needs no prior pose. ``max_points`` lowers the point budget.
@@ -168,12 +187,23 @@ class Registrar:
         if inputs is None:
             timings["total"] = time.perf_counter() - start
             what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
-            return _failed(f"point cloud is {what} after dropping {dropped} non-finite points", timings,
-                           dropped, len(points), notes)
+            return _failed(
+                f"point cloud is {what} after dropping {dropped} non-finite points",
+                timings,
+                dropped,
+                len(points),
+                notes,
+            )
         if not bool(inputs["node_valid"].any()):
             timings["total"] = time.perf_counter() - start
-            return _failed(f"no point patch has more than {self.cfg.matching.patch_min_points} points: the "
-                           f"{len(points)}-point cloud is too sparse", timings, dropped, len(points), notes)
+            return _failed(
+                f"no point patch has more than {self.cfg.matching.patch_min_points} points: the "
+                f"{len(points)}-point cloud is too sparse",
+                timings,
+                dropped,
+                len(points),
+                notes,
+            )
         with torch.inference_mode():
             out = self.model(inputs)
             timings.update(out["timings"])
@@ -182,9 +212,23 @@ class Registrar:
         pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
         timings["pnp"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
-        return RegistrationResult(pnp.transform, pnp.success, pnp.reason, len(matches), pnp.num_inliers,
-                                  matches.pixels, matches.points, pnp.inliers, matches.scores, matches.patch_pairs,
-                                  pnp.covariance, timings, dropped, len(points), notes)
+        return RegistrationResult(
+            pnp.transform,
+            pnp.success,
+            pnp.reason,
+            len(matches),
+            pnp.num_inliers,
+            matches.pixels,
+            matches.points,
+            pnp.inliers,
+            matches.scores,
+            matches.patch_pairs,
+            pnp.covariance,
+            timings,
+            dropped,
+            len(points),
+            notes,
+        )
 
     def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
         """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
@@ -207,7 +251,14 @@ class Registrar:
             t = self.cfg.transformer
             return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))
         d, stride = self.cfg.data, self.cfg.matching.patch_pixel_stride
-        pixels, idx = correspondences(np.asarray(depth), np.asarray(K, dtype=np.float64), points,
-                                      np.asarray(cloud_to_image, dtype=np.float64), d.gt_dist_3d, d.gt_dist_2d, stride)
+        pixels, idx = correspondences(
+            np.asarray(depth),
+            np.asarray(K, dtype=np.float64),
+            points,
+            np.asarray(cloud_to_image, dtype=np.float64),
+            d.gt_dist_3d,
+            d.gt_dist_2d,
+            stride,
+        )
         o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
         return torch.minimum(o2d, o3d).numpy()

@@ -17,6 +17,7 @@ Threads:
   before the worker takes it is dropped and counted; frames never queue behind a slow registration.
 Counters, rates, latencies and the last outcome are shared by both threads under ``self._lock``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,12 +54,12 @@ from msg_tools.typestore import NS_PER_S, stamp_to_ns
 
 try:
     from tf2_msgs.msg import TFMessage
-except ImportError:                      # no ROS install and `make venv` could not generate it
+except ImportError:  # no ROS install and `make venv` could not generate it
     TFMessage = None
 
 NODE_NAME = "ca_i2p_localizer"
-RATE_WINDOW_S = 5.0                      # input and processing rates are averaged over this window
-LATENCY_WINDOW = 100                     # frames the latency and stage-time statistics are taken over
+RATE_WINDOW_S = 5.0  # input and processing rates are averaged over this window
+LATENCY_WINDOW = 100  # frames the latency and stage-time statistics are taken over
 WARN_THROTTLE_S = 5.0
 
 
@@ -137,7 +138,7 @@ class LocalizerLogic:
     Every member is declared here; ``_configure`` fills the ones that need parameters."""
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)          # rclpy's Node or LifecycleNode
+        super().__init__(NODE_NAME, **kwargs)  # rclpy's Node or LifecycleNode
         self.p: LocalizerParams | None = None
         self.core: LocalizerCore | None = None
         self.tf: TransformBuffer | None = None
@@ -148,11 +149,11 @@ class LocalizerLogic:
         self._reset_srv = self._diag_timer = None
         self._work_queue = _WorkQueue()
         self._worker: threading.Thread | None = None
-        self._lock = threading.Lock()                  # the members below: both threads touch them
+        self._lock = threading.Lock()  # the members below: both threads touch them
         self.stats = dict.fromkeys(STAT_KEYS, 0)
         self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
         self.latencies: deque = deque(maxlen=LATENCY_WINDOW)
-        self.stage_times: deque = deque(maxlen=LATENCY_WINDOW)   # registrar timings of processed frames
+        self.stage_times: deque = deque(maxlen=LATENCY_WINDOW)  # registrar timings of processed frames
         self.last_outcome: Outcome | None = None
         self.last_success_time: float | None = None
         self._warned: dict[str, float] = {}
@@ -183,23 +184,29 @@ class LocalizerLogic:
         try:
             self.p = p = self._read_parameters()
             from ca_i2p_core.registrar import Registrar
+
             registrar = Registrar.from_checkpoint(p.checkpoint or None, device=p.device)
         except (ValueError, FileNotFoundError, OSError) as err:
             self.get_logger().error(f"configure failed: {err}")
             return False
         self.core = LocalizerCore(registrar, p)
         self.tf = TransformBuffer(p.tf_cache_s)
-        with self._lock:                                  # a new configuration starts its counts afresh
+        with self._lock:  # a new configuration starts its counts afresh
             self.stats = dict.fromkeys(STAT_KEYS, 0)
             self.latencies.clear()
             self.stage_times.clear()
             self.last_outcome, self.last_success_time = None, None
-        self.sync = ApproximateSync("image", ["camera_info"] + (["points"] if p.cloud_mode == "scan" else []),
-                                    int(p.sync_slop_s * NS_PER_S), p.sync_queue_size)
+        self.sync = ApproximateSync(
+            "image",
+            ["camera_info"] + (["points"] if p.cloud_mode == "scan" else []),
+            int(p.sync_slop_s * NS_PER_S),
+            p.sync_queue_size,
+        )
         self._pubs = {
             "pose": self.create_publisher(PoseStamped, "~/pose", qos.POSE),
-            "pose_cov": self.create_publisher(PoseWithCovarianceStamped, "~/pose_with_covariance",
-                                              qos.POSE_WITH_COVARIANCE),
+            "pose_cov": self.create_publisher(
+                PoseWithCovarianceStamped, "~/pose_with_covariance", qos.POSE_WITH_COVARIANCE
+            ),
             "status": self.create_publisher(String, "~/status", qos.STATUS),
             "diagnostics": self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS),
         }
@@ -207,28 +214,35 @@ class LocalizerLogic:
             self._pubs["debug"] = self.create_publisher(Image, "~/debug/matches", qos.DEBUG_IMAGE)
         if TFMessage is None:
             if p.tf_mode != "none":
-                self._warn("tf2_msgs", "tf2_msgs is not installed (no ROS install, and `make venv` could not "
-                           "generate it): publishing poses only, no /tf", once=True)
+                self._warn(
+                    "tf2_msgs",
+                    "tf2_msgs is not installed (no ROS install, and `make venv` could not "
+                    "generate it): publishing poses only, no /tf",
+                    once=True,
+                )
         elif p.tf_mode != "none":
             self._pubs["tf"] = self.create_publisher(TFMessage, "/tf", qos.TF)
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
         # wall-clock timer: with use_sim_time a paused bag must not stop the diagnostics
-        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics,
-                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._diag_timer = self.create_timer(
+            p.diagnostics_period_s, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self._work_queue = _WorkQueue()
         self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
         self._worker.start()
         self._publish_status()
-        self.get_logger().info(f"configured: cloud_mode {p.cloud_mode}, tf_mode {p.tf_mode}, input_qos "
-                               f"{p.input_qos}, image_transport {p.image_transport}, point budget "
-                               f"{self.core.point_budget}")
+        self.get_logger().info(
+            f"configured: cloud_mode {p.cloud_mode}, tf_mode {p.tf_mode}, input_qos "
+            f"{p.input_qos}, image_transport {p.image_transport}, point budget "
+            f"{self.core.point_budget}"
+        )
         return True
 
     def _activate(self) -> None:
         p = self.p
         sensor = qos.input_qos(p.input_qos)
         if p.image_transport == "compressed":
-            topic = self.resolve_topic_name("image") + "/compressed"   # image_transport's naming, after remaps
+            topic = self.resolve_topic_name("image") + "/compressed"  # image_transport's naming, after remaps
             self._subs.append(self.create_subscription(CompressedImage, topic, self._on_image, sensor))
         else:
             self._subs.append(self.create_subscription(Image, "image", self._on_image, sensor))
@@ -237,16 +251,19 @@ class LocalizerLogic:
             self._subs.append(self.create_subscription(PointCloud2, "points", self._on_scan, sensor))
         else:
             self._subs.append(self.create_subscription(PointCloud2, "points", self._on_map, qos.MAP))
-        self._subs.append(self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose,
-                                                   qos.INITIAL_POSE))
+        self._subs.append(
+            self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, qos.INITIAL_POSE)
+        )
         if p.tf_mode in ("map_base", "map_odom"):
             if TFMessage is None:
-                self._warn("tf2_msgs_in", f"tf_mode {p.tf_mode} needs /tf, but tf2_msgs is missing: "
-                           "publishing poses only", once=True)
+                self._warn(
+                    "tf2_msgs_in",
+                    f"tf_mode {p.tf_mode} needs /tf, but tf2_msgs is missing: publishing poses only",
+                    once=True,
+                )
             else:
                 self._subs.append(self.create_subscription(TFMessage, "/tf", self._on_tf, qos.TF))
-                self._subs.append(self.create_subscription(TFMessage, "/tf_static", self._on_tf_static,
-                                                           qos.TF_STATIC))
+                self._subs.append(self.create_subscription(TFMessage, "/tf_static", self._on_tf_static, qos.TF_STATIC))
         self.active = True
         self.get_logger().info("active: subscribed to " + ", ".join(s.topic_name for s in self._subs))
 
@@ -284,9 +301,12 @@ class LocalizerLogic:
             self._count("frames_received")
             if stamp == 0:
                 self._count("frames_bad_input", "frames_failed")
-                self._warn("stamp0", "image with stamp 0 ignored: poses carry the image's capture time, so the "
-                           "image header must have one")
-                self._publish_status()          # one state per image handled, as for a processed frame
+                self._warn(
+                    "stamp0",
+                    "image with stamp 0 ignored: poses carry the image's capture time, so the "
+                    "image header must have one",
+                )
+                self._publish_status()  # one state per image handled, as for a processed frame
                 return
         with self._lock:
             self.rates[topic].tick()
@@ -296,9 +316,12 @@ class LocalizerLogic:
         if topic == "image" and self.sync.received["image"] > self.p.sync_queue_size:
             missing = [t for t in self.sync.others if self.sync.received[t] == 0]
             if missing:
-                self._warn("no_partner", f"{self.sync.received['image']} images but nothing yet on "
-                           f"{', '.join(self.resolve_topic_name(t) for t in missing)}: images are not "
-                           "processed without them")
+                self._warn(
+                    "no_partner",
+                    f"{self.sync.received['image']} images but nothing yet on "
+                    f"{', '.join(self.resolve_topic_name(t) for t in missing)}: images are not "
+                    "processed without them",
+                )
 
     def _on_image(self, msg) -> None:
         self._add("image", msg)
@@ -312,10 +335,10 @@ class LocalizerLogic:
     def _on_map(self, msg) -> None:
         with self._lock:
             self.rates["points"].tick()
-        self._work_queue.put("map", msg)            # converted on the worker: a map can be millions of points
+        self._work_queue.put("map", msg)  # converted on the worker: a map can be millions of points
 
     def _on_initial_pose(self, msg) -> None:
-        self._work_queue.put("initial_pose", msg)   # its TF lookup runs on the worker
+        self._work_queue.put("initial_pose", msg)  # its TF lookup runs on the worker
 
     # --- map and initial pose (worker thread) ---------------------------------------------------------
     def _set_map(self, msg) -> None:
@@ -325,8 +348,10 @@ class LocalizerLogic:
         except ValueError as err:
             self._warn("map", f"map on {self.resolve_topic_name('points')} rejected: {err}")
             return
-        self.get_logger().info(f"map received: {len(cloud.points)} points in frame {msg.header.frame_id!r}"
-                               + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else ""))
+        self.get_logger().info(
+            f"map received: {len(cloud.points)} points in frame {msg.header.frame_id!r}"
+            + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else "")
+        )
 
     def _set_initial_pose(self, msg) -> None:
         try:
@@ -335,7 +360,7 @@ class LocalizerLogic:
             expected = self.p.map_frame or self.core.map_frame
             if expected and frame and frame != expected:
                 raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")
-            if self.p.tf_mode in ("map_base", "map_odom"):        # /initialpose is the robot's pose
+            if self.p.tf_mode in ("map_base", "map_odom"):  # /initialpose is the robot's pose
                 T = T @ self.tf.lookup(self.p.base_frame, self._camera_frame(""), 0)
             self.core.set_initial_pose(T, frame)
         except (ValueError, TransformError) as err:
@@ -347,8 +372,13 @@ class LocalizerLogic:
     def _on_tf_message(self, msg, static: bool) -> None:
         for t in msg.transforms:
             try:
-                self.tf.set(str(t.header.frame_id), str(t.child_frame_id), stamp_to_ns(t.header.stamp),
-                            mt_poses.pose_to_matrix(t), static=static)
+                self.tf.set(
+                    str(t.header.frame_id),
+                    str(t.child_frame_id),
+                    stamp_to_ns(t.header.stamp),
+                    mt_poses.pose_to_matrix(t),
+                    static=static,
+                )
             except ValueError as err:
                 self._warn("tf_in", f"transform {t.header.frame_id!r} -> {t.child_frame_id!r} ignored: {err}")
 
@@ -360,7 +390,7 @@ class LocalizerLogic:
 
     def _on_reset(self, request, response):
         self.core.reset()
-        self._work_queue.clear("initial_pose")       # a pose sent before the reset is forgotten with it
+        self._work_queue.clear("initial_pose")  # a pose sent before the reset is forgotten with it
         self._work_queue.clear("frame")
         self._publish_status()
         response.success, response.message = True, "prior forgotten; state not_initialized"
@@ -375,14 +405,14 @@ class LocalizerLogic:
         if "points" in synced:
             cloud_msg = synced["points"]
             n = int(cloud_msg.width) * int(cloud_msg.height)
-            if n > self.p.max_cloud_points:      # refuse before converting a huge buffer
-                raise FrameError(f"point cloud has {n} points, more than max_cloud_points = "
-                                 f"{self.p.max_cloud_points}")
+            if n > self.p.max_cloud_points:  # refuse before converting a huge buffer
+                raise FrameError(f"point cloud has {n} points, more than max_cloud_points = {self.p.max_cloud_points}")
             cloud = mt_cloud.cloud_to_numpy(cloud_msg)
             points, cloud_frame = cloud.points, str(cloud_msg.header.frame_id)
         image = undistort(_rgb_of(image_msg), cam)
-        frame = Frame(synced["stamp_ns"], image, cam.K, cam.width, cam.height, points, cloud_frame,
-                      str(image_msg.header.frame_id))
+        frame = Frame(
+            synced["stamp_ns"], image, cam.K, cam.width, cam.height, points, cloud_frame, str(image_msg.header.frame_id)
+        )
         return frame, self._camera_frame(frame.camera_frame)
 
     def _camera_frame(self, image_frame: str) -> str:
@@ -401,14 +431,14 @@ class LocalizerLogic:
                     self._set_initial_pose(msg)
                 else:
                     self._process(msg)
-            except Exception as err:             # never let one message stop the worker
+            except Exception as err:  # never let one message stop the worker
                 self.get_logger().error(f"handling a {kind} message failed: {err!r}")
 
     def _process(self, synced: dict) -> None:
         camera_frame = ""
         try:
             frame, camera_frame = self._frame(synced)
-        except ValueError as err:            # MessageError, FrameError
+        except ValueError as err:  # MessageError, FrameError
             outcome = Outcome(synced["stamp_ns"], False, str(err), self.core.state, bad_input=True)
         else:
             outcome = self.core.process(frame)
@@ -417,7 +447,7 @@ class LocalizerLogic:
 
     def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
         latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S
-        with self._lock:                 # counters and last outcome together: diagnostics see them agree
+        with self._lock:  # counters and last outcome together: diagnostics see them agree
             self.rates["processed"].tick()
             self.latencies.append(latency)
             if not out.bad_input:
@@ -437,8 +467,11 @@ class LocalizerLogic:
             return
         frame_id = self.p.map_frame or out.cloud_frame or "map"
         self._pubs["pose"].publish(mt_poses.pose_stamped(out.T_cloud_cam, frame_id, out.stamp_ns, flavor="rclpy"))
-        self._pubs["pose_cov"].publish(mt_poses.pose_with_covariance_stamped(
-            out.T_cloud_cam, out.covariance, frame_id, out.stamp_ns, flavor="rclpy"))
+        self._pubs["pose_cov"].publish(
+            mt_poses.pose_with_covariance_stamped(
+                out.T_cloud_cam, out.covariance, frame_id, out.stamp_ns, flavor="rclpy"
+            )
+        )
         self._publish_tf(out, frame_id, camera_frame)
         if "debug" in self._pubs:
             self._publish_debug(out, synced, camera_frame)
@@ -469,21 +502,22 @@ class LocalizerLogic:
                     T_odom_base = self._lookup_waiting(p.odom_frame, p.base_frame, out.stamp_ns)
                     T, child = T @ geo.invert(T_odom_base), p.odom_frame
         except TransformError as err:
-            self._warn("tf_out", f"tf_mode {p.tf_mode}: no /tf published for frame {out.stamp_ns / NS_PER_S:.3f} "
-                       f"s: {err}")
+            self._warn(
+                "tf_out", f"tf_mode {p.tf_mode}: no /tf published for frame {out.stamp_ns / NS_PER_S:.3f} s: {err}"
+            )
             return
         msg = TFMessage(transforms=[mt_poses.transform_stamped(T, map_frame, child, out.stamp_ns, flavor="rclpy")])
         self._pubs["tf"].publish(msg)
 
     def _publish_debug(self, out: Outcome, synced: dict, camera_frame: str) -> None:
         import cv2
+
         image = np.ascontiguousarray(_rgb_of(synced["image"]))
         if out.pixels is not None and len(out.pixels):
             inliers = out.inlier_mask if out.inlier_mask is not None else np.ones(len(out.pixels), bool)
             for (u, v), ok in zip(np.round(out.pixels).astype(int), inliers, strict=True):
                 cv2.circle(image, (int(u), int(v)), 2, (0, 255, 0) if ok else (255, 0, 0), -1)
-        self._pubs["debug"].publish(mt_images.numpy_to_image(image, "rgb8", camera_frame, out.stamp_ns,
-                                                             flavor="rclpy"))
+        self._pubs["debug"].publish(mt_images.numpy_to_image(image, "rgb8", camera_frame, out.stamp_ns, flavor="rclpy"))
 
     # --- status and diagnostics ------------------------------------------------------------------------
     def _publish_status(self) -> None:
@@ -498,7 +532,9 @@ class LocalizerLogic:
             rates = {k: r.hz() for k, r in self.rates.items()}
         lat = median_p90(latencies)
         values = {
-            "state": core.state, "cloud_mode": self.p.cloud_mode, "prior": core.prior_source,
+            "state": core.state,
+            "cloud_mode": self.p.cloud_mode,
+            "prior": core.prior_source,
             **{k: str(v) for k, v in stats.items()},
             "frames_unsynced": str(self.sync.unsynced),
             "rate_hz": f"{rates['processed']:.2f}",
@@ -529,13 +565,18 @@ class LocalizerLogic:
         values = self.diagnostics_values()
         level = DiagnosticStatus.OK if self.core.state == "tracking" else DiagnosticStatus.WARN
         message = self.core.state + (f" ({values['search']})" if "search" in values else "")
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: localization", message=message,
-                                  hardware_id=self.get_fully_qualified_name(),
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        status = DiagnosticStatus(
+            level=level,
+            name=f"{self.get_name()}: localization",
+            message=message,
+            hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )
         self._pubs["diagnostics"].publish(DiagnosticArray(header=self._header_now(), status=[status]))
 
     def _header_now(self):
         from std_msgs.msg import Header
+
         return Header(stamp=self.get_clock().now().to_msg())
 
 
@@ -576,8 +617,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     rclpy.init(args=argv)
     parser = argparse.ArgumentParser(prog="ca_i2p_localizer", description=__doc__.splitlines()[0])
-    parser.add_argument("--lifecycle", action="store_true",
-                        help="run as a managed (lifecycle) node: configure loads the model, activate subscribes")
+    parser.add_argument(
+        "--lifecycle",
+        action="store_true",
+        help="run as a managed (lifecycle) node: configure loads the model, activate subscribes",
+    )
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
     node = None
     try:

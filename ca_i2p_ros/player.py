@@ -4,6 +4,7 @@ Messages go out as their recorded CDR bytes (no decode / re-encode), on publishe
 recorded offered QoS, in log-time order, paced by log time / ``rate``, with ``/clock`` published from
 the bag's time so that nodes with ``use_sim_time`` see the recording's clock.
 """
+
 from __future__ import annotations
 
 import struct
@@ -22,7 +23,7 @@ from msg_tools.typestore import NS_PER_S, message_class, time_msg
 
 def header_stamp_ns(cdr: bytes) -> int:
     """The std_msgs/Header stamp of a CDR message whose first field is a header (no full decode)."""
-    little = cdr[1] == 1                       # encapsulation: 0x0001 CDR_LE, 0x0000 CDR_BE
+    little = cdr[1] == 1  # encapsulation: 0x0001 CDR_LE, 0x0000 CDR_BE
     sec, nanosec = struct.unpack_from("<iI" if little else ">iI", cdr, 4)
     return sec * NS_PER_S + nanosec
 
@@ -33,29 +34,37 @@ def rclpy_qos(offered: list) -> QoSProfile:
         return node_qos.reliable(10)
     q = offered[0]
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=max(int(q.depth), 1),
-        reliability=(ReliabilityPolicy.BEST_EFFORT if q.reliability == QosReliability.BEST_EFFORT
-                     else ReliabilityPolicy.RELIABLE),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if q.durability == QosDurability.TRANSIENT_LOCAL
-                    else DurabilityPolicy.VOLATILE))
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(int(q.depth), 1),
+        reliability=(
+            ReliabilityPolicy.BEST_EFFORT if q.reliability == QosReliability.BEST_EFFORT else ReliabilityPolicy.RELIABLE
+        ),
+        durability=(
+            DurabilityPolicy.TRANSIENT_LOCAL
+            if q.durability == QosDurability.TRANSIENT_LOCAL
+            else DurabilityPolicy.VOLATILE
+        ),
+    )
 
 
 @dataclass
 class Played:
-    counts: dict = field(default_factory=dict)        # topic -> messages published
+    counts: dict = field(default_factory=dict)  # topic -> messages published
     image_stamps: list = field(default_factory=list)  # header stamps of the images, in play order
 
 
 class BagPlayer:
-    def __init__(self, node, bag_path, topics: list[str], image_topic: str, remap: dict | None = None,
-                 clock: bool = True):
+    def __init__(
+        self, node, bag_path, topics: list[str], image_topic: str, remap: dict | None = None, clock: bool = True
+    ):
         self.node, self.bag = node, BagReader(bag_path)
         self.image_topic, self.topics = image_topic, list(topics)
         info = {t: self.bag.require(t) for t in self.topics}
         remap = remap or {}
-        self.publishers = {t: node.create_publisher(message_class(i.msgtype, "rclpy"), remap.get(t, t),
-                                                    rclpy_qos(i.offered_qos))
-                           for t, i in info.items()}
+        self.publishers = {
+            t: node.create_publisher(message_class(i.msgtype, "rclpy"), remap.get(t, t), rclpy_qos(i.offered_qos))
+            for t, i in info.items()
+        }
         self.clock = node.create_publisher(Clock, "/clock", node_qos.reliable(10)) if clock else None
 
     def matched(self, topics=None) -> bool:
@@ -65,8 +74,13 @@ class BagPlayer:
         if self.clock is not None:
             self.clock.publish(Clock(clock=time_msg(t_ns, "rclpy")))
 
-    def play(self, rate: float = 1.0, after_group: Callable[[int], None] | None = None,
-             spin: Callable[[float], None] | None = None, on_image: Callable[[int], None] | None = None) -> Played:
+    def play(
+        self,
+        rate: float = 1.0,
+        after_group: Callable[[int], None] | None = None,
+        spin: Callable[[float], None] | None = None,
+        on_image: Callable[[int], None] | None = None,
+    ) -> Played:
         """Publish everything. ``on_image(stamp)`` runs just before an image is published;
         ``after_group(image_stamp)`` after the last message of each log-time group that holds an image
         (``--fast`` waits there for the node); ``spin(seconds)`` is how the player waits between

@@ -9,6 +9,7 @@ times from the node's /diagnostics). ``--fast`` waits for the node's result afte
 is dropped. ``--direct`` skips DDS and runs the node's processing on the bag's frames
 (``msg_tools.replay.run_direct``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,17 +44,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
     parser.add_argument("--json", help="write the summary JSON here")
     parser.add_argument("--record", help="write the node's outputs and the ground truth into this MCAP bag")
-    parser.add_argument("--plot", help="PNG of the estimated and true trajectories (default: beside --json / "
-                        "--record, else <bag name>_trajectories.png)")
+    parser.add_argument(
+        "--plot",
+        help="PNG of the estimated and true trajectories (default: beside --json / "
+        "--record, else <bag name>_trajectories.png)",
+    )
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     pace.add_argument("--fast", action="store_true", help="pace playback by the node's results: nothing dropped")
-    parser.add_argument("--direct", action="store_true",
-                        help="no DDS: call the node's processing function on each frame (deterministic)")
-    parser.add_argument("--timeout", type=float, default=120.0,
-                        help="seconds to wait for the node to start, and for one frame's result")
-    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
-                        help="extra node parameter (repeatable), e.g. --param min_inliers:=30")
+    parser.add_argument(
+        "--direct",
+        action="store_true",
+        help="no DDS: call the node's processing function on each frame (deterministic)",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=120.0, help="seconds to wait for the node to start, and for one frame's result"
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="extra node parameter (repeatable), e.g. --param min_inliers:=30",
+    )
 
 
 # --- over DDS ---------------------------------------------------------------------------------------------
@@ -86,6 +99,7 @@ class _Collector:
         from ca_i2p_ros import qos
         from ca_i2p_ros.localizer import TFMessage
         from ca_i2p_ros.player import BagPlayer
+
         self.rclpy = rclpy
         self.node = rclpy.create_node("ca_i2p_replay")
         self.player = BagPlayer(self.node, bag_path, layout["topics"], IMAGE_TOPIC)
@@ -97,15 +111,19 @@ class _Collector:
         self.node.create_subscription(String, f"{NODE}/status", self._on_status, qos.STATUS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
         if record:
-            self.node.create_subscription(PoseWithCovarianceStamped, f"{NODE}/pose_with_covariance",
-                                          lambda m: self._keep(f"{NODE}/pose_with_covariance", m),
-                                          qos.POSE_WITH_COVARIANCE)
+            self.node.create_subscription(
+                PoseWithCovarianceStamped,
+                f"{NODE}/pose_with_covariance",
+                lambda m: self._keep(f"{NODE}/pose_with_covariance", m),
+                qos.POSE_WITH_COVARIANCE,
+            )
             if TFMessage is not None:
                 self.node.create_subscription(TFMessage, "/tf", lambda m: self._keep("/tf", m), qos.TF)
 
     def _keep(self, topic, msg, stamp_ns=None):
         if self.recorded is not None:
             from msg_tools.typestore import stamp_to_ns
+
             if stamp_ns is None:
                 stamp_ns = stamp_to_ns(msg.header.stamp if hasattr(msg, "header") else msg.transforms[0].header.stamp)
             self.recorded.append((topic, stamp_ns, msg))
@@ -113,6 +131,7 @@ class _Collector:
     def _on_pose(self, msg):
         from msg_tools.poses import pose_to_matrix
         from msg_tools.typestore import stamp_to_ns
+
         stamp = stamp_to_ns(msg.header.stamp)
         sent = self.published_at.get(stamp)
         self.poses[stamp] = Result(stamp, pose_to_matrix(msg), None if sent is None else time.monotonic() - sent)
@@ -120,7 +139,7 @@ class _Collector:
 
     def _on_status(self, msg):
         self.status_count += 1
-        if self.published_at:           # the latched state from before playback is not recorded
+        if self.published_at:  # the latched state from before playback is not recorded
             self._keep(f"{NODE}/status", msg, max(self.published_at))
 
     def _on_diag(self, msg):
@@ -135,8 +154,9 @@ class _Collector:
         end = time.monotonic() + timeout
         while not condition():
             if node_proc is not None and node_proc.poll() is not None:
-                raise ReplayError(f"the localizer process exited with code {node_proc.returncode} while waiting "
-                                  f"for {what}")
+                raise ReplayError(
+                    f"the localizer process exited with code {node_proc.returncode} while waiting for {what}"
+                )
             if time.monotonic() > end:
                 raise ReplayError(f"timed out after {timeout:.0f} s waiting for {what}")
             self.spin(0.05)
@@ -144,18 +164,26 @@ class _Collector:
 
 def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int, int, list, dict]:
     env = dds_environment()
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_LOG_DIR")})
+    os.environ.update(
+        {
+            k: env[k]
+            for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_LOG_DIR")
+        }
+    )
     import rclpy
+
     proc = subprocess.Popen(_node_command(layout, node_params), env=env)
     rclpy.init()
     col = None
     try:
         col = _Collector(rclpy, bag_path, layout, record=bool(args.record))
         # the latched startup state must be in before playback, or --fast would take it for a frame's result
-        col.wait(lambda: col.player.matched() and col.node.count_publishers(f"{NODE}/pose") > 0
-                 and col.status_count > 0, args.timeout, "the localizer to start, subscribe and publish its state",
-                 proc)
+        col.wait(
+            lambda: col.player.matched() and col.node.count_publishers(f"{NODE}/pose") > 0 and col.status_count > 0,
+            args.timeout,
+            "the localizer to start, subscribe and publish its state",
+            proc,
+        )
 
         # --fast: the node publishes one state per processed frame, success or not, after its pose. Frame k's
         # result is the k-th state since startup; counting from the last wait instead would let frame k-1's
@@ -164,18 +192,24 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
 
         def after_frame(stamp: int) -> None:
             expected[0] += 1
-            col.wait(lambda: col.status_count >= expected[0], args.timeout,
-                     f"the result of the frame stamped {stamp}", proc)
+            col.wait(
+                lambda: col.status_count >= expected[0], args.timeout, f"the result of the frame stamped {stamp}", proc
+            )
 
-        def sent(stamp: int) -> None:                 # when each image left, for the latency
+        def sent(stamp: int) -> None:  # when each image left, for the latency
             col.published_at[stamp] = time.monotonic()
 
-        played = col.player.play(rate=args.rate, after_group=after_frame if args.fast else None, spin=col.spin,
-                                 on_image=sent)
+        played = col.player.play(
+            rate=args.rate, after_group=after_frame if args.fast else None, spin=col.spin, on_image=sent
+        )
         last = played.image_stamps[-1] if played.image_stamps else 0
-        col.wait(lambda: col.diag.get("last_stamp_ns") == str(last) or last in col.poses, args.timeout,
-                 "the localizer to finish the last frame", proc)
-        settle = time.monotonic() + 2.5                 # one more diagnostics message after the last result
+        col.wait(
+            lambda: col.diag.get("last_stamp_ns") == str(last) or last in col.poses,
+            args.timeout,
+            "the localizer to finish the last frame",
+            proc,
+        )
+        settle = time.monotonic() + 2.5  # one more diagnostics message after the last result
         seen = dict(col.diag)
         while time.monotonic() < settle and col.diag == seen:
             col.spin(0.05)
@@ -216,7 +250,7 @@ def run(args) -> int:
             raise ReplayError(f"--record {args.record}: exists already; remove it or choose another path")
         layout = bag_layout(bag_path)
         node_params = _params_from_args(args, layout)
-        params = LocalizerParams.from_strings(node_params)      # what the node runs with, --param included
+        params = LocalizerParams.from_strings(node_params)  # what the node runs with, --param included
         truth = ground_truth(bag_path, layout, params)
         if args.direct:
             results, played, failed, outcomes = run_direct(bag_path, layout, params)
@@ -237,17 +271,25 @@ def run(args) -> int:
     if args.record:
         write_record(args.record, bag_path, recorded, outcomes)
         print(f"recorded the node's outputs and the ground truth into {args.record}")
-    plot = args.plot or (str(Path(args.record) / "trajectories.png") if args.record else
-                         str(Path(args.json).with_suffix(".png")) if args.json else f"{bag_path.name}_trajectories.png")
-    figure = trajectory_figure(plot, {s: r.T_cloud_cam for s, r in results.items()},
-                               {s: t.T_cloud_cam for s, t in truth.items()}, title)
+    plot = args.plot or (
+        str(Path(args.record) / "trajectories.png")
+        if args.record
+        else str(Path(args.json).with_suffix(".png"))
+        if args.json
+        else f"{bag_path.name}_trajectories.png"
+    )
+    figure = trajectory_figure(
+        plot, {s: r.T_cloud_cam for s, r in results.items()}, {s: t.T_cloud_cam for s, t in truth.items()}, title
+    )
     print(f"trajectory plot: {figure}")
     return 0
 
 
 def stage_times_of(diag: dict) -> dict:
     """Per-stage {"median", "p90"} seconds from the node's diagnostics (``time_<stage>_median_s`` / ``_p90_s``)."""
-    stages = sorted(k[len("time_"):-len("_median_s")] for k in diag if k.startswith("time_") and k.endswith("_median_s"))
+    stages = sorted(
+        k[len("time_") : -len("_median_s")] for k in diag if k.startswith("time_") and k.endswith("_median_s")
+    )
     return {s: {q: float(diag[f"time_{s}_{q}_s"]) for q in ("median", "p90")} for s in stages}
 
 

@@ -8,6 +8,7 @@ starts the managed node (configure loads the model, activate subscribes), to be 
 manager or ``ros2 lifecycle set``. The Fast DDS profile for large images is exported for this launch
 (set ``fastdds_profile:=''`` to keep the environment's); the camera driver needs it too.
 """
+
 import os
 
 from ament_index_python.packages import get_package_share_directory
@@ -21,12 +22,19 @@ OVERRIDES = ("cloud_mode", "tf_mode", "checkpoint", "device", "image_transport",
 
 
 def _node(context):
-    get = lambda name: LaunchConfiguration(name).perform(context)   # noqa: E731
+    get = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
     params = [get("params_file"), {"use_sim_time": get("use_sim_time").lower() == "true"}]
     params.append({name: get(name) for name in OVERRIDES if get(name)})
     remaps = [(name, get(name)) for name in ("image", "camera_info", "points") if get(name)]
-    common = dict(package="ca_i2p_ros", executable="ca_i2p_localizer", name="ca_i2p_localizer",
-                  namespace=get("namespace"), parameters=params, remappings=remaps, output="screen")
+    common = dict(
+        package="ca_i2p_ros",
+        executable="ca_i2p_localizer",
+        name="ca_i2p_localizer",
+        namespace=get("namespace"),
+        parameters=params,
+        remappings=remaps,
+        output="screen",
+    )
     if get("lifecycle").lower() == "true":
         return [LifecycleNode(arguments=["--lifecycle"], **common)]
     return [Node(**common)]
@@ -47,6 +55,7 @@ def generate_launch_description():
         DeclareLaunchArgument("image", default_value="", description="remap of the image topic"),
         DeclareLaunchArgument("camera_info", default_value="", description="remap of the camera_info topic"),
         DeclareLaunchArgument("points", default_value="", description="remap of the point cloud topic"),
-    ] + [DeclareLaunchArgument(name, default_value="", description=f"override of parameter {name}")
-         for name in OVERRIDES]
+    ] + [
+        DeclareLaunchArgument(name, default_value="", description=f"override of parameter {name}") for name in OVERRIDES
+    ]
     return LaunchDescription(args + [OpaqueFunction(function=_profile), OpaqueFunction(function=_node)])

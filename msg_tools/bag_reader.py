@@ -5,6 +5,7 @@
 scan of its records instead: every complete message before the cut is yielded, then
 ``BagTruncatedError`` says where the file ends.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -22,8 +23,18 @@ from msg_tools.typestore import deserialize
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
-OP_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message", 0x06: "chunk",
-            0x07: "message index", 0x08: "chunk index", 0x0B: "statistics", 0x0C: "metadata"}
+OP_NAMES = {
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message index",
+    0x08: "chunk index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+}
 
 
 @dataclass
@@ -31,7 +42,7 @@ class TopicInfo:
     name: str
     msgtype: str
     count: int
-    offered_qos: list = field(default_factory=list)   # rosbags Qos tuples
+    offered_qos: list = field(default_factory=list)  # rosbags Qos tuples
 
 
 @dataclass
@@ -39,7 +50,7 @@ class BagMessage:
     topic: str
     msgtype: str
     log_time_ns: int
-    msg: object                  # rosbags message object, or the CDR bytes with decode=False
+    msg: object  # rosbags message object, or the CDR bytes with decode=False
 
 
 def _mcap_file(path: Path) -> Path:
@@ -71,14 +82,18 @@ def _records(stream, where: str) -> Iterator[tuple[int, bytes]]:
         op, length = struct.unpack("<BQ", head)
         body = stream.read(length)
         if len(body) < length:
-            raise _Cut(f"{where} ends {length - len(body)} bytes short of the end of the {length}-byte "
-                       f"{OP_NAMES.get(op, f'0x{op:02x}')} record at byte {pos}", op, body)
+            raise _Cut(
+                f"{where} ends {length - len(body)} bytes short of the end of the {length}-byte "
+                f"{OP_NAMES.get(op, f'0x{op:02x}')} record at byte {pos}",
+                op,
+                body,
+            )
         yield op, body
 
 
 def _string(body: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", body, pos)
-    return body[pos + 4:pos + 4 + n].decode(), pos + 4 + n
+    return body[pos + 4 : pos + 4 + n].decode(), pos + 4 + n
 
 
 def _decompress(compression: str, data: bytes, size: int, where: str, partial: bool = False) -> bytes:
@@ -96,7 +111,7 @@ def _chunk_records(body: bytes, where: str, partial: bool = False) -> bytes:
     usize = struct.unpack_from("<QQQI", body, 0)[2]
     compression, pos = _string(body, 28)
     (csize,) = struct.unpack_from("<Q", body, pos)
-    return _decompress(compression, body[pos + 8:pos + 8 + csize], usize, where, partial)
+    return _decompress(compression, body[pos + 8 : pos + 8 + csize], usize, where, partial)
 
 
 def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, str, int, bytes]]:
@@ -149,11 +164,15 @@ def scan_mcap(path: Path, channels: dict | None = None) -> Iterator[tuple[str, s
         try:
             footer = yield from messages(f, str(path))
         except _Cut as cut:
-            raise BagTruncatedError(f"{cut}, after {count} complete messages: the .mcap is truncated "
-                                    "(a recording that was not closed, or a copy cut short)") from None
+            raise BagTruncatedError(
+                f"{cut}, after {count} complete messages: the .mcap is truncated "
+                "(a recording that was not closed, or a copy cut short)"
+            ) from None
     if not footer:
-        raise BagTruncatedError(f"{path}: ends after {count} messages without an MCAP footer: the .mcap "
-                                "is truncated (a recording that was not closed, or a copy cut short)")
+        raise BagTruncatedError(
+            f"{path}: ends after {count} messages without an MCAP footer: the .mcap "
+            "is truncated (a recording that was not closed, or a copy cut short)"
+        )
 
 
 def _ends_with_magic(path: Path) -> bool:
@@ -176,7 +195,7 @@ class BagReader:
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag (expected a rosbag2 directory or an .mcap file)")
         self.truncated = False
-        self.truncation: str | None = None      # the BagTruncatedError text of a truncated bag
+        self.truncation: str | None = None  # the BagTruncatedError text of a truncated bag
         self._reader = None
         try:
             self._reader = self._open_rosbags(self.path)
@@ -185,7 +204,7 @@ class BagReader:
             if _ends_with_magic(mcap):
                 if mcap == self.path:
                     raise BagError(f"{self.path}: not a readable rosbag2 MCAP file ({err})") from None
-                self._reader = self._open_rosbags(mcap)     # a directory without usable metadata.yaml
+                self._reader = self._open_rosbags(mcap)  # a directory without usable metadata.yaml
             else:
                 self.truncated, self._mcap = True, mcap
                 self._scan_topics()
@@ -221,9 +240,15 @@ class BagReader:
     def topics(self) -> dict[str, TopicInfo]:
         if self.truncated:
             return dict(self._topics)
-        return {name: TopicInfo(name, info.msgtype or "", info.msgcount,
-                                list(info.connections[0].ext.offered_qos_profiles) if info.connections else [])
-                for name, info in self._reader.topics.items()}
+        return {
+            name: TopicInfo(
+                name,
+                info.msgtype or "",
+                info.msgcount,
+                list(info.connections[0].ext.offered_qos_profiles) if info.connections else [],
+            )
+            for name, info in self._reader.topics.items()
+        }
 
     @property
     def message_count(self) -> int:
@@ -252,25 +277,29 @@ class BagReader:
         topics = self.topics
         if topic not in topics:
             kind = f" ({msgtype})" if msgtype else ""
-            raise MissingTopicError(f"{self.path}: no topic {topic}{kind} in the bag; it has "
-                                    f"{', '.join(f'{t} ({i.msgtype})' for t, i in sorted(topics.items())) or 'none'}")
+            raise MissingTopicError(
+                f"{self.path}: no topic {topic}{kind} in the bag; it has "
+                f"{', '.join(f'{t} ({i.msgtype})' for t, i in sorted(topics.items())) or 'none'}"
+            )
         if msgtype and topics[topic].msgtype != msgtype:
             raise BagError(f"{self.path}: topic {topic} carries {topics[topic].msgtype}, expected {msgtype}")
         return topics[topic]
 
-    def messages(self, topics=None, start_ns: int | None = None, stop_ns: int | None = None,
-                 decode: bool = True) -> Iterator[BagMessage]:
+    def messages(
+        self, topics=None, start_ns: int | None = None, stop_ns: int | None = None, decode: bool = True
+    ) -> Iterator[BagMessage]:
         """Messages of ``topics`` (all when None) with start_ns <= log time < stop_ns."""
         names = set(self.topics) if topics is None else {self.require(t).name for t in topics}
         start = -1 if start_ns is None else start_ns
-        stop = 2 ** 63 if stop_ns is None else stop_ns
+        stop = 2**63 if stop_ns is None else stop_ns
         if self.truncated:
-            source = ((topic, msgtype, t, raw) for topic, msgtype, t, raw in scan_mcap(self._mcap)
-                      if topic in names)
+            source = ((topic, msgtype, t, raw) for topic, msgtype, t, raw in scan_mcap(self._mcap) if topic in names)
         else:
             conns = [c for c in self._reader.connections if c.topic in names]
-            source = ((c.topic, c.msgtype, t, raw) for c, t, raw in
-                      (self._reader.messages(conns, start_ns, stop_ns) if conns else ()))
+            source = (
+                (c.topic, c.msgtype, t, raw)
+                for c, t, raw in (self._reader.messages(conns, start_ns, stop_ns) if conns else ())
+            )
         for topic, msgtype, t, raw in source:
             if not start <= t < stop:
                 continue

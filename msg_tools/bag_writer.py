@@ -6,6 +6,7 @@ storage-level compression ``ros2 bag record`` uses with MCAP; ``metadata.yaml`` 
 file/message compression), ``"none"`` writes them plain. Each topic is offered with the QoS given to
 ``add_topic`` (``ros2 bag play`` republishes with it).
 """
+
 from __future__ import annotations
 
 import shutil
@@ -25,10 +26,17 @@ INFINITE = QosTime(9223372036, 854775807)
 
 def qos(reliable: bool = True, transient_local: bool = False, depth: int = 10) -> Qos:
     """An offered QoS profile: keep-last ``depth``, reliable or best effort, volatile or transient-local."""
-    return Qos(QosHistory.KEEP_LAST, int(depth),
-               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
-               INFINITE, INFINITE, QosLiveliness.AUTOMATIC, INFINITE, False)
+    return Qos(
+        QosHistory.KEEP_LAST,
+        int(depth),
+        QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+        QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
+        INFINITE,
+        INFINITE,
+        QosLiveliness.AUTOMATIC,
+        INFINITE,
+        False,
+    )
 
 
 def is_bag_dir(path: Path) -> bool:
@@ -62,7 +70,7 @@ class BagWriter:
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compression == "zstd":
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        for key, value in (custom_data or {}).items():      # provenance, in metadata.yaml's custom_data
+        for key, value in (custom_data or {}).items():  # provenance, in metadata.yaml's custom_data
             self._writer.set_custom_data(str(key), str(value))
         self._connections: dict = {}
         self.counts: dict[str, int] = {}
@@ -83,7 +91,8 @@ class BagWriter:
         if topic in self._connections:
             raise BagError(f"{self.path}: topic {topic} added twice")
         self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=[offered_qos or qos()])
+            topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=[offered_qos or qos()]
+        )
         self.counts[topic] = 0
 
     def write(self, topic: str, stamp_ns: int, msg) -> None:

@@ -1,4 +1,5 @@
 """sensor_msgs/CameraInfo <-> (K, width, height, distortion model and D, R, P)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -15,13 +16,13 @@ DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 
 @dataclass
 class CameraModel:
-    K: np.ndarray                       # (3, 3)
+    K: np.ndarray  # (3, 3)
     width: int
     height: int
     distortion_model: str = "plumb_bob"
     D: np.ndarray = field(default_factory=lambda: np.zeros(5))
     R: np.ndarray = field(default_factory=lambda: np.eye(3))
-    P: np.ndarray | None = None         # (3, 4); None = [K | 0]
+    P: np.ndarray | None = None  # (3, 4); None = [K | 0]
     frame_id: str = ""
 
     def projection(self) -> np.ndarray:
@@ -46,12 +47,22 @@ def make_camera_info(cam: CameraModel, stamp_ns: int = 0, flavor: str = "rosbags
         raise MessageError(f"camera info: width x height must be positive, got {cam.width}x{cam.height}")
     D = np.asarray(cam.D, dtype=np.float64).reshape(-1)
     _check_distortion(cam.distortion_model, D, "camera info")
-    roi = make("sensor_msgs/msg/RegionOfInterest", flavor, x_offset=0, y_offset=0, height=0, width=0,
-               do_rectify=False)
-    return make("sensor_msgs/msg/CameraInfo", flavor, header=header(cam.frame_id, stamp_ns, flavor),
-                height=int(cam.height), width=int(cam.width), distortion_model=str(cam.distortion_model),
-                d=float_sequence(D, flavor), k=float_array(K, 9), r=float_array(cam.R, 9),
-                p=float_array(cam.projection(), 12), binning_x=0, binning_y=0, roi=roi)
+    roi = make("sensor_msgs/msg/RegionOfInterest", flavor, x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return make(
+        "sensor_msgs/msg/CameraInfo",
+        flavor,
+        header=header(cam.frame_id, stamp_ns, flavor),
+        height=int(cam.height),
+        width=int(cam.width),
+        distortion_model=str(cam.distortion_model),
+        d=float_sequence(D, flavor),
+        k=float_array(K, 9),
+        r=float_array(cam.R, 9),
+        p=float_array(cam.projection(), 12),
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+    )
 
 
 def camera_info_to_model(msg) -> CameraModel:
@@ -70,6 +81,13 @@ def camera_info_to_model(msg) -> CameraModel:
     _check_distortion(str(msg.distortion_model), D, what)
     P = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)
     R = np.asarray(msg.r, dtype=np.float64).reshape(3, 3)
-    return CameraModel(K=K, width=int(msg.width), height=int(msg.height),
-                       distortion_model=str(msg.distortion_model), D=D, R=R if np.any(R) else np.eye(3),
-                       P=P if np.any(P) else None, frame_id=str(msg.header.frame_id))
+    return CameraModel(
+        K=K,
+        width=int(msg.width),
+        height=int(msg.height),
+        distortion_model=str(msg.distortion_model),
+        D=D,
+        R=R if np.any(R) else np.eye(3),
+        P=P if np.any(P) else None,
+        frame_id=str(msg.header.frame_id),
+    )

@@ -1,4 +1,5 @@
 """``ca-i2p bag convert`` (dataset -> rosbag2 MCAP) and ``ca-i2p bag info`` (like ``ros2 bag info``)."""
+
 from __future__ import annotations
 
 import argparse
@@ -21,16 +22,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--out", required=True, help="bag directory to create")
     c.add_argument("--frames", help="A:B frame range [A, B) (record range for --dataset pairs)")
     c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
-    c.add_argument("--mode", choices=MODES, default="pairs",
-                   help="pairs: each image with its own fragment; map: one fused map, then the images")
+    c.add_argument(
+        "--mode",
+        choices=MODES,
+        default="pairs",
+        help="pairs: each image with its own fragment; map: one fused map, then the images",
+    )
     c.add_argument("--compression", choices=COMPRESSIONS, default="zstd", help="MCAP chunk compression")
     c.add_argument("--with-depth", action="store_true", help="also write /camera/depth/image_raw (16UC1 mm)")
-    c.add_argument("--scene", help="7scenes scene (default redkitchen), rgbdv2 scene number (default 1) or "
-                   "frames-layout scene folder (required)")
-    c.add_argument("--sequence", default=None, help="sequence folder (7scenes default seq-01; frames: the "
-                   "scene's only sequence)")
-    c.add_argument("--depth-scale", type=float, default=None,
-                   help="frames layout: depth PNG units a metre (default 1000, millimetres)")
+    c.add_argument(
+        "--scene",
+        help="7scenes scene (default redkitchen), rgbdv2 scene number (default 1) or "
+        "frames-layout scene folder (required)",
+    )
+    c.add_argument(
+        "--sequence", default=None, help="sequence folder (7scenes default seq-01; frames: the scene's only sequence)"
+    )
+    c.add_argument(
+        "--depth-scale",
+        type=float,
+        default=None,
+        help="frames layout: depth PNG units a metre (default 1000, millimetres)",
+    )
     c.add_argument("--calibration", default="none", choices=("none", "community"), help="7scenes colour model")
     c.add_argument("--force", action="store_true", help="replace an existing bag at --out")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -55,6 +68,7 @@ def _chunk_compression(bag: BagReader) -> str:
     if bag.truncated:
         return "unknown, the file is truncated"
     from mcap.reader import make_reader
+
     files = [bag.path] if bag.path.is_file() else sorted(bag.path.glob("*.mcap"))
     kinds = set()
     for path in files:
@@ -66,22 +80,27 @@ def _chunk_compression(bag: BagReader) -> str:
 
 def info_text(bag: BagReader) -> str:
     files = [bag.path.name] if bag.path.is_file() else sorted(p.name for p in bag.path.glob("*.mcap"))
-    lines = [f"Files:             {', '.join(files)}",
-             f"Bag size:          {_size(bag.size_bytes)}",
-             "Storage id:        mcap",
-             f"Chunk compression: {_chunk_compression(bag)}",
-             f"Duration:          {bag.duration_ns / NS_PER_S:.9f}s",
-             f"Start:             {_time(bag.start_ns)}",
-             f"End:               {_time(bag.end_ns)}",
-             f"Messages:          {bag.message_count}"]
+    lines = [
+        f"Files:             {', '.join(files)}",
+        f"Bag size:          {_size(bag.size_bytes)}",
+        "Storage id:        mcap",
+        f"Chunk compression: {_chunk_compression(bag)}",
+        f"Duration:          {bag.duration_ns / NS_PER_S:.9f}s",
+        f"Start:             {_time(bag.start_ns)}",
+        f"End:               {_time(bag.end_ns)}",
+        f"Messages:          {bag.message_count}",
+    ]
     topics = sorted(bag.topics.values(), key=lambda t: t.name)
     width = max((len(t.name) for t in topics), default=0)
     for k, t in enumerate(topics):
         qos = t.offered_qos[0] if t.offered_qos else None
-        qos_text = (f" | QoS: {qos.reliability.name.lower()}, {qos.durability.name.lower()}, depth {qos.depth}"
-                    if qos else "")
-        lines.append(f"{'Topic information: ' if k == 0 else ' ' * 19}Topic: {t.name:<{width}} | Type: "
-                     f"{t.msgtype} | Count: {t.count}{qos_text}")
+        qos_text = (
+            f" | QoS: {qos.reliability.name.lower()}, {qos.durability.name.lower()}, depth {qos.depth}" if qos else ""
+        )
+        lines.append(
+            f"{'Topic information: ' if k == 0 else ' ' * 19}Topic: {t.name:<{width}} | Type: "
+            f"{t.msgtype} | Count: {t.count}{qos_text}"
+        )
     if bag.truncated:
         lines.append(f"TRUNCATED:         {bag.truncation}")
     return "\n".join(lines)
@@ -93,13 +112,24 @@ def run(args) -> int:
             with BagReader(args.bag) as bag:
                 print(info_text(bag))
             return 0
-        opts = ConvertOptions(dataset=args.dataset, root=args.root, out=args.out, metadata=args.metadata,
-                              frames=parse_frames(args.frames), stride=args.stride, mode=args.mode,
-                              compression=args.compression, with_depth=args.with_depth, force=args.force,
-                              scene=args.scene, sequence=args.sequence, calibration=args.calibration,
-                              depth_scale=args.depth_scale)
+        opts = ConvertOptions(
+            dataset=args.dataset,
+            root=args.root,
+            out=args.out,
+            metadata=args.metadata,
+            frames=parse_frames(args.frames),
+            stride=args.stride,
+            mode=args.mode,
+            compression=args.compression,
+            with_depth=args.with_depth,
+            force=args.force,
+            scene=args.scene,
+            sequence=args.sequence,
+            calibration=args.calibration,
+            depth_scale=args.depth_scale,
+        )
         summary = convert(opts, progress=not args.quiet)
-    except ValueError as err:        # BagError, DataError, MessageError: all name what is wrong
+    except ValueError as err:  # BagError, DataError, MessageError: all name what is wrong
         print(f"ca-i2p bag {args.bag_command}: error: {err}", file=sys.stderr)
         return 2
     counts = ", ".join(f"{t} {n}" for t, n in summary["counts"].items())

@@ -19,6 +19,7 @@ Clouds:
 Stamps: frame index i of a sequence is stamped ``epoch + i / frame_rate`` (record k of a pairs file:
 ``epoch + k / frame_rate``); nothing depends on the clock, so a conversion is reproducible byte for byte.
 """
+
 from __future__ import annotations
 
 import time
@@ -62,28 +63,29 @@ class ConvertOptions:
     dataset: str
     root: str
     out: str
-    metadata: str | None = None        # --dataset pairs: the build-pairs metadata .pkl
-    frames: tuple | None = None        # [A, B) frame indices (records for --dataset pairs)
-    stride: int | None = None          # an image at frames A, A+K, ...; None: DataConfig.image_stride (pairs), 1 (map)
+    metadata: str | None = None  # --dataset pairs: the build-pairs metadata .pkl
+    frames: tuple | None = None  # [A, B) frame indices (records for --dataset pairs)
+    stride: int | None = None  # an image at frames A, A+K, ...; None: DataConfig.image_stride (pairs), 1 (map)
     mode: str = "pairs"
     compression: str = "zstd"
     with_depth: bool = False
     force: bool = False
-    scene: str | None = None           # 7scenes: redkitchen; rgbdv2: 1; frames: required
-    sequence: str | None = None        # 7scenes: seq-01; frames: the scene's only sequence
-    calibration: str = "none"          # 7scenes colour calibration (see SevenScenes)
-    depth_scale: float | None = None   # frames: depth PNG units a metre (None: DataConfig.frames_depth_scale)
+    scene: str | None = None  # 7scenes: redkitchen; rgbdv2: 1; frames: required
+    sequence: str | None = None  # 7scenes: seq-01; frames: the scene's only sequence
+    calibration: str = "none"  # 7scenes colour calibration (see SevenScenes)
+    depth_scale: float | None = None  # frames: depth PNG units a metre (None: DataConfig.frames_depth_scale)
 
 
 @dataclass
 class View:
     """One image to write: what the bag needs of a frame or of a pair."""
+
     stamp_ns: int
     image: np.ndarray
     K: np.ndarray
     T_cloud_cam: np.ndarray
     depth: np.ndarray | None
-    points: np.ndarray | None = None   # pairs mode: the image's own cloud
+    points: np.ndarray | None = None  # pairs mode: the image's own cloud
 
 
 def stamp_ns(index: int, cfg: BagConfig) -> int:
@@ -93,6 +95,7 @@ def stamp_ns(index: int, cfg: BagConfig) -> int:
 def open_sequence(opts: ConvertOptions, data_cfg: DataConfig):
     from ca_i2p_core.data import FramesSequence, RGBDScenesV2, SevenScenes
     from ca_i2p_core.data.frames_layout import scene_sequences
+
     if opts.dataset == "7scenes":
         return SevenScenes(opts.root, opts.scene or "redkitchen", opts.sequence or "seq-01", opts.calibration, data_cfg)
     if opts.dataset == "rgbdv2":
@@ -143,13 +146,14 @@ def fuse_map(source, members: list[int], cfg: BagConfig, progress: bool) -> tupl
     return pts.astype(np.float32), np.clip(np.round(rgb), 0, 255).astype(np.uint8)
 
 
-def sequence_views(source, chosen: list[int], pool: list[int], mode: str, with_depth: bool,
-                   data_cfg: DataConfig, cfg: BagConfig):
+def sequence_views(
+    source, chosen: list[int], pool: list[int], mode: str, with_depth: bool, data_cfg: DataConfig, cfg: BagConfig
+):
     from ca_i2p_core.data.build_pairs import fuse_fragment
+
     for i in chosen:
         frame = source.frame(i)
-        view = View(stamp_ns(i, cfg), frame.color, frame.K, frame.pose,
-                    frame.depth_in_color() if with_depth else None)
+        view = View(stamp_ns(i, cfg), frame.color, frame.K, frame.pose, frame.depth_in_color() if with_depth else None)
         if mode == "pairs":
             members = [j for j in pool if i <= j < i + data_cfg.fragment_frames]
             local, T_world_first = fuse_fragment(source, members, data_cfg, data_cfg.fragment_voxel)
@@ -159,24 +163,32 @@ def sequence_views(source, chosen: list[int], pool: list[int], mode: str, with_d
 
 def pair_views(opts: ConvertOptions, cfg: BagConfig):
     from ca_i2p_core.data import load_pair
+
     if not opts.metadata:
         raise BagError("--dataset pairs needs --metadata PAIRS.pkl (written by ca-i2p build-pairs)")
     records = read_metadata(opts.metadata)
     root = Path(opts.root)
     if records and not (root / records[0]["scene_name"]).is_dir() and (root / "data").is_dir():
-        root = root / "data"                           # --root given as build-pairs' --out
+        root = root / "data"  # --root given as build-pairs' --out
     lo, hi = opts.frames or (0, len(records))
-    keys = list(range(len(records)))[lo:hi][::opts.stride or 1]
+    keys = list(range(len(records)))[lo:hi][:: opts.stride or 1]
     if not keys:
         raise BagError(f"{opts.metadata}: no records in --frames {lo}:{hi} ({len(records)} records)")
     for k in keys:
         pair = load_pair(root, records[k])
-        yield View(stamp_ns(k, cfg), pair.image, pair.K, geo.invert(pair.cloud_to_image),
-                   pair.depth if opts.with_depth else None, pair.points)
+        yield View(
+            stamp_ns(k, cfg),
+            pair.image,
+            pair.K,
+            geo.invert(pair.cloud_to_image),
+            pair.depth if opts.with_depth else None,
+            pair.points,
+        )
 
 
-def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataConfig | None = None,
-            progress: bool = True) -> dict:
+def convert(
+    opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataConfig | None = None, progress: bool = True
+) -> dict:
     """Write the bag; returns a summary (counts per topic, size, seconds)."""
     cfg, data_cfg = cfg or BagConfig(), data_cfg or DataConfig()
     if opts.dataset not in DATASETS:
@@ -201,10 +213,15 @@ def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataCo
         cloud_frame = MAP_FRAME if opts.mode == "map" else WORLD_FRAME
         calibration = getattr(source, "calibration", "registered")
         source_attribution = attribution(opts.dataset, source.scene)
-        source_text = (f"{opts.dataset} {source.scene}/{getattr(source, 'sequence', '')} frames "
-                       f"{pool[0]}:{pool[-1] + 1} stride {stride} calibration {calibration}")
-    custom = {"ca_i2p.source": f"{source_text}, mode {opts.mode}", "ca_i2p.command": "ca-i2p bag convert",
-              "ca_i2p.attribution": source_attribution}
+        source_text = (
+            f"{opts.dataset} {source.scene}/{getattr(source, 'sequence', '')} frames "
+            f"{pool[0]}:{pool[-1] + 1} stride {stride} calibration {calibration}"
+        )
+    custom = {
+        "ca_i2p.source": f"{source_text}, mode {opts.mode}",
+        "ca_i2p.command": "ca-i2p bag convert",
+        "ca_i2p.attribution": source_attribution,
+    }
     sensor = qos(depth=cfg.sensor_qos_depth)
     with BagWriter(opts.out, opts.compression, opts.force, custom) as bag:
         bag.add_topic(IMAGE_TOPIC, TOPIC_TYPES[IMAGE_TOPIC], sensor)
@@ -231,6 +248,10 @@ def convert(opts: ConvertOptions, cfg: BagConfig | None = None, data_cfg: DataCo
                 bag.write(CLOUD_TOPIC, t, numpy_to_cloud(view.points, cloud_frame, t))
             bag.write(GT_TOPIC, t, pose_stamped(view.T_cloud_cam, cloud_frame, t))
         counts = dict(bag.counts)
-    return {"bag": str(opts.out), "counts": counts, "seconds": time.perf_counter() - started,
-            "size_bytes": sum(p.stat().st_size for p in Path(opts.out).iterdir()),
-            "map_points": None if map_cloud is None else len(map_cloud[0])}
+    return {
+        "bag": str(opts.out),
+        "counts": counts,
+        "seconds": time.perf_counter() - started,
+        "size_bytes": sum(p.stat().st_size for p in Path(opts.out).iterdir()),
+        "map_points": None if map_cloud is None else len(map_cloud[0]),
+    }

@@ -1,4 +1,5 @@
 """Errors of msg_tools: all ValueError subclasses whose text names the message, field, bag or topic."""
+
 from __future__ import annotations
 
 

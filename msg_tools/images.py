@@ -4,6 +4,7 @@ Arrays keep the message's channel order (an ``rgb8`` image is (H, W, 3) RGB, ``b
 ``to_rgb`` converts any 8-bit colour or mono image to RGB for the model. Rows are read with the
 message's ``step`` (padding skipped) and byte order (``is_bigendian``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,10 +15,17 @@ from msg_tools.typestore import byte_buffer, bytes_field, header, make, msgtype_
 
 # encoding -> (numpy dtype, channels)
 ENCODINGS = {
-    "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4),
-    "mono8": (np.uint8, 1), "8UC1": (np.uint8, 1), "8UC3": (np.uint8, 3),
-    "mono16": (np.uint16, 1), "16UC1": (np.uint16, 1),
-    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1),
+    "rgb8": (np.uint8, 3),
+    "bgr8": (np.uint8, 3),
+    "rgba8": (np.uint8, 4),
+    "bgra8": (np.uint8, 4),
+    "mono8": (np.uint8, 1),
+    "8UC1": (np.uint8, 1),
+    "8UC3": (np.uint8, 3),
+    "mono16": (np.uint16, 1),
+    "16UC1": (np.uint16, 1),
+    "32FC1": (np.float32, 1),
+    "64FC1": (np.float64, 1),
 }
 COMPRESSED_FORMATS = ("jpeg", "png")
 
@@ -42,12 +50,19 @@ def image_to_numpy(msg) -> np.ndarray:
         raise MessageError(f"{what}: data has {data.size} bytes, expected height x step = {h} x {step} = {h * step}")
     rows = data.reshape(h, step)[:, :row_bytes]
     order = ">" if msg.is_bigendian else "<"
-    pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).astype(dtype)   # astype: native, copy
+    pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).astype(dtype)  # astype: native, copy
     return pixels.reshape((h, w) if channels == 1 else (h, w, channels))
 
 
-def numpy_to_image(array: np.ndarray, encoding: str, frame_id: str = "", stamp_ns: int = 0,
-                   flavor: str = "rosbags", step: int | None = None, is_bigendian: bool = False):
+def numpy_to_image(
+    array: np.ndarray,
+    encoding: str,
+    frame_id: str = "",
+    stamp_ns: int = 0,
+    flavor: str = "rosbags",
+    step: int | None = None,
+    is_bigendian: bool = False,
+):
     """(H, W[, C]) array -> Image message; ``step`` larger than a row pads each row with zeros."""
     what = f"image for encoding {encoding!r}"
     dtype, channels = _encoding(encoding, what)
@@ -56,8 +71,9 @@ def numpy_to_image(array: np.ndarray, encoding: str, frame_id: str = "", stamp_n
     if array.ndim == 2:
         array = array[:, :, None]
     if array.ndim != 3 or array.shape[2] != channels:
-        raise MessageError(f"{what}: array shape {shape}, expected (H, W, {channels})"
-                           + (" or (H, W)" if channels == 1 else ""))
+        raise MessageError(
+            f"{what}: array shape {shape}, expected (H, W, {channels})" + (" or (H, W)" if channels == 1 else "")
+        )
     if array.dtype != dtype:
         raise MessageError(f"{what}: array dtype {array.dtype}, expected {dtype}")
     h, w = array.shape[:2]
@@ -72,16 +88,32 @@ def numpy_to_image(array: np.ndarray, encoding: str, frame_id: str = "", stamp_n
         padded = np.zeros((h, step), dtype=np.uint8)
         padded[:, :row_bytes] = np.ascontiguousarray(pixels).view(np.uint8).reshape(h, row_bytes)
         buf = padded.tobytes()
-    return make("sensor_msgs/msg/Image", flavor, header=header(frame_id, stamp_ns, flavor), height=h, width=w,
-                encoding=encoding, is_bigendian=int(bool(is_bigendian)), step=step,
-                data=bytes_field(buf, flavor))
+    return make(
+        "sensor_msgs/msg/Image",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=int(bool(is_bigendian)),
+        step=step,
+        data=bytes_field(buf, flavor),
+    )
 
 
 def to_rgb(array: np.ndarray, encoding: str) -> np.ndarray:
     """An 8-bit image array in ``encoding`` -> (H, W, 3) uint8 RGB."""
     import cv2
-    conversions = {"rgb8": None, "8UC3": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB,
-                   "bgra8": cv2.COLOR_BGRA2RGB, "mono8": cv2.COLOR_GRAY2RGB, "8UC1": cv2.COLOR_GRAY2RGB}
+
+    conversions = {
+        "rgb8": None,
+        "8UC3": None,
+        "bgr8": cv2.COLOR_BGR2RGB,
+        "rgba8": cv2.COLOR_RGBA2RGB,
+        "bgra8": cv2.COLOR_BGRA2RGB,
+        "mono8": cv2.COLOR_GRAY2RGB,
+        "8UC1": cv2.COLOR_GRAY2RGB,
+    }
     if encoding not in conversions:
         raise MessageError(f"cannot convert encoding {encoding!r} to rgb8; expected one of {list(conversions)}")
     code = conversions[encoding]
@@ -93,13 +125,21 @@ def image_to_rgb(msg) -> np.ndarray:
     return to_rgb(image_to_numpy(msg), msg.encoding)
 
 
-def numpy_to_compressed(array: np.ndarray, encoding: str, fmt: str = "jpeg", frame_id: str = "",
-                        stamp_ns: int = 0, flavor: str = "rosbags", jpeg_quality: int | None = None):
+def numpy_to_compressed(
+    array: np.ndarray,
+    encoding: str,
+    fmt: str = "jpeg",
+    frame_id: str = "",
+    stamp_ns: int = 0,
+    flavor: str = "rosbags",
+    jpeg_quality: int | None = None,
+):
     """rgb8 / bgr8 / mono8 (jpeg, png) or mono16 (png) array -> CompressedImage.
 
     ``format`` follows image_transport's compressed plugin: ``"<encoding>; <fmt> compressed <stored>"``.
     """
     import cv2
+
     if fmt not in COMPRESSED_FORMATS:
         raise MessageError(f"unknown compressed format {fmt!r}; expected one of {COMPRESSED_FORMATS}")
     allowed = ("rgb8", "bgr8", "mono8") + (("mono16", "16UC1") if fmt == "png" else ())
@@ -113,14 +153,20 @@ def numpy_to_compressed(array: np.ndarray, encoding: str, fmt: str = "jpeg", fra
     ok, buf = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", pixels, params)
     if not ok:
         raise MessageError(f"OpenCV could not {fmt}-encode an array of shape {array.shape}, dtype {array.dtype}")
-    return make("sensor_msgs/msg/CompressedImage", flavor, header=header(frame_id, stamp_ns, flavor),
-                format=f"{encoding}; {fmt} compressed {stored}", data=bytes_field(buf.tobytes(), flavor))
+    return make(
+        "sensor_msgs/msg/CompressedImage",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        format=f"{encoding}; {fmt} compressed {stored}",
+        data=bytes_field(buf.tobytes(), flavor),
+    )
 
 
 def compressed_to_numpy(msg) -> tuple[np.ndarray, str]:
     """CompressedImage -> (array, encoding); colour comes back in the encoding named by ``format``
     (``rgb8`` or ``bgr8``, bgr8 when the format names none)."""
     import cv2
+
     fmt = str(msg.format)
     what = f"{msgtype_of(msg)} (format {fmt!r})"
     if not any(k in fmt.lower() for k in ("jpeg", "jpg", "png")):

@@ -6,6 +6,7 @@ with ``row_step``) and views the data buffer through it: no per-point Python. Po
 inf coordinate are dropped and counted. Colour is the PCL convention: a packed ``rgb``/``rgba``
 field (float32 or uint32 holding 0x00RRGGBB), or separate ``r``, ``g``, ``b`` uint8 fields.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -16,19 +17,27 @@ from msg_tools.errors import MessageError
 from msg_tools.typestore import byte_buffer, bytes_field, header, make, msgtype_of, stamp_to_ns
 
 # sensor_msgs/PointField datatype constants -> numpy type
-DATATYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.int32, 6: np.uint32,
-             7: np.float32, 8: np.float64}
+DATATYPES = {
+    1: np.int8,
+    2: np.uint8,
+    3: np.int16,
+    4: np.uint16,
+    5: np.int32,
+    6: np.uint32,
+    7: np.float32,
+    8: np.float64,
+}
 DATATYPE_OF = {np.dtype(v): k for k, v in DATATYPES.items()}
 PACKED_RGB = ("rgb", "rgba")
 
 
 @dataclass
 class Cloud:
-    points: np.ndarray                  # (N, 3) finite points
-    rgb: np.ndarray | None = None       # (N, 3) uint8, when asked for and present
-    fields: dict = field(default_factory=dict)   # requested extra fields, (N,) each
-    dropped: int = 0                    # points with a NaN / inf coordinate
-    valid: np.ndarray | None = None     # (height * width,) bool: which message points were kept
+    points: np.ndarray  # (N, 3) finite points
+    rgb: np.ndarray | None = None  # (N, 3) uint8, when asked for and present
+    fields: dict = field(default_factory=dict)  # requested extra fields, (N,) each
+    dropped: int = 0  # points with a NaN / inf coordinate
+    valid: np.ndarray | None = None  # (height * width,) bool: which message points were kept
     height: int = 1
     width: int = 0
     frame_id: str = ""
@@ -42,13 +51,15 @@ def _field_layout(msg, what: str) -> dict:
     for f in msg.fields:
         name, offset, count, datatype = str(f.name), int(f.offset), int(f.count), int(f.datatype)
         if datatype not in DATATYPES:
-            layout[name] = (offset, None, count)    # unusable, harmful only if requested
+            layout[name] = (offset, None, count)  # unusable, harmful only if requested
             continue
         dtype = np.dtype(DATATYPES[datatype])
         end = offset + dtype.itemsize * max(count, 1)
         if end > point_step:
-            raise MessageError(f"{what}: field {name!r} ends at byte {end} but point_step is {point_step}; "
-                               "point_step must cover every field")
+            raise MessageError(
+                f"{what}: field {name!r} ends at byte {end} but point_step is {point_step}; "
+                "point_step must cover every field"
+            )
         layout[name] = (offset, dtype, count)
     return layout
 
@@ -58,8 +69,10 @@ def _require(layout: dict, name: str, what: str):
         raise MessageError(f"{what}: no field {name!r}; fields are {list(layout)}")
     offset, dtype, count = layout[name]
     if dtype is None or count != 1:
-        raise MessageError(f"{what}: field {name!r} has an unknown datatype or count {count}; expected one "
-                           "scalar of a sensor_msgs/PointField datatype")
+        raise MessageError(
+            f"{what}: field {name!r} has an unknown datatype or count {count}; expected one "
+            "scalar of a sensor_msgs/PointField datatype"
+        )
     return offset, dtype
 
 
@@ -70,9 +83,11 @@ def _rows(msg, what: str) -> np.ndarray:
         raise MessageError(f"{what}: row_step {rs} is smaller than width x point_step = {w} x {ps}")
     data = byte_buffer(msg.data, what)
     if data.size != h * rs:
-        raise MessageError(f"{what}: data has {data.size} bytes, expected height x row_step = "
-                           f"{h} x {rs} = {h * rs} (width {w} x point_step {ps} per row)")
-    rows = data.reshape(h, rs)[:, :w * ps] if rs != w * ps else data
+        raise MessageError(
+            f"{what}: data has {data.size} bytes, expected height x row_step = "
+            f"{h} x {rs} = {h * rs} (width {w} x point_step {ps} per row)"
+        )
+    rows = data.reshape(h, rs)[:, : w * ps] if rs != w * ps else data
     return np.ascontiguousarray(rows).reshape(h * w, ps)
 
 
@@ -98,8 +113,14 @@ def cloud_to_numpy(msg, rgb: bool = False, fields: tuple = (), dtype=np.float64)
             raise MessageError(f"{what}: no colour field ('rgb', 'rgba' or 'r','g','b'); fields are {list(layout)}")
     for name in fields:
         wanted[name] = _require(layout, name, what)
-    struct = np.dtype({"names": list(wanted), "formats": [d.newbyteorder(order) for _, d in wanted.values()],
-                       "offsets": [o for o, _ in wanted.values()], "itemsize": int(msg.point_step)})
+    struct = np.dtype(
+        {
+            "names": list(wanted),
+            "formats": [d.newbyteorder(order) for _, d in wanted.values()],
+            "offsets": [o for o, _ in wanted.values()],
+            "itemsize": int(msg.point_step),
+        }
+    )
     records = _rows(msg, what).view(struct).reshape(-1)
 
     xyz = np.empty((records.size, 3), dtype=dtype)
@@ -115,9 +136,17 @@ def cloud_to_numpy(msg, rgb: bool = False, fields: tuple = (), dtype=np.float64)
     elif rgb_names:
         colour = np.stack([keep(records[c]) for c in "rgb"], axis=1).astype(np.uint8)
     extra = {name: keep(records[name]).astype(wanted[name][1]) for name in fields}
-    return Cloud(points=keep(xyz), rgb=colour, fields=extra, dropped=dropped, valid=valid,
-                 height=int(msg.height), width=int(msg.width), frame_id=str(msg.header.frame_id),
-                 stamp_ns=stamp_to_ns(msg.header.stamp))
+    return Cloud(
+        points=keep(xyz),
+        rgb=colour,
+        fields=extra,
+        dropped=dropped,
+        valid=valid,
+        height=int(msg.height),
+        width=int(msg.width),
+        frame_id=str(msg.header.frame_id),
+        stamp_ns=stamp_to_ns(msg.header.stamp),
+    )
 
 
 def cloud_to_points(msg, dtype=np.float64) -> np.ndarray:
@@ -125,9 +154,16 @@ def cloud_to_points(msg, dtype=np.float64) -> np.ndarray:
     return cloud_to_numpy(msg, dtype=dtype).points
 
 
-def numpy_to_cloud(points: np.ndarray, frame_id: str = "", stamp_ns: int = 0, rgb: np.ndarray | None = None,
-                   fields: dict | None = None, dtype=np.float32, point_step: int | None = None,
-                   flavor: str = "rosbags"):
+def numpy_to_cloud(
+    points: np.ndarray,
+    frame_id: str = "",
+    stamp_ns: int = 0,
+    rgb: np.ndarray | None = None,
+    fields: dict | None = None,
+    dtype=np.float32,
+    point_step: int | None = None,
+    flavor: str = "rosbags",
+):
     """(N, 3) or organized (H, W, 3) points -> PointCloud2.
 
     Layout: x, y, z as ``dtype`` at 0, s, 2s; then packed float32 ``rgb`` (from (N, 3) uint8) if given;
@@ -156,27 +192,41 @@ def numpy_to_cloud(points: np.ndarray, frame_id: str = "", stamp_ns: int = 0, rg
     for name, values in (fields or {}).items():
         values = np.asarray(values).reshape(-1)
         if values.dtype not in DATATYPE_OF or len(values) != n:
-            raise MessageError(f"point cloud: field {name!r} must be {n} values of a PointField datatype, "
-                               f"got {len(values)} of {values.dtype}")
+            raise MessageError(
+                f"point cloud: field {name!r} must be {n} values of a PointField datatype, "
+                f"got {len(values)} of {values.dtype}"
+            )
         names.append(name), formats.append(values.dtype), offsets.append(end)
         columns.append(values)
         end += values.dtype.itemsize
     point_step = end if point_step is None else int(point_step)
     if point_step < end:
         raise MessageError(f"point cloud: point_step {point_step} is smaller than its fields ({end} bytes)")
-    struct = np.dtype({"names": names, "formats": [f.newbyteorder("<") for f in formats], "offsets": offsets,
-                       "itemsize": point_step})
+    struct = np.dtype(
+        {"names": names, "formats": [f.newbyteorder("<") for f in formats], "offsets": offsets, "itemsize": point_step}
+    )
     records = np.zeros(n, dtype=struct)
     flat = points.reshape(n, 3)
     for i, axis in enumerate("xyz"):
         records[axis] = flat[:, i]
     for name, values in zip(names[3:], columns, strict=True):
         records[name] = values
-    point_fields = [make("sensor_msgs/msg/PointField", flavor, name=nm, offset=int(off),
-                         datatype=DATATYPE_OF[np.dtype(fmt)], count=1)
-                    for nm, fmt, off in zip(names, formats, offsets, strict=True)]
-    return make("sensor_msgs/msg/PointCloud2", flavor, header=header(frame_id, stamp_ns, flavor),
-                height=int(height), width=int(width), fields=point_fields, is_bigendian=False,
-                point_step=int(point_step), row_step=int(point_step * width),
-                data=bytes_field(records.view(np.uint8).reshape(-1), flavor),
-                is_dense=bool(np.isfinite(flat).all()))
+    point_fields = [
+        make(
+            "sensor_msgs/msg/PointField", flavor, name=nm, offset=int(off), datatype=DATATYPE_OF[np.dtype(fmt)], count=1
+        )
+        for nm, fmt, off in zip(names, formats, offsets, strict=True)
+    ]
+    return make(
+        "sensor_msgs/msg/PointCloud2",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        height=int(height),
+        width=int(width),
+        fields=point_fields,
+        is_bigendian=False,
+        point_step=int(point_step),
+        row_step=int(point_step * width),
+        data=bytes_field(records.view(np.uint8).reshape(-1), flavor),
+        is_dense=bool(np.isfinite(flat).all()),
+    )

@@ -5,6 +5,7 @@ Covariances are row-major 6x6 in ROS order (x, y, z, rotation about x, y, z), th
 error. Readers duck-type: any message with ``position``/``orientation`` (or ``translation``/``rotation``),
 possibly nested under ``.pose`` or ``.transform``, works in either flavour.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -70,32 +71,43 @@ def _validated(T, flavor: str):
 
 def matrix_to_pose(T, flavor: str = "rosbags"):
     t, q = _validated(T, flavor)
-    return make("geometry_msgs/msg/Pose", flavor, position=make("geometry_msgs/msg/Point", flavor, **t),
-                orientation=q)
+    return make("geometry_msgs/msg/Pose", flavor, position=make("geometry_msgs/msg/Point", flavor, **t), orientation=q)
 
 
 def matrix_to_transform(T, flavor: str = "rosbags"):
     t, q = _validated(T, flavor)
-    return make("geometry_msgs/msg/Transform", flavor, translation=make("geometry_msgs/msg/Vector3", flavor, **t),
-                rotation=q)
+    return make(
+        "geometry_msgs/msg/Transform", flavor, translation=make("geometry_msgs/msg/Vector3", flavor, **t), rotation=q
+    )
 
 
 def pose_stamped(T, frame_id: str, stamp_ns: int, flavor: str = "rosbags"):
-    return make("geometry_msgs/msg/PoseStamped", flavor, header=header(frame_id, stamp_ns, flavor),
-                pose=matrix_to_pose(T, flavor))
+    return make(
+        "geometry_msgs/msg/PoseStamped",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        pose=matrix_to_pose(T, flavor),
+    )
 
 
 def pose_with_covariance_stamped(T, covariance, frame_id: str, stamp_ns: int, flavor: str = "rosbags"):
     cov = np.asarray(covariance, dtype=np.float64)
     if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
         raise MessageError(f"covariance: expected a finite 6x6 matrix, got shape {cov.shape}")
-    inner = make("geometry_msgs/msg/PoseWithCovariance", flavor, pose=matrix_to_pose(T, flavor),
-                 covariance=float_array(cov, 36))
-    return make("geometry_msgs/msg/PoseWithCovarianceStamped", flavor, header=header(frame_id, stamp_ns, flavor),
-                pose=inner)
+    inner = make(
+        "geometry_msgs/msg/PoseWithCovariance", flavor, pose=matrix_to_pose(T, flavor), covariance=float_array(cov, 36)
+    )
+    return make(
+        "geometry_msgs/msg/PoseWithCovarianceStamped", flavor, header=header(frame_id, stamp_ns, flavor), pose=inner
+    )
 
 
 def transform_stamped(T, frame_id: str, child_frame_id: str, stamp_ns: int, flavor: str = "rosbags"):
     """T = T_frame_child: the child frame's pose in ``frame_id`` (tf's convention)."""
-    return make("geometry_msgs/msg/TransformStamped", flavor, header=header(frame_id, stamp_ns, flavor),
-                child_frame_id=str(child_frame_id), transform=matrix_to_transform(T, flavor))
+    return make(
+        "geometry_msgs/msg/TransformStamped",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        child_frame_id=str(child_frame_id),
+        transform=matrix_to_transform(T, flavor),
+    )

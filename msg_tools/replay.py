@@ -1,5 +1,6 @@
 """The bag side of ``ca-i2p replay``: what a bag holds, its ground truth, the node's processing run on its
 frames without DDS (``--direct``), and the record of a run. The DDS side is ``ca_i2p_ros.replay``."""
+
 from __future__ import annotations
 
 import time
@@ -16,9 +17,13 @@ from msg_tools.sync import SampleSync
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
 
 NODE = "/ca_i2p_localizer"
-RECORD_TYPES = {f"{NODE}/pose": "geometry_msgs/msg/PoseStamped", f"{NODE}/status": "std_msgs/msg/String",
-                f"{NODE}/pose_with_covariance": "geometry_msgs/msg/PoseWithCovarianceStamped",
-                "/tf": "tf2_msgs/msg/TFMessage", GT_TOPIC: "geometry_msgs/msg/PoseStamped"}
+RECORD_TYPES = {
+    f"{NODE}/pose": "geometry_msgs/msg/PoseStamped",
+    f"{NODE}/status": "std_msgs/msg/String",
+    f"{NODE}/pose_with_covariance": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    GT_TOPIC: "geometry_msgs/msg/PoseStamped",
+}
 
 
 def bag_layout(bag_path) -> dict:
@@ -32,8 +37,7 @@ def bag_layout(bag_path) -> dict:
     elif MAP_TOPIC in topics:
         mode, cloud = "map", MAP_TOPIC
     else:
-        raise MissingTopicError(f"{bag_path}: neither {CLOUD_TOPIC} (pairs mode) nor {MAP_TOPIC} (map mode) in "
-                                "the bag")
+        raise MissingTopicError(f"{bag_path}: neither {CLOUD_TOPIC} (pairs mode) nor {MAP_TOPIC} (map mode) in the bag")
     return {"cloud_mode": mode, "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC, cloud]}
 
 
@@ -44,8 +48,11 @@ def ground_truth(bag_path, layout: dict, params: LocalizerParams) -> dict[int, T
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
         points = np.asarray(s.points, dtype=np.float64)
         if s.from_map:
-            points = points[frustum_mask(points, geo.invert(s.T_cloud_cam), s.K, s.camera.width, s.camera.height,
-                                         params.map_max_range_m, 0.0)]
+            points = points[
+                frustum_mask(
+                    points, geo.invert(s.T_cloud_cam), s.K, s.camera.width, s.camera.height, params.map_max_range_m, 0.0
+                )
+            ]
         out[s.stamp_ns] = Truth(s.T_cloud_cam, points, s.cloud_frame)
     return out
 
@@ -55,6 +62,7 @@ def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, i
     Returns (results by stamp, frames played, frames failed, outcomes)."""
     from ca_i2p_core.localization.tracker import Frame, LocalizerCore, undistort
     from ca_i2p_core.registrar import Registrar
+
     core = LocalizerCore(Registrar.from_checkpoint(params.checkpoint or None, device=params.device), params)
     results, failed, played, outcomes, current_map = {}, 0, 0, [], None
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
@@ -62,8 +70,15 @@ def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, i
         if s.from_map and s.points is not current_map:
             core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
             current_map = s.points
-        frame = Frame(s.stamp_ns, undistort(s.image, s.camera), s.K, s.camera.width, s.camera.height,
-                      None if s.from_map else np.asarray(s.points, dtype=np.float64), s.cloud_frame)
+        frame = Frame(
+            s.stamp_ns,
+            undistort(s.image, s.camera),
+            s.K,
+            s.camera.width,
+            s.camera.height,
+            None if s.from_map else np.asarray(s.points, dtype=np.float64),
+            s.cloud_frame,
+        )
         start = time.perf_counter()
         out = core.process(frame)
         outcomes.append(out)
@@ -78,13 +93,19 @@ def _outcome_rows(outcomes: list) -> list:
     """The messages the node would have published for these outcomes (``--direct`` has no node)."""
     from msg_tools.poses import pose_stamped, pose_with_covariance_stamped
     from msg_tools.typestore import make
+
     rows = []
     for out in outcomes:
         rows.append((f"{NODE}/status", out.stamp_ns, make("std_msgs/msg/String", data=out.state)))
         if out.success:
             rows.append((f"{NODE}/pose", out.stamp_ns, pose_stamped(out.T_cloud_cam, out.cloud_frame, out.stamp_ns)))
-            rows.append((f"{NODE}/pose_with_covariance", out.stamp_ns, pose_with_covariance_stamped(
-                out.T_cloud_cam, out.covariance, out.cloud_frame, out.stamp_ns)))
+            rows.append(
+                (
+                    f"{NODE}/pose_with_covariance",
+                    out.stamp_ns,
+                    pose_with_covariance_stamped(out.T_cloud_cam, out.covariance, out.cloud_frame, out.stamp_ns),
+                )
+            )
     return rows
 
 
@@ -92,6 +113,7 @@ def write_record(path, bag_path, recorded: list, outcomes: list) -> None:
     """The node's outputs (``recorded`` (topic, stamp, msg) rows from DDS, or ``outcomes`` of ``--direct``)
     beside the bag's ground truth, in one MCAP bag (Foxglove shows both trajectories)."""
     from msg_tools.bag_writer import BagWriter, qos
+
     rows = list(recorded) + _outcome_rows(outcomes)
     with BagReader(bag_path) as bag:
         gt = [(GT_TOPIC, m.log_time_ns, m.msg) for m in bag.messages([GT_TOPIC], decode=False)]
@@ -99,7 +121,8 @@ def write_record(path, bag_path, recorded: list, outcomes: list) -> None:
     with BagWriter(path) as out:
         for topic in sorted({r[0] for r in rows}):
             latched = topic.endswith(("pose_with_covariance", "status"))
-            out.add_topic(topic, RECORD_TYPES[topic], qos(reliable=True, transient_local=latched,
-                                                          depth=1 if latched else 10))
+            out.add_topic(
+                topic, RECORD_TYPES[topic], qos(reliable=True, transient_local=latched, depth=1 if latched else 10)
+            )
         for topic, stamp, msg in rows:
             out.write(topic, stamp, msg)

@@ -6,6 +6,7 @@ numpy arrays; what bags decode to) and rclpy's generated classes (``uint8[]`` fi
 builders take ``flavor="rosbags"`` (default) or ``"rclpy"``. rclpy's classes are imported only when
 that flavour is asked for, so this package imports without ROS installed.
 """
+
 from __future__ import annotations
 
 import array
@@ -23,7 +24,7 @@ FLAVORS = ("rosbags", "rclpy")
 
 
 def _rclpy_msgtype(msg) -> str | None:
-    parts = type(msg).__module__.split(".")   # rclpy: sensor_msgs.msg._image
+    parts = type(msg).__module__.split(".")  # rclpy: sensor_msgs.msg._image
     return f"{parts[0]}/msg/{type(msg).__name__}" if len(parts) == 3 and parts[1] == "msg" else None
 
 
@@ -73,8 +74,11 @@ def byte_buffer(data, what: str) -> np.ndarray:
 def bytes_field(buf: np.ndarray | bytes, flavor: str):
     """Value for a ``uint8[]`` field: one buffer assignment, never element by element."""
     if flavor == "rosbags":
-        return np.frombuffer(buf, dtype=np.uint8) if isinstance(buf, (bytes, bytearray)) else \
-            np.ascontiguousarray(buf).reshape(-1).view(np.uint8)
+        return (
+            np.frombuffer(buf, dtype=np.uint8)
+            if isinstance(buf, (bytes, bytearray))
+            else np.ascontiguousarray(buf).reshape(-1).view(np.uint8)
+        )
     return buf if isinstance(buf, bytes) else np.ascontiguousarray(buf).tobytes()
 
 
@@ -110,6 +114,7 @@ def serialize(msg) -> bytes | memoryview:
     if flavor_of(msg) == "rosbags":
         return TYPESTORE.serialize_cdr(msg, msgtype_of(msg))
     from rclpy.serialization import serialize_message
+
     return serialize_message(msg)
 
 

@@ -1,4 +1,5 @@
 """Shared test helpers: where the real data lives (``CA_I2P_SHARED``, default ``../shared``)."""
+
 from __future__ import annotations
 
 import os
@@ -10,7 +11,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CA_I2P_SHARED", REPO.parent / "shared"))
 SEVENSCENES_ROOT = SHARED / "data" / "7scenes"
 RGBDV2_ROOT = SHARED / "data" / "rgbd-scenes-v2"
-FRAMES_ROOT = SHARED / "data"          # frames layout: hololens/, bundlefusion-apt0/
+FRAMES_ROOT = SHARED / "data"  # frames layout: hololens/, bundlefusion-apt0/
 
 
 def _require(path: Path) -> Path:
@@ -46,7 +47,15 @@ def built_pairs(tmp_path_factory, sevenscenes_root):
     from ca_i2p_core.data.build_pairs import BuildOptions, build
 
     out = tmp_path_factory.mktemp("pairs")
-    opts = BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(out), scenes=["redkitchen"],
-                        frames=(0, 100), frames_per_fragment=25, image_stride=25, name="slice")
+    opts = BuildOptions(
+        dataset="7scenes",
+        root=str(sevenscenes_root),
+        out=str(out),
+        scenes=["redkitchen"],
+        frames=(0, 100),
+        frames_per_fragment=25,
+        image_stride=25,
+        name="slice",
+    )
     records, summary = build(opts, progress=False)
     return out, records, summary

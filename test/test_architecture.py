@@ -1,6 +1,7 @@
 """The import graph: imports run one way (ops below model and matching, inference never reaching into
 training, the library never importing ROS), there is no cycle, and every module of the ROS package needs
 rclpy. Read from the source with ``ast``, lazy (function-level) imports included."""
+
 from __future__ import annotations
 
 import sys
@@ -12,10 +13,27 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from import_graph import MODULES, RANK, graph, imports, stage  # noqa: E402  (tools/ is not a package)
 
 GRAPH = graph()
-FORBIDDEN = {("model", "matching"), ("matching", "model"), ("model", "data"), ("matching", "data"),
-             ("registrar", "training"), ("localization", "training"), ("ops", "model")}
-ROS_ROOTS = {"rclpy", "rosgraph_msgs", "sensor_msgs", "geometry_msgs", "std_msgs", "nav_msgs", "diagnostic_msgs",
-             "std_srvs", "tf2_msgs", "rcl_interfaces"}
+FORBIDDEN = {
+    ("model", "matching"),
+    ("matching", "model"),
+    ("model", "data"),
+    ("matching", "data"),
+    ("registrar", "training"),
+    ("localization", "training"),
+    ("ops", "model"),
+}
+ROS_ROOTS = {
+    "rclpy",
+    "rosgraph_msgs",
+    "sensor_msgs",
+    "geometry_msgs",
+    "std_msgs",
+    "nav_msgs",
+    "diagnostic_msgs",
+    "std_srvs",
+    "tf2_msgs",
+    "rcl_interfaces",
+}
 
 
 def test_no_import_cycle():
@@ -27,7 +45,7 @@ def test_no_import_cycle():
         stack.append(m)
         for n in sorted(GRAPH[m]):
             if state.get(n) == "open":
-                cycle = stack[stack.index(n):] + [n]
+                cycle = stack[stack.index(n) :] + [n]
                 pytest.fail("import cycle: " + " -> ".join(cycle))
             if n not in state:
                 visit(n)

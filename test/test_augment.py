@@ -1,6 +1,7 @@
 """Training augmentation (ca_i2p_core/data/augment.py) on real 7-Scenes frames and pairs: seeded, ground truth
 consistent with the new image / depth / K / pose, photometric ops leave geometry alone, cloud ops keep the
 correspondence indices valid."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -57,15 +58,15 @@ def test_view_ground_truth_follows_the_new_k_pose_and_depth(frame):
     image, depth, K, points, T = frame
     cfg = only("zoom", "rotation", zoom_range=(1.2, 1.3), rotation_deg=6.0)
     view = aug.warp_view(image, depth, K, T, np.random.default_rng(0), cfg)
-    assert 1.2 <= view.zoom <= 1.3 and abs(view.roll_deg) > 4.0          # this seed rolls far enough to tell
+    assert 1.2 <= view.zoom <= 1.3 and abs(view.roll_deg) > 4.0  # this seed rolls far enough to tell
     assert view.image.shape == image.shape and view.depth.shape == depth.shape and view.depth.dtype == np.float32
     assert not np.allclose(view.K, K) and not np.allclose(view.cloud_to_image, T)
 
     pixels, idx = _gt(view.depth, view.K, points, view.cloud_to_image)
-    valid = (view.depth[::DATA.pixel_stride, ::DATA.pixel_stride] > 0).sum()
-    assert len(np.unique(pixels, axis=0)) > 0.95 * valid       # almost every depth pixel finds its own point
+    valid = (view.depth[:: DATA.pixel_stride, :: DATA.pixel_stride] > 0).sum()
+    assert len(np.unique(pixels, axis=0)) > 0.95 * valid  # almost every depth pixel finds its own point
     err = _reprojection(points[idx], view.cloud_to_image, view.K, pixels)
-    assert np.median(err) < 1.5 and np.percentile(err, 90) < 2.5          # unwarped: 0.9 / 1.6 px
+    assert np.median(err) < 1.5 and np.percentile(err, 90) < 2.5  # unwarped: 0.9 / 1.6 px
     # the warped depth (nearest neighbour) agrees with the moved points' depth
     z = geo.transform(view.cloud_to_image, points[idx])[:, 2]
     dz = np.abs(view.depth[pixels[:, 1], pixels[:, 0]] - z)
@@ -74,10 +75,13 @@ def test_view_ground_truth_follows_the_new_k_pose_and_depth(frame):
     uv_old, _ = geo.project(geo.transform(T, points[idx]), K)
     old = np.rint(uv_old).astype(int)
     inside = geo.in_image(uv_old, image.shape[1], image.shape[0])
-    diff = np.abs(image[old[inside, 1], old[inside, 0]].astype(float)
-                  - view.image[pixels[inside, 1], pixels[inside, 0]]).mean(axis=1)
-    shuffled = np.abs(image[old[inside, 1], old[inside, 0]].astype(float)
-                      - view.image[np.roll(pixels[inside, 1], 5000), np.roll(pixels[inside, 0], 5000)]).mean(axis=1)
+    diff = np.abs(
+        image[old[inside, 1], old[inside, 0]].astype(float) - view.image[pixels[inside, 1], pixels[inside, 0]]
+    ).mean(axis=1)
+    shuffled = np.abs(
+        image[old[inside, 1], old[inside, 0]].astype(float)
+        - view.image[np.roll(pixels[inside, 1], 5000), np.roll(pixels[inside, 0], 5000)]
+    ).mean(axis=1)
     assert np.median(diff) < 0.3 * np.median(shuffled)
 
     # the same ground truth read with the old K or the old pose is far off: both had to be updated
@@ -116,12 +120,12 @@ def test_photometric_keeps_shape_dtype_and_geometry(frame):
     outs = [aug.photometric(image, np.random.default_rng(seed), only(*PHOTOMETRIC)) for seed in range(3)]
     for out in outs:
         assert out.shape == image.shape and out.dtype == np.uint8
-        assert np.abs(out.astype(int) - image).mean() > 2.0                       # it did something
+        assert np.abs(out.astype(int) - image).mean() > 2.0  # it did something
         # edges stay where they were: the change is photometric, not geometric
         g0, g1 = (np.gradient(x.astype(float).mean(axis=2)) for x in (image, out))
         mag0, mag1 = np.hypot(*g0), np.hypot(*g1)
         assert np.corrcoef(mag0.ravel(), mag1.ravel())[0, 1] > 0.5
-    assert np.array_equal(image, before)                                          # input untouched
+    assert np.array_equal(image, before)  # input untouched
     # each op alone also keeps shape and dtype
     for op in PHOTOMETRIC:
         out = aug.photometric(image, np.random.default_rng(1), only(op))
@@ -197,21 +201,21 @@ def test_dataset_training_sample_is_seeded_and_consistent(pairs):
         T, K = s["transform"].double().numpy(), s["K"].double().numpy()
         cam = geo.transform(T, s["points"].double().numpy()[idx])
         err = np.linalg.norm(geo.project(cam, K)[0] - pixels, axis=1)
-        assert np.percentile(err, 95) < DATA.gt_dist_2d                # + the rigid move's mm jitter
+        assert np.percentile(err, 95) < DATA.gt_dist_2d  # + the rigid move's mm jitter
         back, _ = geo.backproject(s["depth"].double().numpy(), K, pixels)
         assert np.percentile(np.linalg.norm(back - cam, axis=1), 95) < DATA.gt_dist_3d
 
 
 def test_dataset_augmented_sample_never_uses_or_writes_the_cache(pairs):
     cfg = _all_on(get_config("compact"))
-    cfg.data.max_points = 10 ** 7                       # the cloud stays under the cap: a cacheable sample
+    cfg.data.max_points = 10**7  # the cloud stays under the cap: a cacheable sample
     records = read_metadata(pairs / "metadata" / "train.pkl")[:1]
     gt_dir = (pairs / "data" / records[0]["cloud_file"]).parent / "gt"
     before = set(gt_dir.glob("*.npz")) if gt_dir.is_dir() else set()
     torch.manual_seed(0)
     PairDataset(pairs / "data", records, cfg, train=True)[0]
     assert (set(gt_dir.glob("*.npz")) if gt_dir.is_dir() else set()) == before
-    cfg.augment.enabled = False                          # switched off: the cache is used as before
+    cfg.augment.enabled = False  # switched off: the cache is used as before
     PairDataset(pairs / "data", records, cfg, train=True)[0]
     assert len(set(gt_dir.glob("*.npz")) - before) == 1
 

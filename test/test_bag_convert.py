@@ -1,6 +1,7 @@
 """`ca-i2p bag convert` on real 7-Scenes frames: the bag reads back the same with rosbags, with the
 independent mcap + mcap-ros2-support reader and with rclpy's CDR; metadata.yaml is right; the ground
 truth lands where the dataset's depth says; conversion is deterministic."""
+
 from __future__ import annotations
 
 import json
@@ -40,7 +41,7 @@ from msg_tools.typestore import NS_PER_S, stamp_to_ns
 CFG = BagConfig()
 
 
-SAMPLE_CALIBRATION = "community"      # as `make bags`: the shipped checkpoint's calibration
+SAMPLE_CALIBRATION = "community"  # as `make bags`: the shipped checkpoint's calibration
 
 
 def seven(root, out, **kw):
@@ -50,10 +51,16 @@ def seven(root, out, **kw):
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory, sevenscenes_root):
     tmp = tmp_path_factory.mktemp("bags")
-    pairs = convert(seven(sevenscenes_root, tmp / "pairs", frames=(600, 650), stride=25, mode="pairs",
-                          with_depth=True), progress=False)
-    map_ = convert(seven(sevenscenes_root, tmp / "map", frames=(600, 640), stride=20, mode="map",
-                         with_depth=True, compression="none"), progress=False)
+    pairs = convert(
+        seven(sevenscenes_root, tmp / "pairs", frames=(600, 650), stride=25, mode="pairs", with_depth=True),
+        progress=False,
+    )
+    map_ = convert(
+        seven(
+            sevenscenes_root, tmp / "map", frames=(600, 640), stride=20, mode="map", with_depth=True, compression="none"
+        ),
+        progress=False,
+    )
     return {"pairs": Path(pairs["bag"]), "map": Path(map_["bag"])}
 
 
@@ -62,7 +69,7 @@ def frame_of(stamp_ns: int) -> int:
 
 
 def test_metadata_yaml_lists_every_topic_with_count_qos_and_jazzy_hash(bags):
-    share = Path(sys.prefix) / "share"             # where the ROS wheels install <pkg>/msg/<Name>.json
+    share = Path(sys.prefix) / "share"  # where the ROS wheels install <pkg>/msg/<Name>.json
     for mode, bag in bags.items():
         meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
@@ -83,7 +90,7 @@ def test_metadata_yaml_lists_every_topic_with_count_qos_and_jazzy_hash(bags):
             assert tm["type"] == TOPIC_TYPES[topic]
             pkg, _, name = tm["type"].split("/")
             installed = json.loads((share / pkg / "msg" / f"{name}.json").read_text())
-            assert tm["type_description_hash"] == installed["type_hashes"][0]["hash_string"]   # rclpy's own hash
+            assert tm["type_description_hash"] == installed["type_hashes"][0]["hash_string"]  # rclpy's own hash
             (q,) = tm["offered_qos_profiles"]
             assert q["reliability"] == "reliable" and q["history"] == "keep_last"
             assert q["durability"] == ("transient_local" if topic == MAP_TOPIC else "volatile")
@@ -93,9 +100,11 @@ def test_stamps_are_the_frame_times_from_the_fixed_epoch(bags):
     with BagReader(bags["pairs"]) as reader:
         stamps = [(m.topic, m.log_time_ns, stamp_to_ns(m.msg.header.stamp)) for m in reader.messages()]
     epoch = CFG.epoch_sec * NS_PER_S
-    assert {s for t, _, s in stamps if t == IMAGE_TOPIC} == {epoch + 20 * NS_PER_S,
-                                                             epoch + int(round(625 * NS_PER_S / 30))}
-    assert all(log == stamp for _, log, stamp in stamps)      # every message logged at its header stamp
+    assert {s for t, _, s in stamps if t == IMAGE_TOPIC} == {
+        epoch + 20 * NS_PER_S,
+        epoch + int(round(625 * NS_PER_S / 30)),
+    }
+    assert all(log == stamp for _, log, stamp in stamps)  # every message logged at its header stamp
     with BagReader(bags["map"]) as reader:
         first = next(iter(reader.messages()))
     assert first.topic == MAP_TOPIC and first.msg.header.frame_id == "map"
@@ -104,6 +113,7 @@ def test_stamps_are_the_frame_times_from_the_fixed_epoch(bags):
 def _mcap_ros2_messages(bag: Path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
     with open(bag / f"{bag.name}.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         return [(ch.topic, m.log_time, msg) for _, ch, m, msg in reader.iter_decoded_messages(log_time_order=True)]
@@ -144,8 +154,13 @@ def test_rclpy_deserializes_the_cdr(bags):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
-    classes = {"sensor_msgs/msg/Image": Image, "sensor_msgs/msg/CameraInfo": CameraInfo,
-               "sensor_msgs/msg/PointCloud2": PointCloud2, "geometry_msgs/msg/PoseStamped": PoseStamped}
+
+    classes = {
+        "sensor_msgs/msg/Image": Image,
+        "sensor_msgs/msg/CameraInfo": CameraInfo,
+        "sensor_msgs/msg/PointCloud2": PointCloud2,
+        "geometry_msgs/msg/PoseStamped": PoseStamped,
+    }
     for bag in bags.values():
         with BagReader(bag) as reader:
             raw = list(reader.messages(decode=False))
@@ -186,7 +201,7 @@ def test_ground_truth_lands_where_the_dataset_depth_says(bags, sevenscenes_root)
             np.testing.assert_array_equal(s.image, frame.color)
             np.testing.assert_allclose(s.K, frame.K)
             depth = frame.depth_in_color()
-            assert np.abs(s.depth - depth).max() <= 0.0005 + 1e-6      # 16UC1 millimetres
+            assert np.abs(s.depth - depth).max() <= 0.0005 + 1e-6  # 16UC1 millimetres
             err, nn = _projection_errors(s, depth, s.T_cloud_cam)
             assert len(err) > 0.5 * len(s.points)
             assert np.median(err) < 0.02 and np.median(nn) < 0.02, (mode, np.median(err), np.median(nn))
@@ -196,12 +211,14 @@ def test_ground_truth_lands_where_the_dataset_depth_says(bags, sevenscenes_root)
             assert np.median(err) > 0.02 and np.median(nn) > 0.02
 
 
-
 def test_rgbd_scenes_v2_bag(tmp_path, rgbdv2_root):
     """The second dataset: frames 0, 50, ..., 200 exist; stride 25 counts frame numbers, so all five are images."""
     from ca_i2p_core.data import RGBDScenesV2
-    summary = convert(ConvertOptions(dataset="rgbdv2", root=str(rgbdv2_root), out=str(tmp_path / "v2"),
-                                     stride=25, with_depth=True), progress=False)
+
+    summary = convert(
+        ConvertOptions(dataset="rgbdv2", root=str(rgbdv2_root), out=str(tmp_path / "v2"), stride=25, with_depth=True),
+        progress=False,
+    )
     assert summary["counts"][IMAGE_TOPIC] == 5
     scene = RGBDScenesV2(rgbdv2_root, 1)
     for s in SampleSync(tmp_path / "v2", depth_topic=DEPTH_TOPIC):
@@ -210,12 +227,23 @@ def test_rgbd_scenes_v2_bag(tmp_path, rgbdv2_root):
         err, nn = _projection_errors(s, frame.depth_in_color(), s.T_cloud_cam)
         assert np.median(err) < 0.02 and np.median(nn) < 0.02
 
+
 def test_frames_layout_bag(tmp_path, frames_root):
     """HoloLens frames 3.. (540x360, its own K): the bag's camera and ground truth match the frames."""
     from ca_i2p_core.data import FramesSequence
-    summary = convert(ConvertOptions(dataset="frames", root=str(frames_root), scene="hololens",
-                                     out=str(tmp_path / "holo"), frames=(3, 30), stride=12, with_depth=True),
-                      progress=False)
+
+    summary = convert(
+        ConvertOptions(
+            dataset="frames",
+            root=str(frames_root),
+            scene="hololens",
+            out=str(tmp_path / "holo"),
+            frames=(3, 30),
+            stride=12,
+            with_depth=True,
+        ),
+        progress=False,
+    )
     assert summary["counts"][IMAGE_TOPIC] == 3
     custom = yaml.safe_load((tmp_path / "holo" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert "DeepVideoMVS" in custom["custom_data"]["ca_i2p.attribution"]
@@ -233,11 +261,25 @@ def test_frames_layout_bag(tmp_path, frames_root):
 
 def test_pairs_metadata_bag_uses_the_records_ground_truth(tmp_path, sevenscenes_root):
     out = tmp_path / "built"
-    records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(out),
-                                    scenes=["redkitchen"], frames=(600, 650), frames_per_fragment=25,
-                                    image_stride=25, name="val"), progress=False)
-    summary = convert(ConvertOptions(dataset="pairs", root=str(out), out=str(tmp_path / "bag"),
-                                     metadata=str(out / "metadata" / "val.pkl")), progress=False)
+    records, _ = build(
+        BuildOptions(
+            dataset="7scenes",
+            root=str(sevenscenes_root),
+            out=str(out),
+            scenes=["redkitchen"],
+            frames=(600, 650),
+            frames_per_fragment=25,
+            image_stride=25,
+            name="val",
+        ),
+        progress=False,
+    )
+    summary = convert(
+        ConvertOptions(
+            dataset="pairs", root=str(out), out=str(tmp_path / "bag"), metadata=str(out / "metadata" / "val.pkl")
+        ),
+        progress=False,
+    )
     assert summary["counts"][CLOUD_TOPIC] == len(records) > 0
     samples = list(SampleSync(tmp_path / "bag"))
     assert len(samples) == len(records)
@@ -249,8 +291,22 @@ def test_pairs_metadata_bag_uses_the_records_ground_truth(tmp_path, sevenscenes_
 
 def test_conversion_is_deterministic_and_refuses_to_overwrite(bags, sevenscenes_root, tmp_path, capsys):
     again = tmp_path / "pairs"
-    args = ["bag", "convert", "--dataset", "7scenes", "--root", str(sevenscenes_root), "--frames", "600:650",
-            "--stride", "25", "--with-depth", "--quiet", "--out", str(again)]
+    args = [
+        "bag",
+        "convert",
+        "--dataset",
+        "7scenes",
+        "--root",
+        str(sevenscenes_root),
+        "--frames",
+        "600:650",
+        "--stride",
+        "25",
+        "--with-depth",
+        "--quiet",
+        "--out",
+        str(again),
+    ]
     assert ca_i2p(args) == 0
     original = bags["pairs"]
     assert (again / "pairs.mcap").read_bytes() == (original / "pairs.mcap").read_bytes()
@@ -279,11 +335,22 @@ def test_bag_info_prints_topics_types_counts(bags, capsys):
 def test_committed_sample_bags_are_current(sevenscenes_root, tmp_path):
     """bags/ is what `make bags` makes today: the pairs bag byte for byte, the map bag by content."""
     committed = Path(__file__).resolve().parents[1] / "bags"
-    fresh = convert(seven(sevenscenes_root, tmp_path / "redkitchen_pairs", frames=(600, 700), stride=25,
-                          mode="pairs", with_depth=True, scene="redkitchen", calibration=SAMPLE_CALIBRATION),
-                    progress=False)
-    assert (Path(fresh["bag"]) / "redkitchen_pairs.mcap").read_bytes() == \
-        (committed / "redkitchen_pairs" / "redkitchen_pairs.mcap").read_bytes(), "run `make bags` and commit"
+    fresh = convert(
+        seven(
+            sevenscenes_root,
+            tmp_path / "redkitchen_pairs",
+            frames=(600, 700),
+            stride=25,
+            mode="pairs",
+            with_depth=True,
+            scene="redkitchen",
+            calibration=SAMPLE_CALIBRATION,
+        ),
+        progress=False,
+    )
+    assert (Path(fresh["bag"]) / "redkitchen_pairs.mcap").read_bytes() == (
+        committed / "redkitchen_pairs" / "redkitchen_pairs.mcap"
+    ).read_bytes(), "run `make bags` and commit"
     assert sum(p.stat().st_size for p in committed.rglob("*") if p.is_file()) < 20e6
     seq = SevenScenes(sevenscenes_root, "redkitchen", "seq-01", calibration=SAMPLE_CALIBRATION)
     samples = list(SampleSync(committed / "redkitchen_map", depth_topic=DEPTH_TOPIC))

@@ -1,5 +1,6 @@
 """Bag reading: truncated .mcap files, missing topics, bad messages inside a bag, and the stamp
 synchronizer that feeds the replay evaluation."""
+
 from __future__ import annotations
 
 import shutil
@@ -29,8 +30,9 @@ def image_of(i, shape=(24, 32)):
     return np.full(shape + (3,), i, np.uint8) + np.arange(shape[1], dtype=np.uint8)[None, :, None]
 
 
-def write_stream(path, n=6, compression="zstd", map_mode=False, jitter=None, drop=(), image_shape=(24, 32),
-                 extra_image_topic=False):
+def write_stream(
+    path, n=6, compression="zstd", map_mode=False, jitter=None, drop=(), image_shape=(24, 32), extra_image_topic=False
+):
     """A bag like ``bag convert`` writes, synthetic: image i is uniform-ish grey i; pose i translates by i."""
     jitter = jitter or {}
     with BagWriter(path, compression) as bag:
@@ -40,13 +42,17 @@ def write_stream(path, n=6, compression="zstd", map_mode=False, jitter=None, dro
         bag.add_topic(cloud_topic, TOPIC_TYPES[cloud_topic], qos(transient_local=map_mode, depth=1 if map_mode else 10))
         for i in range(n):
             t = T0 + i * PERIOD
-            if map_mode and i in (0, n // 2):        # the map is replaced half way
+            if map_mode and i in (0, n // 2):  # the map is replaced half way
                 bag.write(MAP_TOPIC, t, numpy_to_cloud(np.full((10, 3), float(i)), "map", t))
             bag.write(IMAGE_TOPIC, t, numpy_to_image(image_of(i, image_shape), "rgb8", "cam", t))
-            for topic, msg_of in ((INFO_TOPIC, lambda s: make_camera_info(CameraModel(K, image_shape[1], image_shape[0],
-                                                                                      frame_id="cam"), s)),
-                                  (GT_TOPIC, lambda s, i=i: pose_stamped(_pose(i), "map", s)),
-                                  (CLOUD_TOPIC, lambda s, i=i: numpy_to_cloud(np.full((5, 3), float(i)), "map", s))):
+            for topic, msg_of in (
+                (
+                    INFO_TOPIC,
+                    lambda s: make_camera_info(CameraModel(K, image_shape[1], image_shape[0], frame_id="cam"), s),
+                ),
+                (GT_TOPIC, lambda s, i=i: pose_stamped(_pose(i), "map", s)),
+                (CLOUD_TOPIC, lambda s, i=i: numpy_to_cloud(np.full((5, 3), float(i)), "map", s)),
+            ):
                 if (topic == CLOUD_TOPIC and map_mode) or (topic, i) in drop:
                     continue
                 s = t + jitter.get((topic, i), 0)
@@ -76,7 +82,7 @@ def test_messages_by_topic_and_time(tmp_path):
 
 @pytest.mark.parametrize("compression", ["none", "zstd"])
 def test_truncated_mcap_reads_messages_before_the_cut_then_fails_clearly(tmp_path, compression):
-    bag = write_stream(tmp_path / "b", n=30, compression=compression, image_shape=(240, 320))   # 230 kB images
+    bag = write_stream(tmp_path / "b", n=30, compression=compression, image_shape=(240, 320))  # 230 kB images
     mcap = bag / "b.mcap"
     with BagReader(bag) as reader:
         full = [(m.topic, m.log_time_ns, bytes(m.msg)) for m in reader.messages(decode=False)]
@@ -88,13 +94,16 @@ def test_truncated_mcap_reads_messages_before_the_cut_then_fails_clearly(tmp_pat
     reader = BagReader(bag)
     assert reader.truncated and "truncated" in reader.truncation
     got = []
-    with pytest.raises(BagTruncatedError, match=r"b\.mcap ends .* at byte \d+, after \d+ complete messages: "
-                                                r"the \.mcap is truncated") as err:
+    with pytest.raises(
+        BagTruncatedError,
+        match=r"b\.mcap ends .* at byte \d+, after \d+ complete messages: "
+        r"the \.mcap is truncated",
+    ) as err:
         for m in reader.messages():
             got.append(m)
     assert f"after {len(got)} complete messages" in str(err.value)
     assert 0 < len(got) < len(full)
-    assert [(m.topic, m.log_time_ns) for m in got] == [(t, s) for t, s, _ in full[:len(got)]]
+    assert [(m.topic, m.log_time_ns) for m in got] == [(t, s) for t, s, _ in full[: len(got)]]
     images = [m for m in got if m.topic == IMAGE_TOPIC]
     for k, m in enumerate(images):
         np.testing.assert_array_equal(image_to_numpy(m.msg), image_of(k, (240, 320)))
@@ -104,7 +113,7 @@ def test_truncated_mcap_reads_messages_before_the_cut_then_fails_clearly(tmp_pat
         assert all(e > len(raw) for e, (_, _, raw) in zip(ends, full, strict=True))
         assert len(got) == sum(e <= cut for e in ends)
     else:
-        assert len(got) >= 3 * len(full) // 10       # at least the complete chunks of the first 60 %
+        assert len(got) >= 3 * len(full) // 10  # at least the complete chunks of the first 60 %
     assert reader.topics[IMAGE_TOPIC].count == len(images)
     mcap.write_bytes(data[:5])
     with pytest.raises(ValueError, match="not an MCAP file"):
@@ -125,23 +134,26 @@ def test_missing_and_bad_messages_name_topic_and_message(tmp_path):
         w.write(INFO_TOPIC, T0, make_camera_info(CameraModel(K, 32, 24), T0))
         w.write(GT_TOPIC, T0, pose_stamped(np.eye(4), "map", T0))
         w.write(CLOUD_TOPIC, T0, numpy_to_cloud(np.zeros((3, 3)), "map", T0))
-    with pytest.raises(MessageError, match=r"sample at stamp \d+ ns \(image on /camera/color/image_raw\):.*"
-                                           r"unknown image encoding 'yuv422'"):
+    with pytest.raises(
+        MessageError,
+        match=r"sample at stamp \d+ ns \(image on /camera/color/image_raw\):.*"
+        r"unknown image encoding 'yuv422'",
+    ):
         list(SampleSync(bad))
     with pytest.raises(MessageError, match="could not decode 7 CDR bytes as sensor_msgs/msg/Image"):
         from msg_tools.typestore import deserialize
+
         deserialize(b"\x00\x01\x00\x00abc", "sensor_msgs/msg/Image")
 
 
 def test_sync_pairs_by_stamp_within_tolerance(tmp_path):
-    tol = int(LocalizerParams().sync_slop_s * NS_PER_S)         # the node's own pairing slop
+    tol = int(LocalizerParams().sync_slop_s * NS_PER_S)  # the node's own pairing slop
     jitter = {(INFO_TOPIC, 1): tol // 2, (GT_TOPIC, 2): tol * 3, (CLOUD_TOPIC, 3): tol - 1}
     bag = write_stream(tmp_path / "b", n=6, jitter=jitter, drop={(INFO_TOPIC, 4)})
     sync = SampleSync(bag)
     samples = list(sync)
     assert [s.stamp_ns for s in samples] == [T0 + i * PERIOD for i in (0, 1, 3, 5)]
-    assert sync.stats == {"images": 6, "samples": 4, f"no {INFO_TOPIC}": 1, f"no {CLOUD_TOPIC}": 0,
-                          f"no {GT_TOPIC}": 1}
+    assert sync.stats == {"images": 6, "samples": 4, f"no {INFO_TOPIC}": 1, f"no {CLOUD_TOPIC}": 0, f"no {GT_TOPIC}": 1}
     for s in samples:
         i = (s.stamp_ns - T0) // PERIOD
         np.testing.assert_array_equal(s.image, image_of(i))

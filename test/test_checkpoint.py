@@ -1,4 +1,5 @@
 """Checkpoints: round trip with config and metadata, fp16 storage, clear errors for bad files."""
+
 from __future__ import annotations
 
 import pytest
@@ -66,6 +67,7 @@ def test_missing_truncated_and_foreign_files(tmp_path):
 def test_default_path_error_names_the_recipe(tmp_path, monkeypatch):
     """A source tree without the shipped file (a clone without it, a broken install) says how to make it."""
     import ca_i2p_core.checkpoint as checkpoint
+
     monkeypatch.setattr(checkpoint, "DEFAULT_CHECKPOINT", tmp_path / "ca_i2p_compact_m8.pt")
     with pytest.raises(CheckpointError, match="make train-compact"):
         checkpoint.load_checkpoint()
@@ -96,7 +98,7 @@ def test_real_network_from_another_config_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match=r"another architecture.*caa\.ice: False != True"):
         load_into_model(model, state, cfg, m8, source=str(path))
     with pytest.raises(CheckpointError, match="does not fit the model.*missing"):
-        load_into_model(model, state, cfg)               # no config to compare: the weights tell
+        load_into_model(model, state, cfg)  # no config to compare: the weights tell
     same = CAI2P(m1)
     load_into_model(same, state, cfg, m1)
     assert all(torch.equal(same.state_dict()[k], v) for k, v in state.items())
@@ -112,7 +114,7 @@ def shipped():
 
 
 def test_shipped_checkpoint_is_small_fp16_and_self_describing(shipped):
-    assert shipped.stat().st_size <= 25 * 2 ** 20
+    assert shipped.stat().st_size <= 25 * 2**20
     _, cfg, meta = load_checkpoint()
     assert cfg.name == "compact" and (cfg.caa.ice, cfg.caa.pce, cfg.caa.cmcf, cfg.gos.enabled) == (True,) * 4
     assert meta["storage_dtype"] == "float16"
@@ -127,10 +129,21 @@ def test_shipped_checkpoint_registers_medium_overlap_validation_pairs(shipped, s
     from ca_i2p_core.registrar import Registrar
 
     _, _, meta = load_checkpoint()
-    (calibration,) = meta["data"]["train"]["calibration"]        # the colour model it was trained with
-    records, _ = build(BuildOptions(dataset="7scenes", root=str(sevenscenes_root), out=str(tmp_path),
-                                    scenes=["redkitchen"], frames=(600, 700), frames_per_fragment=25,
-                                    image_stride=5, name="val", calibration=calibration), progress=False)
+    (calibration,) = meta["data"]["train"]["calibration"]  # the colour model it was trained with
+    records, _ = build(
+        BuildOptions(
+            dataset="7scenes",
+            root=str(sevenscenes_root),
+            out=str(tmp_path),
+            scenes=["redkitchen"],
+            frames=(600, 700),
+            frames_per_fragment=25,
+            image_stride=5,
+            name="val",
+            calibration=calibration,
+        ),
+        progress=False,
+    )
     # The two lowest-overlap (0.64, 0.67) of the 12 medium validation pairs (overlap 0.6-0.8), all of which
     # the shipped checkpoint registers (RMSE 0.031 and 0.012 m when it was shipped; docs/results.md).
     medium = [r for r in records if r["pair_id"] in MEDIUM_PAIRS]

@@ -1,4 +1,5 @@
 """`ca-i2p eval` (table, metrics JSON + latency, figures) and `ca-i2p bench` (--json schema) on real frames."""
+
 from __future__ import annotations
 
 import json
@@ -21,23 +22,46 @@ def setup(sevenscenes_root, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("evalbench")
     cfg = get_config("compact")
     torch.manual_seed(0)
-    return {"tmp": tmp, "pairs": build_tiny_pairs(sevenscenes_root, tmp / "pairs"),
-            "ckpt": save_checkpoint(tmp / "untrained.pt", CAI2P(cfg), cfg)}
+    return {
+        "tmp": tmp,
+        "pairs": build_tiny_pairs(sevenscenes_root, tmp / "pairs"),
+        "ckpt": save_checkpoint(tmp / "untrained.pt", CAI2P(cfg), cfg),
+    }
 
 
 def test_eval_table_json_and_figures(setup, capsys):
     tmp, pairs = setup["tmp"], setup["pairs"]
-    rc = cli(["eval", "--checkpoint", str(setup["ckpt"]), "--data-root", str(pairs / "data"), "--metadata",
-              str(pairs / "metadata" / "val.pkl"), "--max-pairs", "2", "--json", str(tmp / "m.json"),
-              "--figures", str(tmp / "fig"), "--export", str(tmp / "shipped.pt"), "--no-progress",
-              "--set", "gos.readout=mutual_argmax", "--set", "pnp.iterations=2000"])
+    rc = cli(
+        [
+            "eval",
+            "--checkpoint",
+            str(setup["ckpt"]),
+            "--data-root",
+            str(pairs / "data"),
+            "--metadata",
+            str(pairs / "metadata" / "val.pkl"),
+            "--max-pairs",
+            "2",
+            "--json",
+            str(tmp / "m.json"),
+            "--figures",
+            str(tmp / "fig"),
+            "--export",
+            str(tmp / "shipped.pt"),
+            "--no-progress",
+            "--set",
+            "gos.readout=mutual_argmax",
+            "--set",
+            "pnp.iterations=2000",
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     assert "RR (%)" in printed and "redkitchen" in printed and "latency per registration" in printed
     report = json.loads((tmp / "m.json").read_text())
     assert report["pairs"] == 2 and set(report["mean"]) == {"IR", "FMR", "RR", "PIR", "RRE", "RTE"}
     assert report["per_scene"]["redkitchen"]["pairs"] == 2
-    assert 0 <= report["mean"]["PIR"] <= 100          # scored from the registration's own patch pairs
+    assert 0 <= report["mean"]["PIR"] <= 100  # scored from the registration's own patch pairs
     assert 0 < report["latency_s"]["median"] <= report["latency_s"]["p90"]
     overlays = sorted(p.name for p in (tmp / "fig").glob("*.png") if not p.name.startswith("tsne"))
     assert len(overlays) == 2 and all(n.startswith(("ok_", "fail_")) for n in overlays)
@@ -48,17 +72,37 @@ def test_eval_table_json_and_figures(setup, capsys):
     assert meta["metrics"]["eval"]["mean"] == report["mean"] and meta["metrics"]["eval"]["data"]["pairs"] == 2
     assert (tmp / "shipped.pt").stat().st_size < 0.6 * setup["ckpt"].stat().st_size
     assert report["overrides"] == ["gos.readout=mutual_argmax", "pnp.iterations=2000"]
-    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.iterations == 2000      # shipped with the measured values
+    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.iterations == 2000  # shipped with the measured values
 
 
-@pytest.mark.parametrize("item, message", [("gos.readout", "expected SECTION.KEY=VALUE"),
-                                           ("image.base_width=8", "a key of matching, gos, pnp, metric"),
-                                           ("pnp.iterations=many", "pnp.iterations is a int"),
-                                           ("gos.enabled=yes", "expected true or false")])
+@pytest.mark.parametrize(
+    "item, message",
+    [
+        ("gos.readout", "expected SECTION.KEY=VALUE"),
+        ("image.base_width=8", "a key of matching, gos, pnp, metric"),
+        ("pnp.iterations=many", "pnp.iterations is a int"),
+        ("gos.enabled=yes", "expected true or false"),
+    ],
+)
 def test_eval_set_refuses_bad_overrides(setup, capsys, item, message):
     pairs = setup["pairs"]
-    assert cli(["eval", "--checkpoint", str(setup["ckpt"]), "--data-root", str(pairs / "data"), "--metadata",
-                str(pairs / "metadata" / "val.pkl"), "--set", item, "--no-progress"]) == 2
+    assert (
+        cli(
+            [
+                "eval",
+                "--checkpoint",
+                str(setup["ckpt"]),
+                "--data-root",
+                str(pairs / "data"),
+                "--metadata",
+                str(pairs / "metadata" / "val.pkl"),
+                "--set",
+                item,
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert message in capsys.readouterr().err
 
 
@@ -71,10 +115,34 @@ def test_mmd_separates_shifted_features():
 def test_bench_pairs_json_schema(setup, capsys):
     """--pairs: per-stage median / p90 over real pairs, their RR, GOS vs top-k and two solvers in one run."""
     out, pairs = setup["tmp"] / "bench.json", setup["pairs"]
-    assert cli(["bench", "--checkpoint", str(setup["ckpt"]), "--pairs", str(pairs / "metadata" / "val.pkl"),
-                "--data-root", str(pairs / "data"), "--max-pairs", "2", "--solver", "usac", "legacy",
-                "--set", "pnp.iterations=2000", "--runs", "1", "--warmup", "0", "--no-progress",
-                "--json", str(out)]) == 0
+    assert (
+        cli(
+            [
+                "bench",
+                "--checkpoint",
+                str(setup["ckpt"]),
+                "--pairs",
+                str(pairs / "metadata" / "val.pkl"),
+                "--data-root",
+                str(pairs / "data"),
+                "--max-pairs",
+                "2",
+                "--solver",
+                "usac",
+                "legacy",
+                "--set",
+                "pnp.iterations=2000",
+                "--runs",
+                "1",
+                "--warmup",
+                "0",
+                "--no-progress",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "GOS / top-k end-to-end median" in printed and "no reliable pose" in printed and "RR (%)" in printed
     d = json.loads(out.read_text())
@@ -98,17 +166,23 @@ def test_bench_pairs_json_schema(setup, capsys):
 
 def test_bench_defaults_to_the_shipped_pairs_and_labels_random_weights(capsys, tmp_path):
     out = tmp_path / "bench.json"
-    assert cli(["bench", "--random-init", "--max-pairs", "1", "--warmup", "0", "--no-progress", "--json", str(out)]) == 0
+    assert (
+        cli(["bench", "--random-init", "--max-pairs", "1", "--warmup", "0", "--no-progress", "--json", str(out)]) == 0
+    )
     assert "random init (UNTRAINED compact)" in capsys.readouterr().out
     d = json.loads(out.read_text())
     assert d["weights"].startswith("random init") and d["pairs"] == 3 and len(d["pairs_per_scene"]) == 3
     assert set(d["runs"]) == {"gos/usac", "topk/usac"}
 
 
-@pytest.mark.parametrize("argv, message", [(["--pairs", "x.pkl"], "--pairs needs --data-root"),
-                                           (["--random-init", "--checkpoint", "x.pt"], "exclude each other"),
-                                           (["--random-init", "--max-pairs", "1", "--solver", "ransac"],
-                                            "pnp.solver must be one of")])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--pairs", "x.pkl"], "--pairs needs --data-root"),
+        (["--random-init", "--checkpoint", "x.pt"], "exclude each other"),
+        (["--random-init", "--max-pairs", "1", "--solver", "ransac"], "pnp.solver must be one of"),
+    ],
+)
 def test_bench_refuses_bad_arguments(capsys, argv, message):
     assert cli(["bench", *argv]) == 2
     assert message in capsys.readouterr().err

@@ -1,4 +1,5 @@
 """`ca-i2p register` on a real 7-Scenes pair: .npy / .ply / .pcd clouds, JSON output, clear input errors."""
+
 from __future__ import annotations
 
 import json
@@ -23,20 +24,32 @@ def case(sevenscenes_root, tmp_path_factory):
     pair = load_pair(pairs / "data", record)
     cfg = get_config("compact")
     torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp / "untrained.pt", CAI2P(cfg), cfg)       # real network, untrained weights
+    ckpt = save_checkpoint(tmp / "untrained.pt", CAI2P(cfg), cfg)  # real network, untrained weights
     np.savetxt(tmp / "K.txt", pair.K)
     np.save(tmp / "cloud.npy", pair.points)
     ply = tmp / "cloud.ply"
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pair.points)}\n"
-              "property float x\nproperty float y\nproperty float z\nend_header\n")
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pair.points)}\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     ply.write_bytes(header.encode() + pair.points.astype("<f4").tobytes())
     image = pairs / "data" / record["image_file"]
     return {"tmp": tmp, "ckpt": ckpt, "image": image, "K": tmp / "K.txt", "npy": tmp / "cloud.npy", "ply": ply}
 
 
 def _args(case, cloud, *extra):
-    return ["register", "--checkpoint", str(case["ckpt"]), "--image", str(case["image"]),
-            "--intrinsics", str(case["K"]), "--cloud", str(cloud), *extra]
+    return [
+        "register",
+        "--checkpoint",
+        str(case["ckpt"]),
+        "--image",
+        str(case["image"]),
+        "--intrinsics",
+        str(case["K"]),
+        "--cloud",
+        str(cloud),
+        *extra,
+    ]
 
 
 def test_register_writes_pose_and_quality(case, capsys):
@@ -47,8 +60,7 @@ def test_register_writes_pose_and_quality(case, capsys):
     assert rc == (0 if d["success"] else 1)
     assert np.asarray(d["transform"]).shape == (4, 4)
     assert d["num_correspondences"] >= d["num_inliers"] >= 0
-    for stage in ("image_backbone", "point_backbone", "transformer", "caa", "coarse_matching",
-                  "fine_matching", "pnp"):
+    for stage in ("image_backbone", "point_backbone", "transformer", "caa", "coarse_matching", "fine_matching", "pnp"):
         assert d["timings_s"][stage] >= 0.0
     assert ("T_cam_cloud" in printed) == d["success"] and "timings (s)" in printed
     # the same cloud as .npy gives the same registration (deterministic subsampling and matching)
@@ -62,11 +74,39 @@ def test_register_bad_inputs_exit_2_with_reason(case, capsys):
     assert "missing.pcd does not exist" in capsys.readouterr().err
     bad_k = case["tmp"] / "K_bad.txt"
     bad_k.write_text("1 2 3\n4 5 6\n")
-    assert cli(["register", "--checkpoint", str(case["ckpt"]), "--image", str(case["image"]),
-                "--intrinsics", str(bad_k), "--cloud", str(case["npy"])]) == 2
+    assert (
+        cli(
+            [
+                "register",
+                "--checkpoint",
+                str(case["ckpt"]),
+                "--image",
+                str(case["image"]),
+                "--intrinsics",
+                str(bad_k),
+                "--cloud",
+                str(case["npy"]),
+            ]
+        )
+        == 2
+    )
     assert "K_bad.txt" in capsys.readouterr().err
     cut = case["tmp"] / "cut.pt"
     cut.write_bytes(case["ckpt"].read_bytes()[:1000])
-    assert cli(["register", "--checkpoint", str(cut), "--image", str(case["image"]), "--intrinsics",
-                str(case["K"]), "--cloud", str(case["npy"])]) == 2
+    assert (
+        cli(
+            [
+                "register",
+                "--checkpoint",
+                str(cut),
+                "--image",
+                str(case["image"]),
+                "--intrinsics",
+                str(case["K"]),
+                "--cloud",
+                str(case["npy"]),
+            ]
+        )
+        == 2
+    )
     assert "truncated or corrupt" in capsys.readouterr().err

@@ -1,4 +1,5 @@
 """PLY / PCD / NPY readers on real 7-Scenes points, files written byte by byte here (not by the reader)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,7 +14,7 @@ from ca_i2p_core.data.frames import read_depth
 def real_points(sevenscenes_root):
     depth = read_depth(sevenscenes_root / "redkitchen/seq-01/frame-000000.depth.png", 1000.0, 6.0)
     pts, _ = geometry.backproject(depth, geometry.intrinsics(585, 585, 320, 240))
-    return pts[::97].astype(np.float32)          # a few thousand real points
+    return pts[::97].astype(np.float32)  # a few thousand real points
 
 
 def _ply_header(fmt, n, props):
@@ -26,8 +27,16 @@ def _ply_header(fmt, n, props):
 @pytest.mark.parametrize("fmt,order", [("binary_little_endian", "<"), ("binary_big_endian", ">")])
 def test_binary_ply_with_extra_properties(tmp_path, real_points, fmt, order):
     props = [("x", "float"), ("y", "float"), ("z", "float"), ("red", "uchar"), ("intensity", "double")]
-    rec = np.zeros(len(real_points), dtype=[("x", order + "f4"), ("y", order + "f4"), ("z", order + "f4"),
-                                            ("red", "u1"), ("intensity", order + "f8")])
+    rec = np.zeros(
+        len(real_points),
+        dtype=[
+            ("x", order + "f4"),
+            ("y", order + "f4"),
+            ("z", order + "f4"),
+            ("red", "u1"),
+            ("intensity", order + "f8"),
+        ],
+    )
     rec["x"], rec["y"], rec["z"] = real_points.T
     rec["red"], rec["intensity"] = 7, 0.5
     face = np.array([3], "u1").tobytes() + np.array([0, 1, 2], order + "i4").tobytes()
@@ -40,8 +49,9 @@ def test_ascii_ply_and_truncated_ply(tmp_path, real_points):
     pts = real_points[:50]
     body = "".join(f"{x:.6f} {y:.6f} {z:.6f} 255\n" for x, y, z in pts) + "3 0 1 2\n"
     path = tmp_path / "cloud.ply"
-    path.write_bytes(_ply_header("ascii", 50, [("x", "float"), ("y", "float"), ("z", "float"), ("alpha", "uchar")])
-                     + body.encode())
+    path.write_bytes(
+        _ply_header("ascii", 50, [("x", "float"), ("y", "float"), ("z", "float"), ("alpha", "uchar")]) + body.encode()
+    )
     np.testing.assert_allclose(read_cloud(path), pts, atol=1e-6)
     good = _ply_header("binary_little_endian", 50, [("x", "float"), ("y", "float"), ("z", "float")])
     path.write_bytes(good + pts.astype("<f4").tobytes()[:-10])
@@ -51,8 +61,10 @@ def test_ascii_ply_and_truncated_ply(tmp_path, real_points):
 
 def test_pcd_ascii_and_binary(tmp_path, real_points):
     n = len(real_points)
-    header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\n"
-              f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n")
+    header = (
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\n"
+        f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
+    )
     rec = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
     rec["x"], rec["y"], rec["z"] = real_points.T
     path = tmp_path / "cloud.pcd"

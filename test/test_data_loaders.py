@@ -1,4 +1,5 @@
 """Real-frame checks of the 7-Scenes and RGB-D Scenes V2 loaders and of the pair layout."""
+
 import shutil
 
 import cv2
@@ -40,11 +41,11 @@ def test_sevenscenes_frame_shapes_units_and_pose(sevenscenes_root, calibration):
     assert f0.color.shape == (480, 640, 3) and f0.color.dtype == np.uint8
     assert f0.depth.shape == (480, 640) and f0.depth.dtype == np.float32
     valid = f0.depth[f0.depth > 0]
-    assert 0.3 < np.median(valid) < 4.0 and valid.max() <= 6.0          # metres, not millimetres
+    assert 0.3 < np.median(valid) < 4.0 and valid.max() <= 6.0  # metres, not millimetres
     assert 0.5 < (f0.depth > 0).mean() < 1.0
     assert f0.calibration == calibration
     assert f0.K[0, 0] == (585.0 if calibration == "none" else 525.0) and f0.K_depth[0, 0] == 585.0
-    geo.validate_pose(f0.pose, atol=1e-3)   # the release stores rotations to ~1e-4
+    geo.validate_pose(f0.pose, atol=1e-3)  # the release stores rotations to ~1e-4
     assert reprojection_error(f0, f30) < 0.02
 
 
@@ -57,8 +58,15 @@ def test_sevenscenes_community_moves_depth_into_colour_camera(sevenscenes_root):
 
 def test_sevenscenes_official_split():
     assert set(SCENES) == {"chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"}
-    assert split_sequences("redkitchen", "train") == ["seq-01", "seq-02", "seq-05", "seq-07", "seq-08",
-                                                      "seq-11", "seq-13"]
+    assert split_sequences("redkitchen", "train") == [
+        "seq-01",
+        "seq-02",
+        "seq-05",
+        "seq-07",
+        "seq-08",
+        "seq-11",
+        "seq-13",
+    ]
     assert split_sequences("heads", "test") == ["seq-01"]
     for scene in SCENES:
         assert not set(split_sequences(scene, "train")) & set(split_sequences(scene, "test"))
@@ -70,7 +78,7 @@ def test_rgbdv2_frame_shapes_units_and_pose(rgbdv2_root):
     f0, f50 = scene.frame(0), scene.frame(50)
     assert np.allclose(f0.pose, np.eye(4), atol=1e-6)
     assert f0.depth.dtype == np.float32 and f0.depth.shape == (480, 640)
-    assert 0.3 < np.median(f0.depth[f0.depth > 0]) < 4.0               # 0.1 mm units -> metres
+    assert 0.3 < np.median(f0.depth[f0.depth > 0]) < 4.0  # 0.1 mm units -> metres
     assert reprojection_error(f0, f50) < 0.02
 
 
@@ -80,18 +88,21 @@ def test_rgbdv2_wrong_depth_scale_breaks_reprojection(rgbdv2_root):
     assert reprojection_error(scene.frame(0), scene.frame(50)) > 0.05
 
 
-@pytest.mark.parametrize("scene, sequence, shape, fx, first", [
-    ("hololens", "seq-000", (360, 540), 495.5677570093, 3),
-    ("bundlefusion-apt0", "seq-01", (480, 640), 582.871, 0),
-])
+@pytest.mark.parametrize(
+    "scene, sequence, shape, fx, first",
+    [
+        ("hololens", "seq-000", (360, 540), 495.5677570093, 3),
+        ("bundlefusion-apt0", "seq-01", (480, 640), 582.871, 0),
+    ],
+)
 def test_frames_layout_loader_shapes_units_and_reprojection(frames_root, scene, sequence, shape, fx, first):
     seq = FramesSequence(frames_root, scene, sequence)
     assert seq.indices[0] == first and seq.calibration == "registered"
-    assert abs(seq.K[0, 0] - fx) < 1e-6                  # read from the scene's camera-intrinsics.txt
+    assert abs(seq.K[0, 0] - fx) < 1e-6  # read from the scene's camera-intrinsics.txt
     fa, fb = seq.frame(seq.indices[10]), seq.frame(seq.indices[11])
     assert fa.color.shape == shape + (3,) and fa.depth.shape == shape and fa.depth.dtype == np.float32
     assert 0.3 < np.median(fa.depth[fa.depth > 0]) < 4.0 and fa.dataset == "frames"
-    assert np.array_equal(fa.K, fa.K_depth) and np.array_equal(fa.depth_in_color(), fa.depth)   # registered
+    assert np.array_equal(fa.K, fa.K_depth) and np.array_equal(fa.depth_in_color(), fa.depth)  # registered
     assert reprojection_error(fa, fb) < 0.02
     # the check can fail: neighbouring frames' ground truth with 5 cm along the optical axis is off
     fb.pose = fb.pose @ geo.make_pose(np.eye(3), [0, 0, 0.05])
@@ -99,9 +110,10 @@ def test_frames_layout_loader_shapes_units_and_reprojection(frames_root, scene, 
 
 
 def test_frames_layout_gaps_depth_scale_and_errors(frames_root, tmp_path):
-    assert 237 not in FramesSequence(frames_root, "hololens", "seq-000").indices      # the source's gap is kept
-    wrong = FramesSequence(frames_root, "bundlefusion-apt0", "seq-01", cfg=DataConfig(max_depth=100.0),
-                           depth_scale=100.0)
+    assert 237 not in FramesSequence(frames_root, "hololens", "seq-000").indices  # the source's gap is kept
+    wrong = FramesSequence(
+        frames_root, "bundlefusion-apt0", "seq-01", cfg=DataConfig(max_depth=100.0), depth_scale=100.0
+    )
     right = FramesSequence(frames_root, "bundlefusion-apt0", "seq-01")
     assert np.allclose(wrong.depth(5)[right.depth(5) > 0], 10 * right.depth(5)[right.depth(5) > 0], rtol=1e-5)
     (tmp_path / "room" / "seq-a").mkdir(parents=True)
@@ -155,8 +167,14 @@ def test_metadata_round_trip_and_missing_cloud(tmp_path, sevenscenes_root):
     shutil.copy(f.color_path, data / "redkitchen" / "img.color.jpg")
     cv2.imwrite(str(data / "redkitchen" / "img.depth.png"), np.round(f.depth * 1000).astype(np.uint16))
     np.save(data / "redkitchen" / "cloud.npy", f.points(8).astype(np.float32))
-    rec = dict(scene_name="redkitchen", image_file="redkitchen/img.color.jpg", depth_file="redkitchen/img.depth.png",
-               cloud_file="redkitchen/cloud.npy", overlap=1.0, cloud_to_image=np.eye(4))
+    rec = dict(
+        scene_name="redkitchen",
+        image_file="redkitchen/img.color.jpg",
+        depth_file="redkitchen/img.depth.png",
+        cloud_file="redkitchen/cloud.npy",
+        overlap=1.0,
+        cloud_to_image=np.eye(4),
+    )
     write_metadata(tmp_path / "metadata" / "test.pkl", [rec])
     [back] = read_metadata(tmp_path / "metadata" / "test.pkl")
     pair = load_pair(data, back)

@@ -1,4 +1,5 @@
 """SE(3), quaternions, projection, depth conversion and the voxel grid."""
+
 import numpy as np
 import pytest
 
@@ -18,7 +19,7 @@ def test_invert_compose_and_quaternion_round_trip():
         q = geo.matrix_to_quat(A[:3, :3])
         assert q[0] >= 0 and np.allclose(geo.quat_to_matrix(q), A[:3, :3])
         assert np.allclose(geo.quat_to_matrix(geo.matrix_to_quat(A[:3, :3], "xyzw"), "xyzw"), A[:3, :3])
-    assert np.allclose(geo.quat_to_matrix([2, 0, 0, 0]), np.eye(3))        # normalised first
+    assert np.allclose(geo.quat_to_matrix([2, 0, 0, 0]), np.eye(3))  # normalised first
     with pytest.raises(geo.GeometryError, match="zero"):
         geo.quat_to_matrix([0, 0, 0, 0])
     with pytest.raises(geo.GeometryError, match="not orthonormal"):

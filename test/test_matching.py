@@ -1,4 +1,5 @@
 """Coarse matching (mutual top-k, GOS / log-domain Sinkhorn) and fine matching inside patch pairs."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,18 +21,18 @@ def _many_to_one(pairs: torch.Tensor) -> int:
     return int((shared_row | shared_col).sum())
 
 
-@pytest.mark.parametrize("shape", [(1008, 380), (1008, 120)])   # the model's patches x nodes
+@pytest.mark.parametrize("shape", [(1008, 380), (1008, 120)])  # the model's patches x nodes
 def test_sinkhorn_marginals_after_configured_iterations(shape):
     cfg = get_config("compact").gos
     torch.manual_seed(0)
     m, n = shape
     a = F.normalize(torch.randn(m, 32), dim=1)
-    b = F.normalize(a[torch.randint(0, m, (n,))] + 0.3 * torch.randn(n, 32), dim=1)   # structured scores
+    b = F.normalize(a[torch.randint(0, m, (n,))] + 0.3 * torch.randn(n, 32), dim=1)  # structured scores
     plan = log_sinkhorn(1.0 - similarity(a, b), cfg.sinkhorn_epsilon, cfg.sinkhorn_iterations)
     assert cfg.sinkhorn_iterations == 10
     assert torch.all(plan >= 0)
-    assert (plan.sum(1) * m - 1).abs().max() < 1e-3          # rows: 1/M each (relative error)
-    assert (plan.sum(0) * n - 1).abs().max() < 1e-3          # columns: 1/N each
+    assert (plan.sum(1) * m - 1).abs().max() < 1e-3  # rows: 1/M each (relative error)
+    assert (plan.sum(0) * n - 1).abs().max() < 1e-3  # columns: 1/N each
     assert abs(float(plan.sum()) - 1.0) < 1e-4
 
 
@@ -59,8 +60,8 @@ def test_gos_fewer_many_to_one_than_mutual_topk_on_repeated_structure():
     gos_pairs, _, _ = gos(scores, cfg.gos, m)
     assert len(gos_pairs) > 0
     assert _many_to_one(gos_pairs) < _many_to_one(topk_pairs)
-    assert _many_to_one(gos_pairs) == 0                      # mutual arg-max of the plan: one-to-one
-    assert all(a // size == b // size for a, b in gos_pairs.tolist())   # and inside the right group
+    assert _many_to_one(gos_pairs) == 0  # mutual arg-max of the plan: one-to-one
+    assert all(a // size == b // size for a, b in gos_pairs.tolist())  # and inside the right group
 
 
 def _partial_overlap_scores(inside: int = 120, patches: int = 300, nodes: int = 150) -> torch.Tensor:
@@ -83,7 +84,7 @@ def test_gos_mutual_argmax_matches_outside_the_overlap():
 @pytest.mark.parametrize("readout", ["mutual_topk", "dustbin"])
 def test_gos_readout_keeps_only_the_overlap(readout):
     cfg = get_config("compact")
-    assert cfg.gos.readout == "mutual_topk" and cfg.gos.readout_fallback < 120   # the default, fallback unused
+    assert cfg.gos.readout == "mutual_topk" and cfg.gos.readout_fallback < 120  # the default, fallback unused
     cfg.gos.readout = readout
     pairs, scores, _ = gos(_partial_overlap_scores(), cfg.gos, cfg.matching)
     assert sorted(map(tuple, pairs.tolist())) == [(i, i) for i in range(120)]
@@ -108,7 +109,7 @@ def test_mutual_topk_threshold_and_fallback():
     scores = torch.tensor([[0.9, 0.1, 0.2], [0.1, 0.8, 0.3], [0.2, 0.3, 0.4]])
     pairs, s = mutual_topk(scores, 1, 0.75, 0)
     assert pairs.tolist() == [[0, 0], [1, 1]] and torch.allclose(s, torch.tensor([0.9, 0.8]))
-    pairs, _ = mutual_topk(scores, 1, 0.75, 3)               # fewer than 3 pass: best mutual ones
+    pairs, _ = mutual_topk(scores, 1, 0.75, 3)  # fewer than 3 pass: best mutual ones
     assert pairs.tolist() == [[0, 0], [1, 1], [2, 2]]
 
 
@@ -121,7 +122,7 @@ def test_coarse_match_switch_and_invalid_nodes():
     for gos_on in (True, False):
         cfg.gos.enabled = gos_on
         pairs, scores = coarse_match(image, points, valid, cfg)
-        assert 1 not in pairs[:, 1].tolist()                  # the invalid node never matches
+        assert 1 not in pairs[:, 1].tolist()  # the invalid node never matches
         found = {tuple(p) for p in pairs.tolist()}
         assert {(3, 0), (11, 2), (20, 3)} <= found
     cfg.gos.readout = "best_guess"
@@ -136,16 +137,21 @@ def test_fine_match_recovers_planted_pairs():
     torch.manual_seed(0)
     h, w, dim = 8, 8, 16
     us, vs = np.meshgrid(np.arange(w), np.arange(h))
-    lattice = torch.from_numpy(np.stack([us, vs], -1).reshape(-1, 2))          # stride 1, 64 pixels
-    fine_map = torch.randn(1, dim, h, w)                                       # full resolution
-    planted = [(5, 0), (17, 1), (40, 2)]                                       # (lattice index, point)
+    lattice = torch.from_numpy(np.stack([us, vs], -1).reshape(-1, 2))  # stride 1, 64 pixels
+    fine_map = torch.randn(1, dim, h, w)  # full resolution
+    planted = [(5, 0), (17, 1), (40, 2)]  # (lattice index, point)
     point_fine = torch.randn(4, dim)
     for lat, pt in planted:
         u, v = lattice[lat]
         point_fine[pt] = fine_map[0, :, v, u]
-    inputs = {"lattice": lattice, "points": [torch.randn(4, 3)], "patch_level": torch.tensor([0]),
-              "patch_pixels": torch.arange(64)[None], "node_points": torch.tensor([[0, 1, 2, 3]]),
-              "image_size": (h, w)}
+    inputs = {
+        "lattice": lattice,
+        "points": [torch.randn(4, 3)],
+        "patch_level": torch.tensor([0]),
+        "patch_pixels": torch.arange(64)[None],
+        "node_points": torch.tensor([[0, 1, 2, 3]]),
+        "image_size": (h, w),
+    }
     matches = fine_match(fine_map, point_fine, inputs, torch.tensor([[0, 0]]), torch.tensor([0.9]), cfg.matching)
     found = {(int(p[0]), int(p[1]), int(i)) for p, i in zip(matches.pixels, matches.point_indices, strict=True)}
     for lat, pt in planted:

@@ -1,4 +1,5 @@
 """Metrics on constructed cases from a real pair, the report and its table."""
+
 import numpy as np
 import pytest
 
@@ -39,8 +40,9 @@ def test_pixels_without_depth_are_outliers_and_few_correspondences_fail(pair_and
     pair, pixels, points = pair_and_corr
     v, u = np.nonzero(pair.depth == 0)
     holes = np.stack([u, v], axis=1)[:10].astype(np.float64)
-    m = evaluate_pair(np.concatenate([pixels[:10], holes]), np.concatenate([points[:10], points[:10]]),
-                      pair.cloud_to_image, pair)
+    m = evaluate_pair(
+        np.concatenate([pixels[:10], holes]), np.concatenate([points[:10], points[:10]]), pair.cloud_to_image, pair
+    )
     assert m["IR"] == 0.5
     m = evaluate_pair(pixels[:3], points[:3], pair.cloud_to_image, pair)
     assert not m["RR"] and m["RRE"] is None and m["IR"] == 1.0
@@ -60,20 +62,33 @@ def test_patch_inlier_ratio():
 
 
 def _result(scene, ir, rr, rre=1.0, rte=0.05, pir=None):
-    return {"scene": scene, "pair_id": "x", "IR": ir, "FMR": ir >= MetricConfig().fmr_threshold, "RR": rr,
-            "RMSE": 0.05 if rr else 0.5, "RRE": rre, "RTE": rte, "PIR": pir, "num_correspondences": 10}
+    return {
+        "scene": scene,
+        "pair_id": "x",
+        "IR": ir,
+        "FMR": ir >= MetricConfig().fmr_threshold,
+        "RR": rr,
+        "RMSE": 0.05 if rr else 0.5,
+        "RRE": rre,
+        "RTE": rte,
+        "PIR": pir,
+        "num_correspondences": 10,
+    }
 
 
 def test_aggregate_averages_scenes_then_across(tmp_path):
-    results = [_result("a", 0.5, True, 2.0, 0.1, 0.4), _result("a", 0.0, False, 30.0, 1.0, 0.2),
-               _result("b", 0.2, True, 4.0, 0.3, 0.6)] + [_result("b", 0.2, True, 4.0, 0.3, 0.6)] * 2
+    results = [
+        _result("a", 0.5, True, 2.0, 0.1, 0.4),
+        _result("a", 0.0, False, 30.0, 1.0, 0.2),
+        _result("b", 0.2, True, 4.0, 0.3, 0.6),
+    ] + [_result("b", 0.2, True, 4.0, 0.3, 0.6)] * 2
     rep = aggregate(results)
     assert rep["pairs"] == 5 and rep["per_scene"]["a"]["pairs"] == 2
     a, b = rep["per_scene"]["a"], rep["per_scene"]["b"]
     assert a["IR"] == pytest.approx(25.0) and a["FMR"] == pytest.approx(50.0) and a["RR"] == pytest.approx(50.0)
-    assert a["RRE"] == pytest.approx(2.0) and a["RTE"] == pytest.approx(0.1)      # successful pairs only
+    assert a["RRE"] == pytest.approx(2.0) and a["RTE"] == pytest.approx(0.1)  # successful pairs only
     assert b["pairs"] == 3 and b["RR"] == pytest.approx(100.0) and b["RRE"] == pytest.approx(4.0)
-    assert rep["mean"]["RR"] == pytest.approx(75.0)                                 # scenes weigh equally
+    assert rep["mean"]["RR"] == pytest.approx(75.0)  # scenes weigh equally
     assert rep["mean"]["PIR"] == pytest.approx((30.0 + 60.0) / 2)
     assert '"per_scene"' in to_json(rep, tmp_path / "r.json") and (tmp_path / "r.json").is_file()
     table = format_table(rep).splitlines()

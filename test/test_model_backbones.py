@@ -1,4 +1,5 @@
 """Image / point backbones, the point pyramid, patches, Fourier embedding and the fusion transformer."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,11 @@ def sample(tmp_path_factory, sevenscenes_root, cfg):
 
 
 def _grads_everywhere(module: torch.nn.Module) -> list[str]:
-    return [n for n, p in module.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
-            or p.grad.abs().sum() == 0]
+    return [
+        n
+        for n, p in module.named_parameters()
+        if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().sum() == 0
+    ]
 
 
 def test_image_backbone_shapes_and_gradients(cfg):
@@ -36,8 +40,8 @@ def test_image_backbone_shapes_and_gradients(cfg):
     net = ImageBackbone(cfg.image)
     image = torch.randn(1, 1, 240, 320)
     coarse, fine = net(image)
-    assert coarse.shape == (1, cfg.image.coarse_dim, 30, 40)          # 1/8
-    assert fine.shape == (1, cfg.image.fine_dim, 120, 160)            # 1/2, read at full resolution
+    assert coarse.shape == (1, cfg.image.coarse_dim, 30, 40)  # 1/8
+    assert fine.shape == (1, cfg.image.fine_dim, 120, 160)  # 1/2, read at full resolution
     (coarse.square().mean() + fine.square().mean()).backward()
     assert _grads_everywhere(net) == []
 
@@ -58,14 +62,14 @@ def test_pyramid_levels_are_grid_subsampled(sample, cfg):
     sizes = [len(p) for p in pyr["points"]]
     assert sizes[0] == len(pts) and sizes == sorted(sizes, reverse=True) and sizes[-1] > 50
     for level, voxel in enumerate(cfg.point.voxel_sizes, start=1):
-        keys = np.floor(pyr["points"][level] / voxel)              # means of distinct voxels: few collide
+        keys = np.floor(pyr["points"][level] / voxel)  # means of distinct voxels: few collide
         assert len(np.unique(keys, axis=0)) > 0.9 * sizes[level]
     for level, (p, nbr) in enumerate(zip(pyr["points"], pyr["neighbors"], strict=True)):
         assert nbr.shape[1] <= cfg.point.neighbor_limits[level]
         real = nbr < len(p)
-        assert real[:, 0].all() and (nbr[:, 0] == np.arange(len(p))).mean() > 0.99   # itself first
+        assert real[:, 0].all() and (nbr[:, 0] == np.arange(len(p))).mean() > 0.99  # itself first
         d = np.linalg.norm(p[np.where(real, nbr, 0)] - p[:, None], axis=-1)[real]
-        assert d.max() <= cfg.point.kernel_radius * 2 ** level + 1e-6
+        assert d.max() <= cfg.point.kernel_radius * 2**level + 1e-6
     for level, up in enumerate(pyr["upsampling"]):
         assert up.shape == (sizes[level],) and up.max() < sizes[level + 1]
 
@@ -93,11 +97,11 @@ def test_image_patches_partition_the_lattice():
     assert table.shape[0] == 24 * 32 + 12 * 16 + 6 * 8 == 1008
     counts = (table < len(lattice)).sum(1)
     assert set(counts[:768]) == {100} and set(counts[768:960]) == {400} and set(counts[960:]) == {1600}
-    for level in range(3):                          # every lattice pixel in exactly one patch a level
+    for level in range(3):  # every lattice pixel in exactly one patch a level
         rows = table[patches["patch_level"] == level]
         members = rows[rows < len(lattice)]
         assert np.array_equal(np.sort(members), np.arange(len(lattice)))
-    u, v = lattice[table[0, :100]].T                 # patch 0 = top-left 20x20 pixels
+    u, v = lattice[table[0, :100]].T  # patch 0 = top-left 20x20 pixels
     assert u.max() < 20 and v.max() < 20
 
 
@@ -106,9 +110,9 @@ def test_fourier_embedding_dimensions_and_values():
     e = fourier_embed(x, 10)
     assert e.shape == (1, 42)
     torch.testing.assert_close(e[0, :2], x[0])
-    torch.testing.assert_close(e[0, 2:4], torch.sin(x[0]))               # 2^0, no pi
+    torch.testing.assert_close(e[0, 2:4], torch.sin(x[0]))  # 2^0, no pi
     torch.testing.assert_close(e[0, 4:6], torch.cos(x[0]))
-    torch.testing.assert_close(e[0, -2:], torch.cos(x[0] * 2 ** 9))
+    torch.testing.assert_close(e[0, -2:], torch.cos(x[0] * 2**9))
     assert FourierPosition(3, 10, 16).proj.in_features == 63
 
 
@@ -121,7 +125,7 @@ def test_transformer_shapes_gradients_and_cross_attention(cfg):
     assert out_i.shape == (20, d) and out_p.shape == (7, d)
     (out_i.sum() + out_p.sum()).backward()
     assert _grads_everywhere(net) == []
-    with torch.no_grad():                     # cross layers: image tokens depend on the points
+    with torch.no_grad():  # cross layers: image tokens depend on the points
         changed, _ = net(image, points + 1.0)
     assert not torch.allclose(changed, out_i.detach())
     with pytest.raises(ValueError, match="unknown kinds"):

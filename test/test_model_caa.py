@@ -1,4 +1,5 @@
 """CAA: ICE, PCE (both modes), fusion scalars and CMCF (mask, L_f, fusion)."""
+
 from __future__ import annotations
 
 import pytest
@@ -28,11 +29,11 @@ def test_ice_branches_attend_to_their_axes():
     torch.manual_seed(0)
     ice = ICE(7).eval()
     x = torch.randn(1, 8, 6, 10)
-    spatial = ice.spatial(x) / x          # gate of branch 1 depends on (h, w) only
+    spatial = ice.spatial(x) / x  # gate of branch 1 depends on (h, w) only
     assert torch.allclose(spatial, spatial[:, :1].expand_as(spatial), atol=1e-5)
-    ch = ice.channel_height(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1) / x    # gate on (c, h)
+    ch = ice.channel_height(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1) / x  # gate on (c, h)
     assert torch.allclose(ch, ch[..., :1].expand_as(ch), atol=1e-5)
-    cw = ice.channel_width(x.permute(0, 2, 1, 3)).permute(0, 2, 1, 3) / x     # gate on (c, w)
+    cw = ice.channel_width(x.permute(0, 2, 1, 3)).permute(0, 2, 1, 3) / x  # gate on (c, w)
     assert torch.allclose(cw, cw[:, :, :1].expand_as(cw), atol=1e-5)
 
 
@@ -40,7 +41,7 @@ def test_ice_branches_attend_to_their_axes():
 def test_pce_parameter_count_modes_and_gradients(mode):
     c = 32
     pce = PCE(c, mode)
-    assert _count(pce) == 3 * c * c               # three bias-free C x C maps
+    assert _count(pce) == 3 * c * c  # three bias-free C x C maps
     x = torch.randn(50, c, requires_grad=True)
     y = pce(x)
     assert y.shape == x.shape
@@ -72,10 +73,10 @@ def test_sensitive_mask_is_strict_upper_top_variance_group():
     torch.manual_seed(0)
     c = 12
     cov_i, cov_p = torch.eye(c), torch.eye(c)
-    cov_i[2, 5] = cov_i[5, 2] = 3.0          # image and point disagree strongly on (2, 5) and (1, 7)
+    cov_i[2, 5] = cov_i[5, 2] = 3.0  # image and point disagree strongly on (2, 5) and (1, 7)
     cov_i[1, 7] = cov_i[7, 1] = -2.5
     mask = sensitive_mask(cov_i, cov_p, 3, 10)
-    assert torch.equal(mask, torch.triu(mask, diagonal=1))       # strict upper triangle
+    assert torch.equal(mask, torch.triu(mask, diagonal=1))  # strict upper triangle
     assert mask[2, 5] == 1 and mask[1, 7] == 1 and mask.sum() == 2
 
 
@@ -84,7 +85,7 @@ def test_cmcf_loss_fusion_and_gradients():
     cfg = get_config("compact").caa
     cmcf = CMCF(cfg)
     image = torch.randn(100, 16, requires_grad=True)
-    points = (torch.randn(40, 16) @ torch.randn(16, 16)).requires_grad_()    # correlated channels
+    points = (torch.randn(40, 16) @ torch.randn(16, 16)).requires_grad_()  # correlated channels
     fi, fp, loss = cmcf(image, points)
     assert fi.shape == image.shape and fp.shape == points.shape
     assert loss > 0 and torch.isfinite(loss)

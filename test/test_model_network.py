@@ -1,4 +1,5 @@
 """CAI2P on a real 7-Scenes pair: output shapes, losses, gradients, switches and the presets."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -47,8 +48,9 @@ def test_losses_and_gradients_reach_every_parameter(item):
     assert set(losses) == {"total", "coarse", "fine", "cmcf"}
     assert all(torch.isfinite(v) and v > 0 for v in losses.values())
     lc = model.cfg.loss
-    torch.testing.assert_close(losses["total"], lc.l1_cmcf * losses["cmcf"] + lc.l2_coarse * losses["coarse"]
-                               + lc.l3_fine * losses["fine"])
+    torch.testing.assert_close(
+        losses["total"], lc.l1_cmcf * losses["cmcf"] + lc.l2_coarse * losses["coarse"] + lc.l3_fine * losses["fine"]
+    )
     losses["total"].backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert missing == []
@@ -61,7 +63,7 @@ def test_patch_overlaps_agree_with_ground_truth(item):
     o2d, o3d = patch_overlaps(inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"], 4)
     assert o2d.shape == o3d.shape == (1008, len(inputs["node_valid"]))
     assert float(o2d.min()) >= 0 and float(o2d.max()) <= 1 and float(o3d.max()) <= 1
-    assert ((o2d > 0) == (o3d > 0)).all()                    # an overlapping pair overlaps on both sides
+    assert ((o2d > 0) == (o3d > 0)).all()  # an overlapping pair overlaps on both sides
     # brute force for the best pair: distinct lattice pixels / node points that correspond
     p, n = np.unravel_index(int(torch.argmax(torch.minimum(o2d, o3d))), o2d.shape)
     lattice = inputs["lattice"].numpy()
@@ -75,15 +77,19 @@ def test_patch_overlaps_agree_with_ground_truth(item):
     valid = (gt["depth"][members[:, 1], members[:, 0]] > 0).sum()
     assert o2d[p, n] == pytest.approx(len({tuple(c) for c in gt["corr_pixels"][hit]}) / valid, abs=1e-6)
     assert o3d[p, n] == pytest.approx(len(set(gt["corr_points"][hit])) / int(inputs["node_counts"][n]), abs=1e-6)
-    assert int(((o2d > 0.3) & (o3d > 0.3)).sum()) > 50        # positives exist on this high-overlap pair
+    assert int(((o2d > 0.3) & (o3d > 0.3)).sum()) > 50  # positives exist on this high-overlap pair
 
 
 @pytest.mark.parametrize("row", sorted(ABLATIONS))
 def test_ablation_rows_switch_modules(row, item):
     ice, pce, cmcf, gos = ABLATIONS[row]
     model = _model(row)
-    assert (model.ice is not None, model.pce is not None, model.cmcf is not None, model.cfg.gos.enabled) == \
-        (ice, pce, cmcf, gos)
+    assert (model.ice is not None, model.pce is not None, model.cmcf is not None, model.cfg.gos.enabled) == (
+        ice,
+        pce,
+        cmcf,
+        gos,
+    )
     if row in ("M1", "M8"):
         with torch.no_grad():
             out = model(item["inputs"])
@@ -99,7 +105,7 @@ def test_switches_change_what_they_should(item):
         no_ice.load_state_dict({k: v for k, v in full.state_dict().items() if not k.startswith("ice")}, strict=False)
         a, b = full(item["inputs"]), no_ice(item["inputs"])
         assert not torch.allclose(a["patch_feats"], b["patch_feats"])
-        torch.testing.assert_close(a["point_fine"], b["point_fine"])   # backbones untouched
+        torch.testing.assert_close(a["point_fine"], b["point_fine"])  # backbones untouched
         topk = _model("M8", gos__enabled=False).eval()
         topk.load_state_dict(full.state_dict())
         c = topk(item["inputs"])
@@ -118,7 +124,7 @@ def test_paper_preset_parameter_count():
     counts = {row: sum(p.numel() for p in CAI2P(get_config("paper", row)).parameters()) for row in ("M1", "M4")}
     assert 30.0e6 < counts["M1"] < 31.5e6
     d = get_config("paper").transformer.d_model
-    assert counts["M4"] - counts["M1"] == 3 * d * d + 3 * (2 * 7 * 7 + 2) + 4     # PCE + ICE + fusion scalars
+    assert counts["M4"] - counts["M1"] == 3 * d * d + 3 * (2 * 7 * 7 + 2) + 4  # PCE + ICE + fusion scalars
 
 
 def test_fine_dims_must_agree():

@@ -1,4 +1,5 @@
 """sensor_msgs/Image and CompressedImage <-> numpy: every encoding, padded rows, byte order, both flavours."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -45,12 +46,18 @@ def test_round_trip_every_encoding(encoding, pad, big_endian, flavor):
 
 def test_reads_a_hand_built_padded_big_endian_mono16():
     values = np.array([[1, 258, 65535], [4096, 0, 7]], dtype=">u2")
-    rows = [r.tobytes() + b"\xff\xff" for r in values]          # 2 bytes of padding a row
+    rows = [r.tobytes() + b"\xff\xff" for r in values]  # 2 bytes of padding a row
     Image = TYPESTORE.types["sensor_msgs/msg/Image"]
-    msg = make("sensor_msgs/msg/Image", header=make("std_msgs/msg/Header",
-               stamp=make("builtin_interfaces/msg/Time", sec=0, nanosec=0), frame_id=""),
-               height=2, width=3, encoding="mono16", is_bigendian=1, step=8,
-               data=np.frombuffer(b"".join(rows), np.uint8))
+    msg = make(
+        "sensor_msgs/msg/Image",
+        header=make("std_msgs/msg/Header", stamp=make("builtin_interfaces/msg/Time", sec=0, nanosec=0), frame_id=""),
+        height=2,
+        width=3,
+        encoding="mono16",
+        is_bigendian=1,
+        step=8,
+        data=np.frombuffer(b"".join(rows), np.uint8),
+    )
     assert isinstance(msg, Image)
     out = image_to_numpy(msg)
     assert out.dtype == np.uint16 and out.dtype.isnative
@@ -89,7 +96,7 @@ def test_compressed_jpeg_and_png(real_color, sevenscenes_root, flavor):
     assert jpeg.format == "rgb8; jpeg compressed bgr8" and len(jpeg.data) < real_color.nbytes / 4
     out, enc = compressed_to_numpy(jpeg)
     mse = np.mean((out.astype(float) - real_color) ** 2)
-    assert enc == "rgb8" and 10 * np.log10(255 ** 2 / mse) > 30          # PSNR of a real image
+    assert enc == "rgb8" and 10 * np.log10(255**2 / mse) > 30  # PSNR of a real image
     png, enc = compressed_to_numpy(numpy_to_compressed(real_color, "rgb8", "png", flavor=flavor))
     assert enc == "rgb8" and np.array_equal(png, real_color)
     depth = (SevenScenes(sevenscenes_root).depth(600) * 1000).astype(np.uint16)
@@ -113,5 +120,8 @@ def test_bad_images_name_the_problem():
     with pytest.raises(MessageError, match="dtype float64, expected uint16"):
         numpy_to_image(np.zeros((4, 6)), "16UC1")
     with pytest.raises(MessageError, match="do not decode"):
-        compressed_to_numpy(make("sensor_msgs/msg/CompressedImage", header=good.header, format="jpeg",
-                                 data=np.arange(50, dtype=np.uint8)))
+        compressed_to_numpy(
+            make(
+                "sensor_msgs/msg/CompressedImage", header=good.header, format="jpeg", data=np.arange(50, dtype=np.uint8)
+            )
+        )

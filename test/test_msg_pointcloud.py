@@ -1,5 +1,6 @@
 """sensor_msgs/PointCloud2 <-> numpy: layouts built by hand (any offsets, order, padding, byte order),
 float64, rgb + intensity, organized clouds with NaNs, both flavours, and bad layouts."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,11 +19,18 @@ def hand_cloud(records: np.ndarray, fields, height=1, row_pad=0, big_endian=Fals
     width = records.size // height
     rows = records.view(np.uint8).reshape(height, width * records.dtype.itemsize)
     data = np.concatenate([rows, np.zeros((height, row_pad), np.uint8)], axis=1).reshape(-1)
-    return make("sensor_msgs/msg/PointCloud2", header=header("lidar", 42), height=height, width=width,
-                fields=[make("sensor_msgs/msg/PointField", name=n, offset=o, datatype=d, count=1)
-                        for n, o, d in fields],
-                is_bigendian=big_endian, point_step=point_step, row_step=width * point_step + row_pad,
-                data=data, is_dense=False)
+    return make(
+        "sensor_msgs/msg/PointCloud2",
+        header=header("lidar", 42),
+        height=height,
+        width=width,
+        fields=[make("sensor_msgs/msg/PointField", name=n, offset=o, datatype=d, count=1) for n, o, d in fields],
+        is_bigendian=big_endian,
+        point_step=point_step,
+        row_step=width * point_step + row_pad,
+        data=data,
+        is_dense=False,
+    )
 
 
 @pytest.fixture
@@ -33,12 +41,23 @@ def pts():
 @pytest.mark.parametrize("big_endian", [False, True])
 def test_foreign_layout_z_y_x_with_gaps_and_row_padding(pts, big_endian):
     bo = ">" if big_endian else "<"
-    dt = np.dtype({"names": ["z", "ring", "y", "x"], "formats": [bo + "f4", bo + "u2", bo + "f4", bo + "f4"],
-                   "offsets": [2, 6, 12, 20], "itemsize": 32})
+    dt = np.dtype(
+        {
+            "names": ["z", "ring", "y", "x"],
+            "formats": [bo + "f4", bo + "u2", bo + "f4", bo + "f4"],
+            "offsets": [2, 6, 12, 20],
+            "itemsize": 32,
+        }
+    )
     rec = np.zeros(len(pts), dt)
     rec["x"], rec["y"], rec["z"], rec["ring"] = pts[:, 0], pts[:, 1], pts[:, 2], 7
-    msg = hand_cloud(rec, [("z", 2, FLOAT32), ("ring", 6, UINT16), ("y", 12, FLOAT32), ("x", 20, FLOAT32)],
-                     height=5, row_pad=24, big_endian=big_endian)
+    msg = hand_cloud(
+        rec,
+        [("z", 2, FLOAT32), ("ring", 6, UINT16), ("y", 12, FLOAT32), ("x", 20, FLOAT32)],
+        height=5,
+        row_pad=24,
+        big_endian=big_endian,
+    )
     cloud = cloud_to_numpy(msg, fields=("ring",))
     np.testing.assert_allclose(cloud.points, pts.astype(np.float32), rtol=0, atol=0)
     assert cloud.dropped == 0 and cloud.height == 5 and cloud.width == 100 and cloud.frame_id == "lidar"
@@ -46,7 +65,7 @@ def test_foreign_layout_z_y_x_with_gaps_and_row_padding(pts, big_endian):
 
 
 def test_float64_coordinates_keep_precision(pts):
-    big = pts + 1e6                                         # float32 would lose centimetres here
+    big = pts + 1e6  # float32 would lose centimetres here
     dt = np.dtype({"names": list("xyz"), "formats": ["<f8"] * 3, "offsets": [0, 8, 16], "itemsize": 32})
     rec = np.zeros(len(big), dt)
     rec["x"], rec["y"], rec["z"] = big.T
@@ -75,13 +94,25 @@ def test_rgb_and_intensity_round_trip(pts, flavor):
 
 
 def test_separate_rgb_uint8_fields(pts):
-    dt = np.dtype({"names": ["x", "y", "z", "b", "g", "r"], "formats": ["<f4"] * 3 + ["u1"] * 3,
-                   "offsets": [0, 4, 8, 12, 13, 14], "itemsize": 16})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "b", "g", "r"],
+            "formats": ["<f4"] * 3 + ["u1"] * 3,
+            "offsets": [0, 4, 8, 12, 13, 14],
+            "itemsize": 16,
+        }
+    )
     rec = np.zeros(len(pts), dt)
     rec["x"], rec["y"], rec["z"] = pts.T
     rec["r"], rec["g"], rec["b"] = 10, 20, 30
-    fields = [("x", 0, FLOAT32), ("y", 4, FLOAT32), ("z", 8, FLOAT32), ("b", 12, UINT8), ("g", 13, UINT8),
-              ("r", 14, UINT8)]
+    fields = [
+        ("x", 0, FLOAT32),
+        ("y", 4, FLOAT32),
+        ("z", 8, FLOAT32),
+        ("b", 12, UINT8),
+        ("g", 13, UINT8),
+        ("r", 14, UINT8),
+    ]
     cloud = cloud_to_numpy(hand_cloud(rec, fields), rgb=True)
     assert np.all(cloud.rgb == [10, 20, 30])
 
@@ -107,8 +138,7 @@ def test_empty_cloud():
 
 
 def _xyz(point_step=12, data_len=None, n=4):
-    rec = np.zeros(n, np.dtype({"names": list("xyz"), "formats": ["<f4"] * 3, "offsets": [0, 4, 8],
-                                "itemsize": 12}))
+    rec = np.zeros(n, np.dtype({"names": list("xyz"), "formats": ["<f4"] * 3, "offsets": [0, 4, 8], "itemsize": 12}))
     msg = hand_cloud(rec, [("x", 0, FLOAT32), ("y", 4, FLOAT32), ("z", 8, FLOAT32)])
     msg.point_step, msg.row_step = point_step, point_step * n
     if data_len is not None:

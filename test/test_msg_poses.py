@@ -1,4 +1,5 @@
 """Pose / PoseStamped / PoseWithCovarianceStamped / TransformStamped and CameraInfo <-> numpy."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,8 +32,11 @@ def random_pose(seed):
 def test_pose_messages_round_trip(flavor):
     for seed in range(20):
         T = random_pose(seed)
-        for msg in (matrix_to_pose(T, flavor), pose_stamped(T, "map", 5, flavor),
-                    transform_stamped(T, "map", "camera", 5, flavor)):
+        for msg in (
+            matrix_to_pose(T, flavor),
+            pose_stamped(T, "map", 5, flavor),
+            transform_stamped(T, "map", "camera", 5, flavor),
+        ):
             np.testing.assert_allclose(pose_to_matrix(msg), T, atol=1e-12)
     rng = np.random.default_rng(0)
     A = rng.normal(size=(6, 6))
@@ -56,7 +60,7 @@ def test_rclpy_pose_cdr_reads_back_with_rosbags():
 
 def test_unnormalised_quaternion_is_normalised_and_zero_is_an_error():
     msg = pose_stamped(np.eye(4), "map", 0)
-    msg.pose.orientation.w, msg.pose.orientation.z = 2.0, 2.0        # 90 degrees about z, norm 2.83
+    msg.pose.orientation.w, msg.pose.orientation.z = 2.0, 2.0  # 90 degrees about z, norm 2.83
     R = pose_to_matrix(msg)[:3, :3]
     np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
     msg.pose.orientation.w = msg.pose.orientation.z = 0.0
@@ -67,8 +71,9 @@ def test_unnormalised_quaternion_is_normalised_and_zero_is_an_error():
     with pytest.raises(MessageError, match="6x6"):
         pose_with_covariance_stamped(np.eye(4), np.eye(3), "map", 0)
     with pytest.raises(MessageError, match="not a pose"):
-        pose_to_matrix(make("std_msgs/msg/Header", stamp=make("builtin_interfaces/msg/Time", sec=0, nanosec=0),
-                            frame_id=""))
+        pose_to_matrix(
+            make("std_msgs/msg/Header", stamp=make("builtin_interfaces/msg/Time", sec=0, nanosec=0), frame_id="")
+        )
 
 
 @pytest.mark.parametrize("flavor", FLAVORS)

@@ -1,4 +1,5 @@
 """The node's ROS-free pieces: TF buffer, approximate-time sync, map crop, covariance, parameters."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -86,11 +87,11 @@ def test_sync_pairs_exact_stamps_at_once():
 def test_sync_waits_for_the_closest_partner_within_slop():
     sync = ApproximateSync("image", ["cloud"], slop_ns=20)
     sync.add("cloud", 90, "early")
-    assert sync.add("image", 100, "img") == []          # a closer cloud may still come
+    assert sync.add("image", 100, "img") == []  # a closer cloud may still come
     [out] = sync.add("cloud", 101, "close")
     assert out["cloud"] == "close"
     sync.add("image", 200, "img2")
-    assert sync.add("cloud", 300, "far") == []           # 100 ns away > slop: never paired
+    assert sync.add("cloud", 300, "far") == []  # 100 ns away > slop: never paired
     assert sync.unsynced == 0
 
 
@@ -100,7 +101,7 @@ def test_sync_keeps_only_the_newest_frame_and_counts_the_rest():
         sync.add("image", 100 * k, f"img{k}")
     [out] = sync.add("info", 300, "inf3")
     assert out["image"] == "img3"
-    assert sync.unsynced == 3                               # images 0..2 can never be used now
+    assert sync.unsynced == 3  # images 0..2 can never be used now
     assert sync.pending("image") == 0
 
 
@@ -118,11 +119,11 @@ def test_sync_in_order_mode_emits_every_image_that_has_partners():
     for k in range(4):
         assert sync.add("image", 100 * k, f"img{k}") == []
     assert [o["image"] for o in sync.add("info", 0, "inf0")] == ["img0"]
-    assert sync.add("info", 98, "inf1") == []              # a closer info may still come for img1
-    assert [o["image"] for o in sync.add("info", 300, "inf3")] == ["img1", "img3"]   # info moved past img2
+    assert sync.add("info", 98, "inf1") == []  # a closer info may still come for img1
+    assert [o["image"] for o in sync.add("info", 300, "inf3")] == ["img1", "img3"]  # info moved past img2
     assert sync.missing == {"info": 1} and sync.unsynced == 1
-    assert sync.add("image", 400, "img4") == []            # its info may still come
-    assert sync.flush() == [] and sync.missing == {"info": 2}     # end of the bag: none within the slop
+    assert sync.add("image", 400, "img4") == []  # its info may still come
+    assert sync.flush() == [] and sync.missing == {"info": 2}  # end of the bag: none within the slop
 
 
 # --- map crop -------------------------------------------------------------------------------------------
@@ -139,7 +140,7 @@ def test_frustum_crop_keeps_what_the_camera_sees():
     wider = frustum_mask(points, T_cam_map, K, 640, 480, max_range=6.0, margin=0.25)
     assert wider.sum() > mask.sum() and np.all(wider[mask])
     np.testing.assert_array_equal(crop_map(points, T_cam_map, K, 640, 480, 6.0, 0.0), points[mask])
-    assert crop_map(points, None, K, 640, 480, 6.0, 0.0) is points       # no prior: the whole map
+    assert crop_map(points, None, K, 640, 480, 6.0, 0.0) is points  # no prior: the whole map
 
 
 # --- covariance -----------------------------------------------------------------------------------------

@@ -5,6 +5,7 @@ frames 25-49) on the CPU until ``Registrar.register`` - image, K and cloud only,
 pose within the paper's 10 cm RMSE (RR) with an inlier ratio of at least the paper's 10 % (FMR), so a
 lucky PnP on a handful of matches does not count. Seeded; stops as soon as it passes.
 """
+
 from __future__ import annotations
 
 import torch
@@ -18,7 +19,7 @@ from ca_i2p_core.training.items import training_item
 
 MAX_STEPS = 300
 CHECK_EVERY = 25
-LEARNING_RATE = 1e-3      # overfitting one pair; training uses cfg.train.lr
+LEARNING_RATE = 1e-3  # overfitting one pair; training uses cfg.train.lr
 
 
 def _registration(model, cfg, pair):
@@ -51,6 +52,7 @@ def test_pipeline_overfits_one_real_pair(tmp_path_factory, sevenscenes_root):
                 break
     print("overfit history (step, loss, inliers, IR, RMSE):", history)
     step, loss, inliers, ir, rmse = history[-1]
-    assert rmse is not None and rmse < cfg.metric.rr_rmse and ir >= cfg.metric.fmr_threshold, \
+    assert rmse is not None and rmse < cfg.metric.rr_rmse and ir >= cfg.metric.fmr_threshold, (
         f"did not overfit: {history}"
+    )
     assert history[-1][1] < history[0][1] or len(history) == 1

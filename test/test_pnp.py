@@ -1,5 +1,6 @@
 """PnP-RANSAC (USAC with verdicts, the legacy solver), LM refinement and the pose covariance, on
 correspondences from a real 7-Scenes frame."""
+
 from __future__ import annotations
 
 import cv2
@@ -18,7 +19,7 @@ def scene(sevenscenes_root):
     frame = SevenScenes(sevenscenes_root, scene="redkitchen", sequence="seq-01", calibration="none").frame(0)
     cam_points = frame.points(8)
     world = geo.transform(frame.pose, cam_points)
-    T = geo.invert(frame.pose)                           # world (cloud) -> camera
+    T = geo.invert(frame.pose)  # world (cloud) -> camera
     pixels, _ = geo.project(cam_points, frame.K)
     return world, pixels, frame.K, T
 
@@ -40,7 +41,7 @@ def _with_outliers(scene, n=400, share=0.4, seed=0):
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_pnp_recovers_pose_with_outliers(scene, solver):
     world, pixels, K, T = scene
-    pix, pts, outliers = _with_outliers(scene)                      # 40 % outliers
+    pix, pts, outliers = _with_outliers(scene)  # 40 % outliers
     cfg = get_config("compact").pnp
     cfg.solver = solver
     res = solve_pnp(pix, pts, K, cfg)
@@ -87,13 +88,13 @@ def test_scores_order_the_matches_and_the_cap_keeps_every_inlier(scene):
     world, pixels, K, T = scene
     pix, pts, outliers = _with_outliers(scene, n=400, share=0.6, seed=5)
     scores = np.full(400, 0.95)
-    scores[outliers] = 0.5                                          # the matcher is unsure of the wrong ones
+    scores[outliers] = 0.5  # the matcher is unsure of the wrong ones
     cfg = get_config("compact").pnp
-    cfg.max_correspondences, cfg.usac_max_iterations = 120, 50      # only a few, mostly right, and little time
+    cfg.max_correspondences, cfg.usac_max_iterations = 120, 50  # only a few, mostly right, and little time
     res = solve_pnp(pix, pts, K, cfg, scores=scores)
     assert res.success and _errors(res.transform, T)[1] < 0.02
-    assert res.num_inliers > 0.95 * (400 - len(outliers))           # found past the cap
-    cfg.verdict_min_confident = 400 - len(outliers) + 1             # too few confident matches: early verdict
+    assert res.num_inliers > 0.95 * (400 - len(outliers))  # found past the cap
+    cfg.verdict_min_confident = 400 - len(outliers) + 1  # too few confident matches: early verdict
     res = solve_pnp(pix, pts, K, cfg, scores=scores)
     assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "score 0.9 or more" in res.reason
     assert np.array_equal(res.transform, np.eye(4)) and res.num_inliers == 0
@@ -102,14 +103,15 @@ def test_scores_order_the_matches_and_the_cap_keeps_every_inlier(scene):
 def test_matches_without_a_pose_get_the_verdict_not_a_pose(scene):
     world, pixels, K, _ = scene
     cfg = get_config("compact").pnp
-    res = solve_pnp(pixels[:cfg.min_inliers - 1], world[:cfg.min_inliers - 1], K, cfg)
+    res = solve_pnp(pixels[: cfg.min_inliers - 1], world[: cfg.min_inliers - 1], K, cfg)
     assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "fewer than the" in res.reason
-    rng = np.random.default_rng(6)                                  # 300 confident but random matches
-    res = solve_pnp(rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg,
-                    scores=np.full(300, 0.95))
+    rng = np.random.default_rng(6)  # 300 confident but random matches
+    res = solve_pnp(
+        rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg, scores=np.full(300, 0.95)
+    )
     assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "inliers" in res.reason
     assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
-    cfg.solver = "legacy"                                           # the old solver returned a pose for them
+    cfg.solver = "legacy"  # the old solver returned a pose for them
     assert solve_pnp(rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg).success
 
 
@@ -146,7 +148,7 @@ def test_covariance_grows_with_noise_and_jacobian_is_numerical(scene):
     cam = geo.transform(T, pts[:5])
     J = reprojection_jacobian(cam, K)
     eps = 1e-6
-    for j in range(6):                                   # finite differences of the left perturbation
+    for j in range(6):  # finite differences of the left perturbation
         delta = np.zeros(6)
         delta[j] = eps
         R_d = cv2.Rodrigues(delta[3:])[0]

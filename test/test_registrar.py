@@ -1,4 +1,5 @@
 """Registrar: the one inference call, its result fields, and its handling of bad input."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,8 +16,17 @@ from ca_i2p_core.model import CAI2P
 from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
 from ca_i2p_core.registrar import Registrar, RegistrationInputError
 
-STAGES = {"prepare", "image_backbone", "point_backbone", "transformer", "caa", "coarse_matching",
-          "fine_matching", "pnp", "total"}
+STAGES = {
+    "prepare",
+    "image_backbone",
+    "point_backbone",
+    "transformer",
+    "caa",
+    "coarse_matching",
+    "fine_matching",
+    "pnp",
+    "total",
+}
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +86,7 @@ def test_non_finite_points_are_dropped_and_counted(registrar, pair):
 def test_large_clouds_are_subsampled_deterministically(registrar, pair):
     rng = np.random.default_rng(0)
     big = np.concatenate([pair.points, pair.points + rng.normal(0, 0.005, pair.points.shape)])
-    big = np.concatenate([big, big + rng.normal(0, 0.005, big.shape)])          # > 30k points
+    big = np.concatenate([big, big + rng.normal(0, 0.005, big.shape)])  # > 30k points
     a, b = registrar.register(pair.image, pair.K, big), registrar.register(pair.image, pair.K, big)
     assert a.used_points == registrar.cfg.data.max_points < len(big)
     np.testing.assert_array_equal(a.points, b.points)
@@ -92,12 +102,15 @@ def test_empty_all_nan_and_too_sparse_clouds_fail_with_reason(registrar, pair):
     assert not res.success and "sparse" in res.reason
 
 
-@pytest.mark.parametrize("image, message", [
-    (np.zeros((480, 640), np.float32), "dtype uint8"),
-    (np.zeros((480, 640, 4), np.uint8), "HxW or HxWx3"),
-    (np.zeros((40, 60), np.uint8), "smaller than"),
-    ([[0, 1], [2, 3]], "numpy array"),
-])
+@pytest.mark.parametrize(
+    "image, message",
+    [
+        (np.zeros((480, 640), np.float32), "dtype uint8"),
+        (np.zeros((480, 640, 4), np.uint8), "HxW or HxWx3"),
+        (np.zeros((40, 60), np.uint8), "smaller than"),
+        ([[0, 1], [2, 3]], "numpy array"),
+    ],
+)
 def test_bad_images_raise_clear_errors(registrar, pair, image, message):
     with pytest.raises(RegistrationInputError, match=message):
         registrar.register(image, pair.K, pair.points)
@@ -126,7 +139,7 @@ def test_one_point_budget_rule(registrar, pair):
 def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path):
     torch.manual_seed(0)
     baseline = CAI2P(get_config("compact", "M1"))
-    path = save_checkpoint(tmp_path / "mixed.pt", baseline, get_config("compact", "M8"))   # weights != config
+    path = save_checkpoint(tmp_path / "mixed.pt", baseline, get_config("compact", "M8"))  # weights != config
     with pytest.raises(CheckpointError, match="does not fit"):
         Registrar.from_checkpoint(path)
     good = save_checkpoint(tmp_path / "m1.pt", baseline, get_config("compact", "M1"))
@@ -138,12 +151,12 @@ def test_patch_overlap_for_pir(registrar, pair):
     res = registrar.register(pair.image, pair.K, pair.points)
     overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
     assert overlap.shape[0] == 1008 and overlap.min() >= 0 and overlap.max() <= 1
-    assert (overlap > 0).sum() > 500                        # this pair overlaps almost fully
+    assert (overlap > 0).sum() > 500  # this pair overlaps almost fully
     assert res.patch_pairs.shape[1] == 2 and res.patch_pairs[:, 1].max() < overlap.shape[1]
     again = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
-    np.testing.assert_array_equal(again, overlap)           # deterministic: the same patches each call
+    np.testing.assert_array_equal(again, overlap)  # deterministic: the same patches each call
     shifted = pair.cloud_to_image.copy()
-    shifted[0, 3] += 0.5                                    # a wrong pose overlaps much less
+    shifted[0, 3] += 0.5  # a wrong pose overlaps much less
     moved = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, shifted)
     assert (moved > 0.3).sum() < 0.5 * (overlap > 0.3).sum()
 
@@ -165,7 +178,7 @@ def test_early_verdict_on_unrelated_frames_is_a_failure_not_a_pose(shipped):
     res = shipped.register(kitchen.image, kitchen.K, corridor.points)
     assert not res.success and res.reason.startswith(NO_RELIABLE_POSE), res.reason
     assert np.array_equal(res.transform, np.eye(4)) and res.num_inliers == 0 and np.isnan(res.covariance).all()
-    assert res.num_correspondences > 0                  # the matcher did match: the verdict judged its matches
+    assert res.num_correspondences > 0  # the matcher did match: the verdict judged its matches
 
 
 @pytest.mark.parametrize("solver", ["usac", "legacy"])

@@ -1,5 +1,6 @@
 """`ca-i2p replay` on the pairs sample bag: --direct (no DDS) and --fast (a real node over DDS) agree,
 and the frame accounting adds up; --record writes the node's outputs beside the ground truth."""
+
 from __future__ import annotations
 
 import json
@@ -10,15 +11,35 @@ import numpy as np
 import pytest
 from _dds import BAGS, dds_env, new_domain, shipped_checkpoint
 
-KEYS = {"frames_played", "frames_processed", "frames_dropped", "frames_failed", "RR", "rr_rmse_m", "RRE", "RTE",
-        "latency_s", "stages_s"}
+KEYS = {
+    "frames_played",
+    "frames_processed",
+    "frames_dropped",
+    "frames_failed",
+    "RR",
+    "rr_rmse_m",
+    "RRE",
+    "RTE",
+    "latency_s",
+    "stages_s",
+}
 POSE = "/ca_i2p_localizer/pose"
 
 
 def _replay(tmp_path, name: str, *extra: str) -> dict:
     out = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(BAGS / "redkitchen_pairs"), "--json", str(out),
-           "--record", str(tmp_path / f"{name}_bag"), *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ca_i2p_core.cli",
+        "replay",
+        str(BAGS / "redkitchen_pairs"),
+        "--json",
+        str(out),
+        "--record",
+        str(tmp_path / f"{name}_bag"),
+        *extra,
+    ]
     run = subprocess.run(cmd, env=dds_env(new_domain()), capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
     assert "frames   played 4" in run.stdout
@@ -28,6 +49,7 @@ def _replay(tmp_path, name: str, *extra: str) -> dict:
 def _poses(bag_dir) -> dict:
     from msg_tools.bag_reader import BagReader
     from msg_tools.poses import pose_to_matrix, stamp_of
+
     with BagReader(bag_dir) as bag:
         if POSE not in bag.topics:
             return {}
@@ -45,9 +67,10 @@ def test_accounting_adds_up_and_json_has_every_key(runs):
     for summary in (direct, dds):
         assert set(summary) == KEYS and set(summary["latency_s"]) == {"median", "p90"}
         assert summary["frames_played"] == 4
-        assert summary["frames_played"] == (summary["frames_processed"] + summary["frames_dropped"]
-                                            + summary["frames_failed"])
-        assert summary["frames_dropped"] == 0          # --direct never drops; --fast waits for every result
+        assert summary["frames_played"] == (
+            summary["frames_processed"] + summary["frames_dropped"] + summary["frames_failed"]
+        )
+        assert summary["frames_dropped"] == 0  # --direct never drops; --fast waits for every result
         # per-stage times: from the frames' timings (--direct), from the node's /diagnostics (over DDS)
         assert {"prepare", "point_backbone", "pnp", "total"} <= set(summary["stages_s"])
         assert 0 < summary["stages_s"]["pnp"]["median"] < summary["stages_s"]["total"]["median"]
@@ -65,12 +88,13 @@ def test_direct_and_dds_give_the_same_poses(runs):
 
 def test_record_holds_outputs_beside_ground_truth_and_a_plot(runs):
     from msg_tools.bag_reader import BagReader
+
     tmp, _, _ = runs
     for name in ("direct_bag", "dds_bag"):
         with BagReader(tmp / name) as bag:
             topics = bag.topics
         assert topics["/ground_truth/pose"].count == 4
-        assert topics["/ca_i2p_localizer/status"].count == 4      # one state per processed frame
+        assert topics["/ca_i2p_localizer/status"].count == 4  # one state per processed frame
         assert (tmp / name / "trajectories.png").stat().st_size > 10_000
 
 
@@ -81,6 +105,10 @@ def test_replay_is_accurate_with_the_shipped_checkpoint(runs):
 
 
 def test_missing_bag_is_a_clear_error(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "ca_i2p_core.cli", "replay", str(tmp_path / "nope"), "--direct"],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(tmp_path / "nope"), "--direct"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 1 and "no such bag" in run.stderr

@@ -1,6 +1,7 @@
 """The localizer's state machine (ca_i2p_core.localization.tracker) on the real map sample bag with the
 shipped checkpoint, without ROS: tracking, lost, the global fallback after failures, reset, and the
 generation check that discards a frame registered across a reset."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,9 @@ def registrar():
 
 
 def _frame(s, image=None) -> Frame:
-    return Frame(s.stamp_ns, s.image if image is None else image, s.K, s.camera.width, s.camera.height, None,
-                 s.cloud_frame)
+    return Frame(
+        s.stamp_ns, s.image if image is None else image, s.K, s.camera.width, s.camera.height, None, s.cloud_frame
+    )
 
 
 def _core(registrar, samples, **params) -> LocalizerCore:
@@ -52,12 +54,12 @@ def test_tracking_then_lost_then_tracking_again(registrar, samples):
     core = _core(registrar, samples)
     assert core.state == NOT_INITIALIZED and core.prior is None
     s, out = _first_good(core, samples)
-    assert out.state == core.state == TRACKING and out.prior == "none"       # the first pose needs no prior
+    assert out.state == core.state == TRACKING and out.prior == "none"  # the first pose needs no prior
     assert np.linalg.norm(out.T_cloud_cam[:3, 3] - s.T_cloud_cam[:3, 3]) < 0.15
     assert core.prior_source == "last_pose"
     lost = core.process(_frame(s, _unrelated(s)))
     assert not lost.success and lost.state == core.state == LOST and core.failures == 1
-    assert lost.prior == "last_pose"                  # the map was cropped around the last pose
+    assert lost.prior == "last_pose"  # the map was cropped around the last pose
     again = core.process(_frame(s))
     assert again.success and again.state == TRACKING and core.failures == 0
 
@@ -66,7 +68,7 @@ def test_global_fallback_after_failures(registrar, samples):
     core = _core(registrar, samples, map_global_after_failures=2)
     s, _ = _first_good(core, samples)
     priors = [core.process(_frame(s, _unrelated(s))).prior for _ in range(3)]
-    assert priors == ["last_pose", "last_pose", "none"]      # third failure in a row: the whole map
+    assert priors == ["last_pose", "last_pose", "none"]  # third failure in a row: the whole map
     assert core.process(_frame(s)).success and core.prior_source == "last_pose"
 
 
@@ -76,6 +78,7 @@ def test_reset_forgets_the_prior_and_discards_a_frame_in_flight(registrar, sampl
 
     class ResetDuringRegistration:
         """The real registrar; a reset arrives (as from ~/reset on the executor) while it runs."""
+
         cfg = registrar.cfg
 
         def point_budget(self, max_points=None):

@@ -1,5 +1,6 @@
 """The trainer on real 7-Scenes pairs: checkpoints, CSV logs, validation / best.pt, resume (after a clean
 stop and after SIGINT), curves, and DDP with two CPU processes (gloo) through torchrun."""
+
 from __future__ import annotations
 
 import csv
@@ -27,9 +28,29 @@ def pairs(sevenscenes_root, tmp_path_factory):
 
 
 def _train_args(pairs, out, *extra):
-    return ["train", "--config", "compact", "--ablation", "M8", "--data-root", str(pairs / "data"),
-            "--metadata", str(pairs / "metadata" / "train.pkl"), "--val-metadata", str(pairs / "metadata" / "val.pkl"),
-            "--out", str(out), "--val-pairs", "1", "--num-workers", "0", "--no-progress", "--threads", "1", *extra]
+    return [
+        "train",
+        "--config",
+        "compact",
+        "--ablation",
+        "M8",
+        "--data-root",
+        str(pairs / "data"),
+        "--metadata",
+        str(pairs / "metadata" / "train.pkl"),
+        "--val-metadata",
+        str(pairs / "metadata" / "val.pkl"),
+        "--out",
+        str(out),
+        "--val-pairs",
+        "1",
+        "--num-workers",
+        "0",
+        "--no-progress",
+        "--threads",
+        "1",
+        *extra,
+    ]
 
 
 def _rows(path):
@@ -40,31 +61,32 @@ def _rows(path):
 def test_epoch_sampler_splits_ranks_and_skips_seen_items():
     full = EpochSampler(10, seed=3, epoch=0).indices
     assert sorted(full) == list(range(10))
-    assert EpochSampler(10, seed=3, epoch=1).indices != full            # a new order every epoch
+    assert EpochSampler(10, seed=3, epoch=1).indices != full  # a new order every epoch
     assert EpochSampler(10, seed=3, epoch=0, skip=4).indices == full[4:]
     r0, r1 = (EpochSampler(10, 3, 0, rank=r, world_size=2).indices for r in (0, 1))
     assert len(r0) == len(r1) == 5 and sorted(r0 + r1) == list(range(10))
     odd = [EpochSampler(7, 3, 0, rank=r, world_size=2).indices for r in (0, 1)]
-    assert len(odd[0]) == len(odd[1]) == 4 and set(odd[0] + odd[1]) == set(range(7))   # padded
+    assert len(odd[0]) == len(odd[1]) == 4 and set(odd[0] + odd[1]) == set(range(7))  # padded
 
 
 def test_epoch_sampler_balances_scenes():
     groups = ["big"] * 90 + ["small"] * 10
     order = EpochSampler(100, seed=1, epoch=0, groups=groups).indices
     small = sum(groups[i] == "small" for i in order)
-    assert len(order) == 100 and 35 <= small <= 65          # uniform draws would give ~10
-    assert EpochSampler(100, seed=1, epoch=0, groups=groups).indices == order            # seeded
+    assert len(order) == 100 and 35 <= small <= 65  # uniform draws would give ~10
+    assert EpochSampler(100, seed=1, epoch=0, groups=groups).indices == order  # seeded
     assert EpochSampler(100, seed=1, epoch=0, groups=groups, skip=7).indices == order[7:]
-    assert sorted(EpochSampler(10, 3, 0, groups=["one"] * 10).indices) == list(range(10))   # one scene: a permutation
+    assert sorted(EpochSampler(10, 3, 0, groups=["one"] * 10).indices) == list(range(10))  # one scene: a permutation
 
 
 def test_cross_scene_validation_picks_best_and_refuses_a_training_scene(pairs, tmp_path, capsys):
     out = tmp_path / "cross"
     val = str(pairs / "metadata" / "val.pkl")
     assert cli(_train_args(pairs, out, "--max-steps", "1", "--cross-val-metadata", val)) == 2
-    assert "also in the training pairs" in capsys.readouterr().err        # same scene: not cross-scene
+    assert "also in the training pairs" in capsys.readouterr().err  # same scene: not cross-scene
     other = tmp_path / "other.pkl"
     from ca_i2p_core.data import read_metadata, write_metadata
+
     write_metadata(other, [{**r, "scene_name": "elsewhere"} for r in read_metadata(val)])
     elsewhere = pairs / "data" / "elsewhere"
     if not elsewhere.exists():
@@ -73,9 +95,12 @@ def test_cross_scene_validation_picks_best_and_refuses_a_training_scene(pairs, t
     rows = _rows(out / "val_log.csv")
     assert [r["set"] for r in rows] == ["in_scene", "cross_scene"]
     meta = read_checkpoint(out / "best.pt")["metadata"]
-    assert meta["metrics"]["selected_by"] == "cross_scene" and set(meta["metrics"]["val"]) == {"in_scene", "cross_scene"}
+    assert meta["metrics"]["selected_by"] == "cross_scene" and set(meta["metrics"]["val"]) == {
+        "in_scene",
+        "cross_scene",
+    }
     assert meta["data"]["cross_scene"]["scenes"] == ["elsewhere"]
-    train = str(pairs / "metadata" / "train.pkl")            # several metadata files are concatenated
+    train = str(pairs / "metadata" / "train.pkl")  # several metadata files are concatenated
     assert cli(_train_args(pairs, tmp_path / "two", "--max-steps", "0", "--metadata", train, train)) == 0
     assert read_checkpoint(tmp_path / "two" / "last.pt")["metadata"]["data"]["train"]["pairs"] == 8
 
@@ -85,14 +110,19 @@ def test_csv_log_drops_rows_after_the_resumed_step(tmp_path):
     for step in range(1, 6):
         log.write({"step": step, "loss": 1.0 / step})
     CsvLog(tmp_path / "log.csv", ["step", "loss"], resume_step=3).write({"step": 4, "loss": 9.0})
-    assert [(r["step"], r["loss"]) for r in _rows(tmp_path / "log.csv")] == \
-        [("1", "1"), ("2", "0.5"), ("3", "0.333333"), ("4", "9")]
+    assert [(r["step"], r["loss"]) for r in _rows(tmp_path / "log.csv")] == [
+        ("1", "1"),
+        ("2", "0.5"),
+        ("3", "0.333333"),
+        ("4", "9"),
+    ]
 
 
 def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
     out = tmp_path / "run"
-    assert cli(_train_args(pairs, out, "--epochs", "1", "--max-steps", "2", "--val-every", "2",
-                           "--save-every", "1")) == 0
+    assert (
+        cli(_train_args(pairs, out, "--epochs", "1", "--max-steps", "2", "--val-every", "2", "--save-every", "1")) == 0
+    )
     last = read_checkpoint(out / "last.pt")
     assert last["training_state"]["step"] == 2 and last["training_state"]["step_in_epoch"] == 2
     assert (out / "best.pt").is_file() and (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
@@ -124,11 +154,15 @@ def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
 
 def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--epochs", "50",
-                                                                                   "--save-every", "1000")],
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--epochs", "50", "--save-every", "1000")],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     log, deadline = out / "train_log.csv", time.time() + 120
-    while not (log.is_file() and _rows(log)):          # interrupt once the first step is logged
+    while not (log.is_file() and _rows(log)):  # interrupt once the first step is logged
         assert proc.poll() is None and time.time() < deadline, proc.communicate()[1][-2000:]
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
@@ -146,10 +180,10 @@ def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys
     assert cli(_train_args(pairs, first, "--max-steps", "1")) == 0
     assert cli(_train_args(pairs, tuned, "--init", str(first / "last.pt"), "--max-steps", "0")) == 0
     a, b = read_checkpoint(first / "last.pt"), read_checkpoint(tuned / "last.pt")
-    assert b["training_state"]["step"] == 0 and not b["training_state"]["optimizer"]["state"]   # fresh Adam
+    assert b["training_state"]["step"] == 0 and not b["training_state"]["optimizer"]["state"]  # fresh Adam
     assert all(torch.equal(b["state_dict"][k], v) for k, v in a["state_dict"].items())
     assert b["metadata"]["training"]["options"]["init"] == str(first / "last.pt")
-    assert b["metadata"]["training"]["init"]["training"]["step"] == 1          # provenance of the start
+    assert b["metadata"]["training"]["init"]["training"]["step"] == 1  # provenance of the start
     assert cli(_train_args(pairs, tuned, "--resume", "--max-steps", "0")) == 0
     assert read_checkpoint(tuned / "last.pt")["metadata"]["training"]["init"]["path"] == str(first / "last.pt")
     m1 = [a for a in _train_args(pairs, tmp_path / "m1", "--init", str(first / "last.pt")) if a != "M8"]
@@ -157,8 +191,21 @@ def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys
     assert cli(m1) == 2
     assert "another architecture" in capsys.readouterr().err
     # --init-drop-modules: the M1 takes every weight of the M8 but its ICE / PCE / CMCF modules
-    assert cli([*m1[:-2], "--out", str(tmp_path / "m1b"), "--init", str(first / "last.pt"), "--init-drop-modules",
-                "--max-steps", "0"]) == 0
+    assert (
+        cli(
+            [
+                *m1[:-2],
+                "--out",
+                str(tmp_path / "m1b"),
+                "--init",
+                str(first / "last.pt"),
+                "--init-drop-modules",
+                "--max-steps",
+                "0",
+            ]
+        )
+        == 0
+    )
     c = read_checkpoint(tmp_path / "m1b" / "last.pt")
     assert not c["config"].caa.ice and not any(k.startswith(("ice", "pce", "cmcf")) for k in c["state_dict"])
     assert all(torch.equal(v, a["state_dict"][k]) for k, v in c["state_dict"].items())
@@ -167,8 +214,17 @@ def test_init_starts_from_another_runs_weights_at_step_0(pairs, tmp_path, capsys
 
 def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--max-steps", "2")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "ca_i2p_core.cli",
+        *_train_args(pairs, out, "--max-steps", "2"),
+    ]
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
     state = read_checkpoint(out / "last.pt")

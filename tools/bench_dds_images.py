@@ -7,6 +7,7 @@ with the default discovery range. Prints a table of received / sent.
 
     .venv/bin/python tools/bench_dds_images.py [--frames 300] [--rate 30]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,6 +26,7 @@ WIDTH, HEIGHT = 640, 480
 
 def _node(name: str):
     import rclpy
+
     rclpy.init()
     return rclpy, rclpy.create_node(name)
 
@@ -41,10 +43,12 @@ def subscriber(args) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from std_msgs.msg import UInt32
+
     rclpy, node = _node("bench_image_sub")
     received, done = [], []
-    node.create_subscription(Image, "/bench/image", lambda m: received.append(m.header.stamp.nanosec),
-                             qos_profile_sensor_data)
+    node.create_subscription(
+        Image, "/bench/image", lambda m: received.append(m.header.stamp.nanosec), qos_profile_sensor_data
+    )
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     node.create_subscription(UInt32, "/bench/done", lambda m: done.append(m.data), latched)
     _wait(rclpy, node, lambda: done, args.frames / args.rate + 60, "the publisher to finish")
@@ -63,14 +67,20 @@ def publisher(args) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from std_msgs.msg import UInt32
+
     rclpy, node = _node("bench_image_pub")
     pub = node.create_publisher(Image, "/bench/image", qos_profile_sensor_data)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     done = node.create_publisher(UInt32, "/bench/done", latched)
     msg = Image(height=HEIGHT, width=WIDTH, encoding="rgb8", step=WIDTH * 3)
     msg.data = np.random.default_rng(0).integers(0, 255, HEIGHT * WIDTH * 3, dtype=np.uint8).tobytes()
-    _wait(rclpy, node, lambda: pub.get_subscription_count() > 0 and done.get_subscription_count() > 0,
-          30, "the subscriber to match")
+    _wait(
+        rclpy,
+        node,
+        lambda: pub.get_subscription_count() > 0 and done.get_subscription_count() > 0,
+        30,
+        "the subscriber to match",
+    )
     period, start = 1.0 / args.rate, time.monotonic()
     for i in range(args.frames):
         msg.header.stamp.nanosec = i
@@ -121,8 +131,10 @@ def main() -> int:
             r = run_setup(args, domain, sub_profile, pub_profile, localhost)
             rows.append((name, "LOCALHOST" if localhost else "default", r["received"], r["sent"]))
             domain += 1
-    print(f"\n{WIDTH}x{HEIGHT} rgb8 ({WIDTH * HEIGHT * 3 / 1e6:.2f} MB), best-effort sensor-data QoS, "
-          f"{args.frames} images at {args.rate:g} Hz")
+    print(
+        f"\n{WIDTH}x{HEIGHT} rgb8 ({WIDTH * HEIGHT * 3 / 1e6:.2f} MB), best-effort sensor-data QoS, "
+        f"{args.frames} images at {args.rate:g} Hz"
+    )
     print(f"{'setup':<24}{'discovery':<12}{'received':>10}{'lost':>8}")
     for name, disc, got, sent in rows:
         print(f"{name:<24}{disc:<12}{got:>6}/{sent:<4}{100 * (sent - got) / sent:>7.1f}%")

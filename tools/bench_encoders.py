@@ -6,6 +6,7 @@ the shipped one). Prints a table.
 
     OMP_NUM_THREADS=1 .venv/bin/python tools/bench_encoders.py [--repeats 20]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,19 +35,22 @@ def _params(module) -> int:
 def _latency(backbone, image, repeats: int) -> float:
     times = []
     with torch.no_grad():
-        for i in range(repeats + 2):                    # two warm-up runs
+        for i in range(repeats + 2):  # two warm-up runs
             start = time.perf_counter()
             backbone(image)
             if i >= 2:
                 times.append(time.perf_counter() - start)
-    return min(times)                                   # the least disturbed run on a shared machine
+    return min(times)  # the least disturbed run on a shared machine
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
-    parser.add_argument("--shared", help="the shared folder (default $CA_I2P_SHARED or ../shared)",
-                        default=os.environ.get("CA_I2P_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+    parser.add_argument(
+        "--shared",
+        help="the shared folder (default $CA_I2P_SHARED or ../shared)",
+        default=os.environ.get("CA_I2P_SHARED", Path(__file__).resolve().parents[2] / "shared"),
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     rgb = cv2.cvtColor(cv2.imread(str(Path(args.shared) / IMAGE)), cv2.COLOR_BGR2RGB)
@@ -65,12 +69,21 @@ def main() -> None:
             size = save_checkpoint(Path(tmp) / "m.pt", model, cfg, half=True).stat().st_size
         decoder = sum(_params(getattr(backbone, n)) for n in DECODER)
         rows.append((encoder, _params(backbone) - decoder, _params(backbone), *latencies, _params(model), size / 1e6))
-    head = ("encoder", "encoder params", "backbone params", "ms 320x240 (best)", "ms 640x480 (best)", "CAI2P M8 params",
-            "fp16 ckpt MB")
+    head = (
+        "encoder",
+        "encoder params",
+        "backbone params",
+        "ms 320x240 (best)",
+        "ms 640x480 (best)",
+        "CAI2P M8 params",
+        "fp16 ckpt MB",
+    )
     print(" | ".join(head))
     for name, enc, bb, t_half, t_full, total, mb in rows:
-        print(f"{name} | {enc / 1e6:.3f} M | {bb / 1e6:.3f} M | {t_half * 1e3:.1f} | {t_full * 1e3:.1f} | "
-              f"{total / 1e6:.3f} M | {mb:.1f}")
+        print(
+            f"{name} | {enc / 1e6:.3f} M | {bb / 1e6:.3f} M | {t_half * 1e3:.1f} | {t_full * 1e3:.1f} | "
+            f"{total / 1e6:.3f} M | {mb:.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ focal length, x shift of depth points into the colour camera) this projects the 
 pixels (depth jumps) into the colour image and prints the mean colour-gradient magnitude there: the
 model that puts depth edges on colour edges scores highest. The table in docs/results.md came from it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,7 @@ from ca_i2p_core.data.sevenscenes import SevenScenes
 
 FOCALS = (585.0, 555.0, 540.0, 525.0, 510.0)
 SHIFTS = (0.0, -0.025, -0.05)
-EDGE_JUMP_M = 0.05          # depth gradient (metres per pixel) that counts as an edge
+EDGE_JUMP_M = 0.05  # depth gradient (metres per pixel) that counts as an edge
 
 
 def edge_score(color: np.ndarray, edge_points: np.ndarray, focal: float) -> float:

@@ -1,5 +1,6 @@
 """Collapse check: mean pairwise cosine of a run's coarse patch and node features on two validation pairs
 (1.0 = every feature the same). Usage: python tools/feature_spread.py runs/xs_scratch_m8 runs/xs_shipped_m8 ..."""
+
 import sys
 
 import torch

@@ -5,6 +5,7 @@ and its figure: docs/figures/import_graph.png, one box a package stage, an arrow
 
 test/test_architecture.py checks the same graph (no cycle, imports one way, the ROS package needs rclpy).
 """
+
 from __future__ import annotations
 
 import ast
@@ -14,8 +15,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("ca_i2p_core", "msg_tools", "ca_i2p_ros")
 # a library stage may import stages of its own rank or below (siblings must not form a cycle)
-RANK = {"config": 0, "geometry": 0, "ops": 1, "cloud_io": 1, "data": 2, "model": 2, "matching": 2, "pose": 2,
-        "metrics": 2, "checkpoint": 2, "figures": 2, "registrar": 3, "localization": 4, "training": 4, "cli": 5}
+RANK = {
+    "config": 0,
+    "geometry": 0,
+    "ops": 1,
+    "cloud_io": 1,
+    "data": 2,
+    "model": 2,
+    "matching": 2,
+    "pose": 2,
+    "metrics": 2,
+    "checkpoint": 2,
+    "figures": 2,
+    "registrar": 3,
+    "localization": 4,
+    "training": 4,
+    "cli": 5,
+}
 
 
 def module_name(path: Path) -> str:
@@ -37,7 +53,7 @@ def imports(module: str, top_level_only: bool = False) -> set[str]:
             found |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
-            if node.level:                                          # relative import
+            if node.level:  # relative import
                 package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
                 base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + [base]).strip(".")
             for alias in node.names:
@@ -61,8 +77,10 @@ def stage(module: str) -> str:
 
 def draw(out: Path) -> Path:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     rows = {**{s: r for s, r in RANK.items()}, "msg_tools": 6, "ca_i2p_ros": 7}
     by_row: dict[int, list[str]] = {}
     for s, r in rows.items():
@@ -76,8 +94,16 @@ def draw(out: Path) -> Path:
         ax.annotate("", (x1, y1 + 0.18), (x0, y0 - 0.18), arrowprops={"arrowstyle": "->", "color": "0.6", "lw": 0.8})
     for s, (x, y) in pos.items():
         color = "tab:blue" if s in RANK else "tab:orange"
-        ax.text(x, y, s, ha="center", va="center", fontsize=10, color="white",
-                bbox={"boxstyle": "round", "fc": color, "ec": "none"})
+        ax.text(
+            x,
+            y,
+            s,
+            ha="center",
+            va="center",
+            fontsize=10,
+            color="white",
+            bbox={"boxstyle": "round", "fc": color, "ec": "none"},
+        )
     ax.set_ylim(7.6, -0.6)
     ax.set_xlim(0, 1)
     ax.axis("off")

@@ -5,6 +5,7 @@
 Each argument is LABEL=REPORT.json; a row per report: label, pairs, IR, FMR, RR, PIR, RRE, RTE
 (RRE / RTE are means over registered pairs, '-' when none registered).
 """
+
 from __future__ import annotations
 
 import json
@@ -17,8 +18,14 @@ KEYS = ("IR", "FMR", "RR", "PIR", "RRE", "RTE")
 def row(label: str, path: str) -> str:
     report = json.loads(Path(path).read_text())
     mean = report["mean"]
-    cells = [f"{mean[k]:.3f}" if k == "RTE" and mean.get(k) is not None
-             else f"{mean[k]:.1f}" if mean.get(k) is not None else "-" for k in KEYS]
+    cells = [
+        f"{mean[k]:.3f}"
+        if k == "RTE" and mean.get(k) is not None
+        else f"{mean[k]:.1f}"
+        if mean.get(k) is not None
+        else "-"
+        for k in KEYS
+    ]
     return f"| {label} | {report['pairs']} | " + " | ".join(cells) + " |"
 
 

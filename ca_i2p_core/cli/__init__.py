@@ -4,6 +4,7 @@ Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int`
 imported only when their subcommand runs, so ``ca-i2p build-pairs`` works without ROS or rosbags,
 and ``bag`` / ``replay`` (which live in msg_tools and ca_i2p_ros) are only imported on demand.
 """
+
 from __future__ import annotations
 
 import argparse

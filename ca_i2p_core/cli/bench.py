@@ -20,6 +20,7 @@ GPU memory on CUDA. ``--json`` writes ``{"config", "ablation", "weights", "devic
 {name: {"median", "p90"}}, "RR", "RR_per_scene", "registered", "no_reliable_pose", "per_pair": [{"pair_id",
 "scene", "total_s", "pnp_s", "success", "reason", "RR", "RMSE"}]}}}``.
 """
+
 from __future__ import annotations
 
 import copy
@@ -41,19 +42,39 @@ MATCHERS = (("gos", True), ("topk", False))
 
 def add_arguments(p) -> None:
     p.add_argument("--checkpoint", default=None, help="weights (default: the shipped checkpoint)")
-    p.add_argument("--random-init", action="store_true",
-                   help="time randomly initialised weights of --config / --ablation instead (labelled UNTRAINED)")
+    p.add_argument(
+        "--random-init",
+        action="store_true",
+        help="time randomly initialised weights of --config / --ablation instead (labelled UNTRAINED)",
+    )
     p.add_argument("--config", choices=sorted(PRESETS), default="compact", help="preset of --random-init")
     p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None, help="module switches of --random-init")
-    p.add_argument("--pairs", nargs="+", default=None, metavar="METADATA",
-                   help=f"pairs metadata .pkl files (default: every one in {BENCH_PAIRS}/metadata)")
-    p.add_argument("--data-root", default=None, help="folder the records' paths are relative to "
-                                                     "(default with the shipped pairs: their data/)")
+    p.add_argument(
+        "--pairs",
+        nargs="+",
+        default=None,
+        metavar="METADATA",
+        help=f"pairs metadata .pkl files (default: every one in {BENCH_PAIRS}/metadata)",
+    )
+    p.add_argument(
+        "--data-root",
+        default=None,
+        help="folder the records' paths are relative to (default with the shipped pairs: their data/)",
+    )
     p.add_argument("--max-pairs", type=int, default=0, help="at most N pairs a file, evenly spread (0 = all)")
-    p.add_argument("--solver", nargs="+", default=None,
-                   help="PnP solvers to time side by side, e.g. usac legacy (default: the config's pnp.solver)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override an inference setting (matching, gos, pnp, metric), as in ca-i2p eval")
+    p.add_argument(
+        "--solver",
+        nargs="+",
+        default=None,
+        help="PnP solvers to time side by side, e.g. usac legacy (default: the config's pnp.solver)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override an inference setting (matching, gos, pnp, metric), as in ca-i2p eval",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--runs", type=int, default=1, help="timed registrations per pair and variant")
     p.add_argument("--warmup", type=int, default=1, help="untimed registrations of the first pair per variant")
@@ -122,8 +143,8 @@ def _peak_memory_mb(device) -> float:
     import torch
 
     if str(device).startswith("cuda"):
-        return torch.cuda.max_memory_allocated() / 2 ** 20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0     # Linux reports KiB
+        return torch.cuda.max_memory_allocated() / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True) -> dict:
@@ -154,24 +175,36 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
                 for stage, seconds in res.timings.items():
                     if stage != "total":
                         log[name]["stages"].setdefault(stage, []).append(seconds)
-            m = evaluate_pair(res.pixels, res.points, res.transform if res.success else None, pair,
-                              registrar.cfg.metric)
-            log[name]["per_pair"].append({"pair_id": pair.pair_id, "scene": pair.scene, "total_s": total,
-                                          "pnp_s": res.timings.get("pnp", 0.0), "success": bool(res.success),
-                                          "reason": res.reason, "RR": m["RR"], "RMSE": m["RMSE"]})
+            m = evaluate_pair(
+                res.pixels, res.points, res.transform if res.success else None, pair, registrar.cfg.metric
+            )
+            log[name]["per_pair"].append(
+                {
+                    "pair_id": pair.pair_id,
+                    "scene": pair.scene,
+                    "total_s": total,
+                    "pnp_s": res.timings.get("pnp", 0.0),
+                    "success": bool(res.success),
+                    "reason": res.reason,
+                    "RR": m["RR"],
+                    "RMSE": m["RMSE"],
+                }
+            )
     out = {}
     for name, entry in log.items():
         per_pair = entry["per_pair"]
         scenes = sorted({p["scene"] for p in per_pair})
-        out[name] = {"gos": name.startswith("gos/"), "solver": name.split("/", 1)[1],
-                     "total_s": median_p90(entry["totals"]),
-                     "stages": {stage: median_p90(v) for stage, v in entry["stages"].items()},
-                     "RR": 100.0 * float(np.mean([p["RR"] for p in per_pair])),
-                     "RR_per_scene": {s: 100.0 * float(np.mean([p["RR"] for p in per_pair if p["scene"] == s]))
-                                      for s in scenes},
-                     "registered": sum(p["success"] for p in per_pair),
-                     "no_reliable_pose": sum(p["reason"].startswith(NO_RELIABLE_POSE) for p in per_pair),
-                     "per_pair": per_pair}
+        out[name] = {
+            "gos": name.startswith("gos/"),
+            "solver": name.split("/", 1)[1],
+            "total_s": median_p90(entry["totals"]),
+            "stages": {stage: median_p90(v) for stage, v in entry["stages"].items()},
+            "RR": 100.0 * float(np.mean([p["RR"] for p in per_pair])),
+            "RR_per_scene": {s: 100.0 * float(np.mean([p["RR"] for p in per_pair if p["scene"] == s])) for s in scenes},
+            "registered": sum(p["success"] for p in per_pair),
+            "no_reliable_pose": sum(p["reason"].startswith(NO_RELIABLE_POSE) for p in per_pair),
+            "per_pair": per_pair,
+        }
     return out
 
 
@@ -181,16 +214,22 @@ def format_bench(result: dict) -> str:
     stages = list(dict.fromkeys(s for r in runs.values() for s in r["stages"]))
     width = max(17, *(len(n) + 2 for n in names))
     scenes = ", ".join(f"{s} {n}" for s, n in result["pairs_per_scene"].items())
-    lines = [f"weights {result['weights']} ({result['config']})  device {result['device']}  threads {result['threads']}",
-             f"pairs {result['pairs']} ({scenes})",
-             f"{'median / p90 (s)':<22}" + "".join(f"{n:>{width}}" for n in names)]
+    lines = [
+        f"weights {result['weights']} ({result['config']})  device {result['device']}  threads {result['threads']}",
+        f"pairs {result['pairs']} ({scenes})",
+        f"{'median / p90 (s)':<22}" + "".join(f"{n:>{width}}" for n in names),
+    ]
 
     def row(label, cell):
         lines.append(f"{label:<22}" + "".join(f"{cell(runs[n]):>{width}}" for n in names))
 
     for stage in stages:
-        row(stage, lambda r, s=stage: f"{r['stages'][s]['median']:.3f} / {r['stages'][s]['p90']:.3f}"
-            if s in r["stages"] else "-")
+        row(
+            stage,
+            lambda r, s=stage: (
+                f"{r['stages'][s]['median']:.3f} / {r['stages'][s]['p90']:.3f}" if s in r["stages"] else "-"
+            ),
+        )
     row("end to end", lambda r: f"{r['total_s']['median']:.3f} / {r['total_s']['p90']:.3f}")
     row("RR (%)", lambda r: f"{r['RR']:.1f}")
     for scene in result["pairs_per_scene"]:
@@ -198,8 +237,10 @@ def format_bench(result: dict) -> str:
     row("registered", lambda r: f"{r['registered']}")
     row("no reliable pose", lambda r: f"{r['no_reliable_pose']}")
     ratios = ", ".join(f"{s} {x:.2f}x" for s, x in result["gos_topk_ratio"].items())
-    lines.append(f"GOS / top-k end-to-end median: {ratios} (the paper's GOS: 2.2x)   "
-                 f"peak memory {result['peak_memory_mb']:.0f} MB")
+    lines.append(
+        f"GOS / top-k end-to-end median: {ratios} (the paper's GOS: 2.2x)   "
+        f"peak memory {result['peak_memory_mb']:.0f} MB"
+    )
     return "\n".join(lines)
 
 
@@ -213,19 +254,28 @@ def run(args) -> int:
         if not pairs:
             raise ValueError(f"no pairs in {', '.join(files)}")
         cfg, weights, registrars = build_registrars(args)
-    except ValueError as err:                # bad metadata / checkpoint / --set / flags: named in the message
+    except ValueError as err:  # bad metadata / checkpoint / --set / flags: named in the message
         print(f"ca-i2p bench: {err}", file=sys.stderr)
         return 2
     runs = time_pairs(registrars, pairs, args.runs, args.warmup, args.device, progress=not args.no_progress)
     solvers = list(dict.fromkeys(r["solver"] for r in runs.values()))
-    result = {"config": cfg.name, "ablation": args.ablation, "weights": weights, "device": str(args.device),
-              "threads": torch.get_num_threads(), "metadata": files, "data_root": str(root), "pairs": len(pairs),
-              "pairs_per_scene": {s: sum(p.scene == s for p in pairs) for s in dict.fromkeys(p.scene for p in pairs)},
-              "image_sizes": sorted({(int(p.image.shape[1]), int(p.image.shape[0])) for p in pairs}),
-              "peak_memory_mb": round(_peak_memory_mb(args.device), 1),
-              "gos_topk_ratio": {s: runs[f"gos/{s}"]["total_s"]["median"] / runs[f"topk/{s}"]["total_s"]["median"]
-                                 for s in solvers},
-              "runs": runs}
+    result = {
+        "config": cfg.name,
+        "ablation": args.ablation,
+        "weights": weights,
+        "device": str(args.device),
+        "threads": torch.get_num_threads(),
+        "metadata": files,
+        "data_root": str(root),
+        "pairs": len(pairs),
+        "pairs_per_scene": {s: sum(p.scene == s for p in pairs) for s in dict.fromkeys(p.scene for p in pairs)},
+        "image_sizes": sorted({(int(p.image.shape[1]), int(p.image.shape[0])) for p in pairs}),
+        "peak_memory_mb": round(_peak_memory_mb(args.device), 1),
+        "gos_topk_ratio": {
+            s: runs[f"gos/{s}"]["total_s"]["median"] / runs[f"topk/{s}"]["total_s"]["median"] for s in solvers
+        },
+        "runs": runs,
+    }
     print(format_bench(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,7 @@ correspondence overlay per pair (green: 3D error under the IR threshold against 
 above it, as the paper's Fig. 5) for up to ``--max-figures`` pairs, failures first, and a t-SNE of the
 coarse image and point features with their MMD (Fig. 4) for the first pair.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,13 +26,21 @@ def add_arguments(p) -> None:
     p.add_argument("--figures", default=None, help="write correspondence overlays and a feature t-SNE here")
     p.add_argument("--max-figures", type=int, default=12, help="at most this many overlays (failures first)")
     p.add_argument("--max-pairs", type=int, default=0, help="evaluate at most N pairs, evenly spread (0 = all)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override an inference setting of the checkpoint's config (matching, gos, pnp, metric), "
-                        "e.g. gos.readout=mutual_argmax or gos.enabled=false; repeatable")
-    p.add_argument("--export", default=None,
-                   help="also write an fp16 weights-only copy of the checkpoint with this report and the --set "
-                        "values embedded "
-                        "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override an inference setting of the checkpoint's config (matching, gos, pnp, metric), "
+        "e.g. gos.readout=mutual_argmax or gos.enabled=false; repeatable",
+    )
+    p.add_argument(
+        "--export",
+        default=None,
+        help="also write an fp16 weights-only copy of the checkpoint with this report and the --set "
+        "values embedded "
+        "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)",
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true")
@@ -48,13 +57,26 @@ def write_overlays(outcomes: list, folder: Path, threshold: float, limit: int) -
     failures_first = sorted(outcomes, key=lambda o: bool(o.metrics.get("RR")))
     paths = []
     for o in failures_first[:limit]:
-        inl = correspondence_errors(o.result.pixels, o.result.points, o.pair.cloud_to_image, o.pair.depth,
-                                    o.pair.K) < threshold
+        inl = (
+            correspondence_errors(o.result.pixels, o.result.points, o.pair.cloud_to_image, o.pair.depth, o.pair.K)
+            < threshold
+        )
         status = "registered" if o.metrics.get("RR") else "FAILED"
         title = f"{o.pair.pair_id} (overlap {o.pair.overlap:.2f}) {status}"
         name = f"{'ok' if o.metrics.get('RR') else 'fail'}_{_safe_name(o.pair.pair_id)}.png"
-        paths.append(correspondence_figure(folder / name, o.pair.image, o.pair.K, o.pair.points,
-                                           o.pair.cloud_to_image, o.result.pixels, o.result.points, inl, title))
+        paths.append(
+            correspondence_figure(
+                folder / name,
+                o.pair.image,
+                o.pair.K,
+                o.pair.points,
+                o.pair.cloud_to_image,
+                o.result.pixels,
+                o.result.points,
+                inl,
+                title,
+            )
+        )
     return paths
 
 
@@ -62,8 +84,9 @@ def write_tsne(registrar, pair, folder: Path) -> float:
     from ca_i2p_core.figures import tsne_figure
 
     image_feats, point_feats = registrar.coarse_features(pair.image, pair.K, pair.points)
-    return tsne_figure(folder / f"tsne_{_safe_name(pair.pair_id)}.png", image_feats, point_feats,
-                       title="coarse features")
+    return tsne_figure(
+        folder / f"tsne_{_safe_name(pair.pair_id)}.png", image_feats, point_feats, title="coarse features"
+    )
 
 
 def run(args) -> int:
@@ -82,13 +105,12 @@ def run(args) -> int:
         records = spread_subset(read_metadata(args.metadata), args.max_pairs)
         # metrics of random weights would be misleading: unlike Registrar, eval has no untrained fallback
         registrar = Registrar.from_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, device=args.device)
-        apply_overrides(registrar.cfg, args.set)     # the model reads the same config object
+        apply_overrides(registrar.cfg, args.set)  # the model reads the same config object
     except ValueError as err:
         print(f"ca-i2p eval: {err}", file=sys.stderr)
         return 2
     cfg = registrar.cfg
-    report, outcomes = evaluate_records(registrar, args.data_root, records, cfg.metric,
-                                        progress=not args.no_progress)
+    report, outcomes = evaluate_records(registrar, args.data_root, records, cfg.metric, progress=not args.no_progress)
     report["checkpoint"] = str(args.checkpoint or "shipped")
     report["metadata"] = str(args.metadata)
     report["overrides"] = list(args.set)
@@ -109,9 +131,8 @@ def run(args) -> int:
         from ca_i2p_core.checkpoint import export_checkpoint
         from ca_i2p_core.training.trainer import describe_data
 
-        embedded = {**report, "data": describe_data(records, args.metadata, args.data_root),
-                    "device": args.device}
+        embedded = {**report, "data": describe_data(records, args.metadata, args.data_root), "device": args.device}
         # the shipped config carries the --set values the report was measured with
         path = export_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, args.export, embedded, cfg=cfg)
-        print(f"exported {path} ({path.stat().st_size / 2 ** 20:.1f} MiB, float16)")
+        print(f"exported {path} ({path.stat().st_size / 2**20:.1f} MiB, float16)")
     return 0

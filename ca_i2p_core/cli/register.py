@@ -4,6 +4,7 @@
 
 Exit status: 0 registered, 1 registration failed (the reason is printed), 2 bad input.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,10 +27,16 @@ def add_arguments(p) -> None:
 
 def result_to_dict(res) -> dict:
     T = np.asarray(res.transform, dtype=np.float64)
-    out = {"success": bool(res.success), "reason": res.reason, "transform": T.tolist(),
-           "num_correspondences": int(res.num_correspondences), "num_inliers": int(res.num_inliers),
-           "inlier_ratio": float(res.num_inliers / res.num_correspondences) if res.num_correspondences else 0.0,
-           "timings_s": {k: float(v) for k, v in res.timings.items()}, "warnings": list(res.warnings)}
+    out = {
+        "success": bool(res.success),
+        "reason": res.reason,
+        "transform": T.tolist(),
+        "num_correspondences": int(res.num_correspondences),
+        "num_inliers": int(res.num_inliers),
+        "inlier_ratio": float(res.num_inliers / res.num_correspondences) if res.num_correspondences else 0.0,
+        "timings_s": {k: float(v) for k, v in res.timings.items()},
+        "warnings": list(res.warnings),
+    }
     if res.success:
         out["translation"] = T[:3, 3].tolist()
         out["quaternion_wxyz"] = geometry.matrix_to_quat(T[:3, :3]).tolist()
@@ -43,19 +50,27 @@ def result_to_dict(res) -> dict:
 
 def print_result(d: dict) -> None:
     if not d["success"]:
-        print(f"registration FAILED: {d['reason']} ({d['num_correspondences']} correspondences, "
-              f"{d['num_inliers']} inliers)")
+        print(
+            f"registration FAILED: {d['reason']} ({d['num_correspondences']} correspondences, "
+            f"{d['num_inliers']} inliers)"
+        )
     else:
         print("T_cam_cloud =")
         for row in d["transform"]:
             print("  " + " ".join(f"{v:+.6f}" for v in row))
-        print(f"translation (m) {np.round(d['translation'], 4).tolist()}  quaternion wxyz "
-              f"{np.round(d['quaternion_wxyz'], 5).tolist()}")
-        print(f"{d['num_inliers']} PnP inliers of {d['num_correspondences']} correspondences "
-              f"({100 * d['inlier_ratio']:.1f} %)")
+        print(
+            f"translation (m) {np.round(d['translation'], 4).tolist()}  quaternion wxyz "
+            f"{np.round(d['quaternion_wxyz'], 5).tolist()}"
+        )
+        print(
+            f"{d['num_inliers']} PnP inliers of {d['num_correspondences']} correspondences "
+            f"({100 * d['inlier_ratio']:.1f} %)"
+        )
         if "sigma_translation_m" in d:
-            print(f"1-sigma: position {np.round(d['sigma_translation_m'], 4).tolist()} m, rotation "
-                  f"{np.round(d['sigma_rotation_deg'], 3).tolist()} deg")
+            print(
+                f"1-sigma: position {np.round(d['sigma_translation_m'], 4).tolist()} m, rotation "
+                f"{np.round(d['sigma_rotation_deg'], 3).tolist()} deg"
+            )
     print("timings (s): " + ", ".join(f"{k} {v:.3f}" for k, v in d["timings_s"].items()))
     for note in d["warnings"]:
         print(f"warning: {note}")
@@ -72,7 +87,7 @@ def run(args) -> int:
         cloud = read_cloud(args.cloud)
         registrar = Registrar.from_checkpoint(args.checkpoint, device=args.device)
         res = registrar.register(image, K, cloud)
-    except ValueError as err:      # CheckpointError / DataError / CloudFormatError / GeometryError are ValueErrors
+    except ValueError as err:  # CheckpointError / DataError / CloudFormatError / GeometryError are ValueErrors
         print(f"ca-i2p register: {err}", file=sys.stderr)
         return 2
     d = result_to_dict(res)

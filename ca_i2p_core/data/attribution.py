@@ -1,5 +1,6 @@
 """Where each dataset's frames come from and under which terms (shared/data/README.md): written into
 every checkpoint trained on them and every bag converted from them."""
+
 from __future__ import annotations
 
 BY_DATASET = {

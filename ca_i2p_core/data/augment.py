@@ -15,6 +15,7 @@ Every number and probability is in ``AugmentConfig``; every draw comes from the 
 
 Pixels and point indices change: ground truth must be computed on the result (``PairDataset`` does).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -69,11 +70,12 @@ def _motion_kernel(rng: np.random.Generator, cfg) -> np.ndarray:
 def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
     """(H, W, 3) uint8 RGB -> a new (H, W, 3) uint8 RGB image of the same shape."""
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"photometric augmentation: expected an (H, W, 3) uint8 RGB image, "
-                         f"got {image.dtype} {image.shape}")
+        raise ValueError(
+            f"photometric augmentation: expected an (H, W, 3) uint8 RGB image, got {image.dtype} {image.shape}"
+        )
     out = np.clip(_color(image.astype(np.float32), rng, cfg), 0, 255).astype(np.uint8)
     if _draw(rng, cfg.gamma_prob):
-        gamma = np.exp(_uniform(rng, np.log(cfg.gamma)))          # log-uniform: as likely darker as brighter
+        gamma = np.exp(_uniform(rng, np.log(cfg.gamma)))  # log-uniform: as likely darker as brighter
         out = cv2.LUT(out, (255.0 * (np.arange(256) / 255.0) ** gamma + 0.5).astype(np.uint8))
     if _draw(rng, cfg.blur_prob):
         out = cv2.GaussianBlur(out, (0, 0), _uniform(rng, cfg.blur_sigma))
@@ -81,7 +83,7 @@ def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
         out = cv2.filter2D(out, -1, _motion_kernel(rng, cfg))
     if _draw(rng, cfg.noise_prob):
         noise = _NORMAL[rng.integers(0, len(_NORMAL), out.shape, dtype=np.uint16)]
-        out = cv2.add(out, noise * np.float32(_uniform(rng, cfg.noise_sigma)), dtype=cv2.CV_8U)   # saturating
+        out = cv2.add(out, noise * np.float32(_uniform(rng, cfg.noise_sigma)), dtype=cv2.CV_8U)  # saturating
     if _draw(rng, cfg.jpeg_prob):
         quality = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
         _, buf = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
@@ -92,17 +94,19 @@ def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
 @dataclass
 class View:
     """An image / depth pair seen by a zoomed and rolled camera."""
-    image: np.ndarray            # (H, W, 3) uint8, border pixels replicated
-    depth: np.ndarray            # (H, W) float32 metres, 0 = invalid or from outside the input
-    K: np.ndarray                # (3, 3) new intrinsics
-    cloud_to_image: np.ndarray   # (4, 4) Rz @ T_cam_cloud
-    pixel_map: np.ndarray        # (2, 3) affine map old pixel (u, v, 1) -> new pixel
+
+    image: np.ndarray  # (H, W, 3) uint8, border pixels replicated
+    depth: np.ndarray  # (H, W) float32 metres, 0 = invalid or from outside the input
+    K: np.ndarray  # (3, 3) new intrinsics
+    cloud_to_image: np.ndarray  # (4, 4) Rz @ T_cam_cloud
+    pixel_map: np.ndarray  # (2, 3) affine map old pixel (u, v, 1) -> new pixel
     zoom: float
-    roll_deg: float              # rotation of the camera about its optical axis
+    roll_deg: float  # rotation of the camera about its optical axis
 
 
-def warp_view(image: np.ndarray, depth: np.ndarray, K: np.ndarray, cloud_to_image: np.ndarray,
-              rng: np.random.Generator, cfg) -> View | None:
+def warp_view(
+    image: np.ndarray, depth: np.ndarray, K: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, cfg
+) -> View | None:
     """Random zoom / crop and in-plane rotation; None when neither was drawn (nothing changes)."""
     if image.shape[:2] != depth.shape:
         raise ValueError(f"view augmentation: image {image.shape[:2]} and depth {depth.shape} differ in size")
@@ -118,10 +122,16 @@ def warp_view(image: np.ndarray, depth: np.ndarray, K: np.ndarray, cloud_to_imag
     K_new[:2, 2] -= (x0, y0)
     a = np.radians(roll)
     Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    pixel_map = (K_new @ Rz @ np.linalg.inv(K))[:2]        # last row is (0, 0, 1): affine
+    pixel_map = (K_new @ Rz @ np.linalg.inv(K))[:2]  # last row is (0, 0, 1): affine
     new_image = cv2.warpAffine(image, pixel_map, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    new_depth = cv2.warpAffine(np.ascontiguousarray(depth, dtype=np.float32), pixel_map, (w, h),
-                               flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    new_depth = cv2.warpAffine(
+        np.ascontiguousarray(depth, dtype=np.float32),
+        pixel_map,
+        (w, h),
+        flags=cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
+    )
     return View(new_image, new_depth, K_new, geo.make_pose(Rz, np.zeros(3)) @ cloud_to_image, pixel_map, zoom, roll)
 
 
@@ -136,16 +146,16 @@ def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random
         keep[geo.random_subset(n, max(1, round(_uniform(rng, cfg.density_keep) * n)), rng)] = True
         changed = True
     if _draw(rng, cfg.dropout_prob) and n:
-        floor = (1.0 - cfg.dropout_max_share) * keep.sum()     # the balls remove at most this share
+        floor = (1.0 - cfg.dropout_max_share) * keep.sum()  # the balls remove at most this share
         for _ in range(int(rng.integers(cfg.dropout_balls[0], cfg.dropout_balls[1] + 1))):
             centre = points[rng.choice(np.nonzero(keep)[0])]
             inside = np.sum((points - centre) ** 2, axis=1) < _uniform(rng, cfg.dropout_radius) ** 2
-            if (keep & ~inside).sum() >= floor:                 # else skip this ball
+            if (keep & ~inside).sum() >= floor:  # else skip this ball
                 keep &= ~inside
                 changed = True
     out = points[keep] if not keep.all() else points
     if _draw(rng, cfg.depth_noise_prob) and len(out):
-        centre = geo.invert(cloud_to_image)[:3, 3]          # camera centre in the cloud frame
+        centre = geo.invert(cloud_to_image)[:3, 3]  # camera centre in the cloud frame
         ray = out.astype(np.float64) - centre
         dist = np.linalg.norm(ray, axis=1, keepdims=True)
         step = rng.standard_normal((len(out), 1)) * cfg.depth_noise * dist

@@ -15,6 +15,7 @@ only every 50th frame) and is skipped when it has none.
 Images are copied (byte for byte), depth is written as millimetre PNG aligned with the image under
 the recorded K (the raw depth for calibration 'none'), clouds as float32 ``.npy``.
 """
+
 from __future__ import annotations
 
 import json
@@ -43,16 +44,16 @@ class BuildOptions:
     dataset: str
     root: str
     out: str
-    scenes: list = field(default_factory=list)      # empty: every scene of the split found under root
+    scenes: list = field(default_factory=list)  # empty: every scene of the split found under root
     split: str = "all"
-    frames: tuple | None = None                     # [A, B) or None for all
-    frames_per_fragment: int | None = None          # None: DataConfig.fragment_frames
-    image_stride: int | None = None                 # None: DataConfig.image_stride
-    min_overlap: float | None = None                # None: the paper's threshold of the dataset
-    voxel_size: float | None = None                 # None: DataConfig.fragment_voxel
-    calibration: str = "none"                       # 7-Scenes only
-    depth_scale: float | None = None                # frames layout only; None: DataConfig.frames_depth_scale
-    name: str | None = None                         # metadata/<name>.pkl; None: the split
+    frames: tuple | None = None  # [A, B) or None for all
+    frames_per_fragment: int | None = None  # None: DataConfig.fragment_frames
+    image_stride: int | None = None  # None: DataConfig.image_stride
+    min_overlap: float | None = None  # None: the paper's threshold of the dataset
+    voxel_size: float | None = None  # None: DataConfig.fragment_voxel
+    calibration: str = "none"  # 7-Scenes only
+    depth_scale: float | None = None  # frames layout only; None: DataConfig.frames_depth_scale
+    name: str | None = None  # metadata/<name>.pkl; None: the split
 
 
 def parse_frames(text: str | None) -> tuple | None:
@@ -90,8 +91,9 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
         make = lambda s, q: rgbdv2.RGBDScenesV2(root, s, cfg)  # noqa: E731
     elif opts.dataset == "frames":
         if opts.split != "all":
-            raise DataError(f"the frames layout has no official splits; got --split {opts.split!r} "
-                            "(use --scenes and --frames)")
+            raise DataError(
+                f"the frames layout has no official splits; got --split {opts.split!r} (use --scenes and --frames)"
+            )
         found = frames_layout.scene_sequences(root, opts.scenes or None)
         missing = []
         make = lambda s, q: frames_layout.FramesSequence(root, s, q, cfg, opts.depth_scale)  # noqa: E731
@@ -99,11 +101,15 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
         raise DataError(f"unknown dataset {opts.dataset!r}; expected one of {DATASETS}")
     if missing and opts.scenes:
         shown = ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
-        print(f"build-pairs: {len(missing)} folders of split {opts.split!r} not under {root}, skipped ({shown})",
-              file=sys.stderr)
+        print(
+            f"build-pairs: {len(missing)} folders of split {opts.split!r} not under {root}, skipped ({shown})",
+            file=sys.stderr,
+        )
     if not found:
-        raise DataError(f"{root}: none of the {opts.dataset} folders of split {opts.split!r} found "
-                        f"(looked for {', '.join(missing) or 'any scene'})")
+        raise DataError(
+            f"{root}: none of the {opts.dataset} folders of split {opts.split!r} found "
+            f"(looked for {', '.join(missing) or 'any scene'})"
+        )
     return [make(s, q) for s, q in found]
 
 
@@ -146,8 +152,11 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
     n_frag = opts.frames_per_fragment or cfg.fragment_frames
     stride = opts.image_stride or cfg.image_stride
     voxel = opts.voxel_size or cfg.fragment_voxel
-    default_overlap = {"7scenes": cfg.min_overlap_7scenes, "rgbdv2": cfg.min_overlap_rgbdv2,
-                       "frames": cfg.min_overlap_frames}.get(opts.dataset)
+    default_overlap = {
+        "7scenes": cfg.min_overlap_7scenes,
+        "rgbdv2": cfg.min_overlap_rgbdv2,
+        "frames": cfg.min_overlap_frames,
+    }.get(opts.dataset)
     min_overlap = default_overlap if opts.min_overlap is None else opts.min_overlap
     calibration = opts.calibration if opts.dataset == "7scenes" else "registered"
     if n_frag < 1 or stride < 1 or voxel <= 0:
@@ -172,21 +181,31 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
             pixels, pixel_points = gt.depth_pixels(depth, frame.K, cfg.overlap_pixel_stride)
             for members, pts, pose, tree in fused:
                 T = geo.invert(frame.pose) @ pose
-                ov = gt.pixel_overlap(pixels, pixel_points, pts.astype(np.float64), tree, T, frame.K,
-                                      cfg.gt_dist_3d, cfg.gt_dist_2d)
+                ov = gt.pixel_overlap(
+                    pixels, pixel_points, pts.astype(np.float64), tree, T, frame.K, cfg.gt_dist_3d, cfg.gt_dist_2d
+                )
                 all_overlaps.append(ov)
                 if ov < min_overlap:
                     continue
                 kept_images[index] = (frame, depth)
-                records.append(dict(
-                    scene_name=source.scene, image_file=f"{rel}/frame-{index:06d}.color{Path(frame.color_path).suffix}",
-                    depth_file=f"{rel}/frame-{index:06d}.depth.png",
-                    cloud_file=f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy",
-                    overlap=float(ov), cloud_to_image=T,
-                    pair_id=f"{rel}/{index:06d}/{members[0]:06d}-{n_frag:03d}f", dataset=source.dataset,
-                    sequence=getattr(source, "sequence", ""), image_frame=int(index),
-                    cloud_frames=[int(i) for i in members], calibration=calibration,
-                    fragment_voxel=float(voxel), depth_scale=1000.0))
+                records.append(
+                    dict(
+                        scene_name=source.scene,
+                        image_file=f"{rel}/frame-{index:06d}.color{Path(frame.color_path).suffix}",
+                        depth_file=f"{rel}/frame-{index:06d}.depth.png",
+                        cloud_file=f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy",
+                        overlap=float(ov),
+                        cloud_to_image=T,
+                        pair_id=f"{rel}/{index:06d}/{members[0]:06d}-{n_frag:03d}f",
+                        dataset=source.dataset,
+                        sequence=getattr(source, "sequence", ""),
+                        image_frame=int(index),
+                        cloud_frames=[int(i) for i in members],
+                        calibration=calibration,
+                        fragment_voxel=float(voxel),
+                        depth_scale=1000.0,
+                    )
+                )
         used = {r["cloud_file"] for r in records if r["scene_name"] == source.scene}
         for members, pts, _, _ in fused:
             path = f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy"
@@ -201,9 +220,21 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
             write_depth_mm(data_dir / rel / f"frame-{index:06d}.depth.png", depth)
     name = opts.name or opts.split
     write_metadata(Path(opts.out) / "metadata" / f"{name}.pkl", records)
-    summary = _summary(opts, records, all_overlaps, cloud_sizes, fragment_counts,
-                       dict(frames_per_fragment=n_frag, image_stride=stride, voxel_size=voxel,
-                            min_overlap=min_overlap, calibration=calibration, name=name))
+    summary = _summary(
+        opts,
+        records,
+        all_overlaps,
+        cloud_sizes,
+        fragment_counts,
+        dict(
+            frames_per_fragment=n_frag,
+            image_stride=stride,
+            voxel_size=voxel,
+            min_overlap=min_overlap,
+            calibration=calibration,
+            name=name,
+        ),
+    )
     with open(Path(opts.out) / "metadata" / f"{name}.summary.json", "w") as f:
         json.dump(summary, f, indent=2)
     return records, summary
@@ -214,8 +245,10 @@ def _write_intrinsics(path: Path, K: np.ndarray) -> None:
     if path.is_file():
         old = read_intrinsics_txt(path)
         if not np.allclose(old, K):
-            raise DataError(f"{path}: holds intrinsics {old.tolist()} but this run uses {K.tolist()}; "
-                            "write a different calibration into a different --out")
+            raise DataError(
+                f"{path}: holds intrinsics {old.tolist()} but this run uses {K.tolist()}; "
+                "write a different calibration into a different --out"
+            )
         return
     write_intrinsics_txt(path, K)
 
@@ -231,23 +264,35 @@ def _summary(opts, records, overlaps, cloud_sizes, fragment_counts, params) -> d
         return {"min": int(np.min(a)), "median": int(np.median(a)), "max": int(np.max(a))} if len(a) else {}
 
     return dict(
-        dataset=opts.dataset, root=str(opts.root), split=opts.split, frames=list(opts.frames) if opts.frames else None,
-        **params, pairs=len(records), candidates=len(overlaps), per_scene=per_scene,
-        overlap_bins=HIST_BINS.tolist(), overlap_hist_kept=hist(kept), overlap_hist_candidates=hist(overlaps),
-        overlap_mean=float(kept.mean()) if len(kept) else None, clouds=len(cloud_sizes),
-        points_per_cloud=stats(cloud_sizes), frames_per_cloud=stats(fragment_counts))
+        dataset=opts.dataset,
+        root=str(opts.root),
+        split=opts.split,
+        frames=list(opts.frames) if opts.frames else None,
+        **params,
+        pairs=len(records),
+        candidates=len(overlaps),
+        per_scene=per_scene,
+        overlap_bins=HIST_BINS.tolist(),
+        overlap_hist_kept=hist(kept),
+        overlap_hist_candidates=hist(overlaps),
+        overlap_mean=float(kept.mean()) if len(kept) else None,
+        clouds=len(cloud_sizes),
+        points_per_cloud=stats(cloud_sizes),
+        frames_per_cloud=stats(fragment_counts),
+    )
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"{s['pairs']} pairs of {s['candidates']} candidates ({s['dataset']}, split {s['split']}, "
-             f"frames {s['frames'] or 'all'}, {s['frames_per_fragment']} frames a fragment, image every "
-             f"{s['image_stride']}, voxel {s['voxel_size']} m, overlap >= {s['min_overlap']}, calibration "
-             f"{s['calibration']})",
-             "per scene: " + ", ".join(f"{k} {v}" for k, v in s["per_scene"].items()),
-             f"clouds: {s['clouds']}, points per cloud {s['points_per_cloud']}, frames per cloud "
-             f"{s['frames_per_cloud']}", "overlap      kept  candidates"]
+    lines = [
+        f"{s['pairs']} pairs of {s['candidates']} candidates ({s['dataset']}, split {s['split']}, "
+        f"frames {s['frames'] or 'all'}, {s['frames_per_fragment']} frames a fragment, image every "
+        f"{s['image_stride']}, voxel {s['voxel_size']} m, overlap >= {s['min_overlap']}, calibration "
+        f"{s['calibration']})",
+        "per scene: " + ", ".join(f"{k} {v}" for k, v in s["per_scene"].items()),
+        f"clouds: {s['clouds']}, points per cloud {s['points_per_cloud']}, frames per cloud {s['frames_per_cloud']}",
+        "overlap      kept  candidates",
+    ]
     bins = s["overlap_bins"]
     for i, (k, c) in enumerate(zip(s["overlap_hist_kept"], s["overlap_hist_candidates"], strict=True)):
         lines.append(f"  {bins[i]:.1f}-{bins[i + 1]:.1f}  {k:6d}  {c:10d}")
     return "\n".join(lines)
-

@@ -30,6 +30,7 @@ Ground truth is cached next to the cloud only when the sample is deterministic (
 cloud already under the cap that 1-2 left unchanged: the cache key knows neither K nor the pose);
 otherwise it is matched afresh (~0.1 s for 40k points).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -110,10 +111,18 @@ class PairDataset(Dataset):
             changed = view is not None or cloud_changed
         cache_file = None
         if self.cache and not changed and (keep is None or not self.train):
-            cache_file = gt.cache_path(self.data_root / record["cloud_file"], pair.pair_id, len(points),
-                                       gt.points_digest(points), d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
-        pixels, idx = gt.cached_correspondences(cache_file, depth, K, points, transform,
-                                                d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride)
+            cache_file = gt.cache_path(
+                self.data_root / record["cloud_file"],
+                pair.pair_id,
+                len(points),
+                gt.points_digest(points),
+                d.gt_dist_3d,
+                d.gt_dist_2d,
+                d.pixel_stride,
+            )
+        pixels, idx = gt.cached_correspondences(
+            cache_file, depth, K, points, transform, d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride
+        )
         if augmented:
             image = aug.photometric(image, rng, self.cfg.augment)
         if self.train:

@@ -4,6 +4,7 @@ A frame carries the colour image, the depth map of the depth camera, the ground-
 colour camera and the calibration between the two cameras, so that every consumer (pair building,
 ground truth, bag writing) moves depth into the image with one call instead of re-deriving it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,15 +45,17 @@ def read_depth_raw(path: Path, shape: tuple[int, int] | None = None) -> np.ndarr
     if raw is None:
         raise DataError(f"{path}: not a readable image; expected a 16-bit depth PNG")
     if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise DataError(f"{path}: depth image is {raw.dtype} with shape {raw.shape}; "
-                        "expected a single-channel uint16 PNG")
+        raise DataError(
+            f"{path}: depth image is {raw.dtype} with shape {raw.shape}; expected a single-channel uint16 PNG"
+        )
     if shape is not None and raw.shape != tuple(shape):
         raise DataError(f"{path}: depth image is {raw.shape[1]}x{raw.shape[0]}, expected {shape[1]}x{shape[0]}")
     return raw
 
 
-def read_depth(path: Path, scale: float, max_depth: float, invalid_values=(0, 65535),
-               shape: tuple[int, int] | None = None) -> np.ndarray:
+def read_depth(
+    path: Path, scale: float, max_depth: float, invalid_values=(0, 65535), shape: tuple[int, int] | None = None
+) -> np.ndarray:
     """Depth PNG -> (H, W) float32 metres, 0 where invalid or farther than ``max_depth``."""
     return geo.depth_to_meters(read_depth_raw(path, shape), scale, max_depth, invalid_values)
 
@@ -66,7 +69,7 @@ def write_depth_mm(path: Path, depth_m: np.ndarray) -> None:
         raise DataError(f"{path}: could not write the depth PNG")
 
 
-POSE_TOLERANCE = 1e-3   # datasets store rotations to ~1e-4; anything worse is a broken file
+POSE_TOLERANCE = 1e-3  # datasets store rotations to ~1e-4; anything worse is a broken file
 
 
 def check_pose(T: np.ndarray, path) -> np.ndarray:
@@ -111,8 +114,9 @@ def write_intrinsics_txt(path: Path, K: np.ndarray) -> None:
     np.savetxt(path, np.asarray(K, dtype=np.float64), fmt="%.18e")
 
 
-def register_depth(depth: np.ndarray, K_depth: np.ndarray, depth_to_color: np.ndarray,
-                   K_color: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def register_depth(
+    depth: np.ndarray, K_depth: np.ndarray, depth_to_color: np.ndarray, K_color: np.ndarray, shape: tuple[int, int]
+) -> np.ndarray:
     """Render a depth-camera depth map into the colour camera (nearest surface wins, holes stay 0)."""
     if np.allclose(depth_to_color, np.eye(4)) and np.allclose(K_depth, K_color) and depth.shape == tuple(shape):
         return depth.astype(np.float32, copy=True)
@@ -136,11 +140,12 @@ class RGBDFrame:
     ``depth`` is in the depth camera; ``depth_to_color`` = ``T_color_depth``, so the depth camera's
     pose is ``pose @ depth_to_color`` (the identity when the cameras are taken to coincide).
     """
-    color: np.ndarray                 # (H, W, 3) uint8 RGB
-    depth: np.ndarray                 # (H, W) float32 metres in the depth camera, 0 = invalid
-    pose: np.ndarray                  # (4, 4) T_world_color
-    K: np.ndarray                     # (3, 3) colour intrinsics
-    K_depth: np.ndarray               # (3, 3) depth intrinsics
+
+    color: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) float32 metres in the depth camera, 0 = invalid
+    pose: np.ndarray  # (4, 4) T_world_color
+    K: np.ndarray  # (3, 3) colour intrinsics
+    K_depth: np.ndarray  # (3, 3) depth intrinsics
     depth_to_color: np.ndarray = field(default_factory=lambda: np.eye(4))  # T_color_depth
     dataset: str = ""
     scene: str = ""

@@ -9,6 +9,7 @@
 Frame numbers keep their source's numbering and may have gaps. 7-Scenes uses the same file names
 (``sevenscenes.py`` builds on ``FrameFolder``) but its depth is not registered to its colour.
 """
+
 from __future__ import annotations
 
 import re
@@ -36,8 +37,9 @@ class FrameFolder:
             raise DataError(f"{self.folder}: sequence folder not found (expected <root>/<scene>/<seq>)")
         self.indices = sorted(int(m.group(1)) for p in self.folder.iterdir() if (m := FRAME_RE.match(p.name)))
         if not self.indices:
-            raise DataError(f"{self.folder}: no frames (expected frame-NNNNNN.pose.txt, .depth.png, "
-                            ".color.png or .color.jpg)")
+            raise DataError(
+                f"{self.folder}: no frames (expected frame-NNNNNN.pose.txt, .depth.png, .color.png or .color.jpg)"
+            )
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -54,8 +56,15 @@ class FrameFolder:
 class FramesSequence(FrameFolder):
     """One sequence of a scene in the frames layout (depth registered to colour, one K for both)."""
 
-    def __init__(self, root, scene: str, sequence: str, cfg: DataConfig | None = None,
-                 depth_scale: float | None = None, K: np.ndarray | None = None):
+    def __init__(
+        self,
+        root,
+        scene: str,
+        sequence: str,
+        cfg: DataConfig | None = None,
+        depth_scale: float | None = None,
+        K: np.ndarray | None = None,
+    ):
         super().__init__(root, scene, sequence, cfg)
         self.depth_scale = self.cfg.frames_depth_scale if depth_scale is None else float(depth_scale)
         if self.depth_scale <= 0:
@@ -73,13 +82,23 @@ class FramesSequence(FrameFolder):
     def frame(self, index: int, color: bool = True) -> RGBDFrame:
         """The frame; ``color=False`` skips decoding the image (fragment fusion needs only depth)."""
         depth = self.depth(index)
-        self._shape = self._shape or depth.shape          # every frame of a sequence has the first one's size
+        self._shape = self._shape or depth.shape  # every frame of a sequence has the first one's size
         color_path = self.path(index, "color")
         img = read_color(color_path, depth.shape) if color else np.zeros(depth.shape + (3,), np.uint8)
-        return RGBDFrame(color=img, depth=depth, pose=self.pose(index), K=self.K, K_depth=self.K,
-                         dataset=self.dataset, scene=self.scene, sequence=self.sequence, index=index,
-                         color_path=str(color_path), depth_path=str(self.path(index, "depth")),
-                         calibration=self.calibration)
+        return RGBDFrame(
+            color=img,
+            depth=depth,
+            pose=self.pose(index),
+            K=self.K,
+            K_depth=self.K,
+            dataset=self.dataset,
+            scene=self.scene,
+            sequence=self.sequence,
+            index=index,
+            color_path=str(color_path),
+            depth_path=str(self.path(index, "depth")),
+            calibration=self.calibration,
+        )
 
 
 def scene_sequences(root, scenes: list[str] | None = None) -> list[tuple[str, str]]:
@@ -90,9 +109,12 @@ def scene_sequences(root, scenes: list[str] | None = None) -> list[tuple[str, st
     found = []
     for scene in names:
         if not (root / scene / INTRINSICS_FILE).is_file():
-            raise DataError(f"{root / scene}: not a frames-layout scene (expected {INTRINSICS_FILE} and "
-                            f"<seq>/frame-NNNNNN.* folders)")
-        seqs = sorted(p.name for p in (root / scene).iterdir()
-                      if p.is_dir() and any(FRAME_RE.match(f.name) for f in p.iterdir()))
+            raise DataError(
+                f"{root / scene}: not a frames-layout scene (expected {INTRINSICS_FILE} and "
+                f"<seq>/frame-NNNNNN.* folders)"
+            )
+        seqs = sorted(
+            p.name for p in (root / scene).iterdir() if p.is_dir() and any(FRAME_RE.match(f.name) for f in p.iterdir())
+        )
         found += [(scene, q) for q in seqs]
     return found

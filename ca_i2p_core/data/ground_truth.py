@@ -15,6 +15,7 @@ that has a partner appears at least once (patch overlaps are counted on both sid
 
 Results are cached as ``.npz`` next to the pair's cloud, keyed by pair, cloud size and parameters.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -36,8 +37,16 @@ def depth_pixels(depth: np.ndarray, K: np.ndarray, stride: int) -> tuple[np.ndar
     return pixels, points
 
 
-def match_pixels(pixels: np.ndarray, pixel_points: np.ndarray, cloud: np.ndarray, tree: cKDTree,
-                 cloud_to_image: np.ndarray, K: np.ndarray, dist_3d: float, dist_2d: float):
+def match_pixels(
+    pixels: np.ndarray,
+    pixel_points: np.ndarray,
+    cloud: np.ndarray,
+    tree: cKDTree,
+    cloud_to_image: np.ndarray,
+    K: np.ndarray,
+    dist_3d: float,
+    dist_2d: float,
+):
     """Pixel-driven pass. ``tree`` indexes ``cloud`` in its own frame. Returns (pixel rows, point indices)."""
     if len(pixels) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -51,8 +60,15 @@ def match_pixels(pixels: np.ndarray, pixel_points: np.ndarray, cloud: np.ndarray
     return rows[ok].astype(np.int64), idx[ok].astype(np.int64)
 
 
-def match_points(points_cam: np.ndarray, pixels: np.ndarray, pixel_points: np.ndarray, K: np.ndarray,
-                 shape: tuple[int, int], dist_3d: float, dist_2d: float):
+def match_points(
+    points_cam: np.ndarray,
+    pixels: np.ndarray,
+    pixel_points: np.ndarray,
+    K: np.ndarray,
+    shape: tuple[int, int],
+    dist_3d: float,
+    dist_2d: float,
+):
     """Point-driven pass on camera-frame points. Returns (pixel rows, point indices)."""
     if len(pixels) == 0 or len(points_cam) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -65,20 +81,34 @@ def match_points(points_cam: np.ndarray, pixels: np.ndarray, pixel_points: np.nd
     return rows[ok].astype(np.int64), cand[ok].astype(np.int64)
 
 
-def correspondences(depth: np.ndarray, K: np.ndarray, points: np.ndarray, cloud_to_image: np.ndarray,
-                    dist_3d: float, dist_2d: float, stride: int) -> tuple[np.ndarray, np.ndarray]:
+def correspondences(
+    depth: np.ndarray,
+    K: np.ndarray,
+    points: np.ndarray,
+    cloud_to_image: np.ndarray,
+    dist_3d: float,
+    dist_2d: float,
+    stride: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """(M, 2) int64 pixels (u, v) and (M,) int64 indices into ``points``, unique and sorted."""
     pixels, pixel_points = depth_pixels(depth, K, stride)
     cloud = np.asarray(points, dtype=np.float64)
     r1, p1 = match_pixels(pixels, pixel_points, cloud, cKDTree(cloud), cloud_to_image, K, dist_3d, dist_2d)
-    r2, p2 = match_points(geo.transform(cloud_to_image, cloud), pixels, pixel_points, K, depth.shape,
-                          dist_3d, dist_2d)
+    r2, p2 = match_points(geo.transform(cloud_to_image, cloud), pixels, pixel_points, K, depth.shape, dist_3d, dist_2d)
     pairs = np.unique(np.stack([np.concatenate([r1, r2]), np.concatenate([p1, p2])], axis=1), axis=0)
     return pixels[pairs[:, 0]], pairs[:, 1].astype(np.int64)
 
 
-def pixel_overlap(pixels: np.ndarray, pixel_points: np.ndarray, cloud: np.ndarray, tree: cKDTree,
-                  cloud_to_image: np.ndarray, K: np.ndarray, dist_3d: float, dist_2d: float) -> float:
+def pixel_overlap(
+    pixels: np.ndarray,
+    pixel_points: np.ndarray,
+    cloud: np.ndarray,
+    tree: cKDTree,
+    cloud_to_image: np.ndarray,
+    K: np.ndarray,
+    dist_3d: float,
+    dist_2d: float,
+) -> float:
     """Share of the image's depth pixels that have a corresponding cloud point (the pair overlap)."""
     if len(pixels) == 0:
         return 0.0
@@ -86,16 +116,18 @@ def pixel_overlap(pixels: np.ndarray, pixel_points: np.ndarray, cloud: np.ndarra
     return len(rows) / len(pixels)
 
 
-def cache_path(cloud_file: Path, pair_id: str, num_points: int, points_digest: str,
-               dist_3d: float, dist_2d: float, stride: int) -> Path:
+def cache_path(
+    cloud_file: Path, pair_id: str, num_points: int, points_digest: str, dist_3d: float, dist_2d: float, stride: int
+) -> Path:
     key = f"v{CACHE_VERSION}|{pair_id}|{num_points}|{points_digest}|{dist_3d:.6f}|{dist_2d:.3f}|{stride}"
     digest = hashlib.sha1(key.encode()).hexdigest()[:16]
     cloud_file = Path(cloud_file)
     return cloud_file.parent / "gt" / f"{cloud_file.stem}.{digest}.npz"
 
 
-def cached_correspondences(cache_file: Path | None, depth, K, points, cloud_to_image,
-                           dist_3d: float, dist_2d: float, stride: int):
+def cached_correspondences(
+    cache_file: Path | None, depth, K, points, cloud_to_image, dist_3d: float, dist_2d: float, stride: int
+):
     """``correspondences`` through an ``.npz`` cache (None: no cache). A folder that cannot be
     written (a read-only release) just means no cache."""
     if cache_file is not None and Path(cache_file).is_file():

@@ -8,6 +8,7 @@ A record holds at least ``scene_name``, ``image_file``, ``depth_file``, ``cloud_
 to ``<out>/data``), ``overlap`` and ``cloud_to_image`` (4x4 ``T_cam_cloud``). Records written here add
 ``pair_id``, ``image_frame``, ``cloud_frames``, ``dataset`` and ``calibration``; readers must not need them.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -20,17 +21,17 @@ from ca_i2p_core.cloud_io import CloudFormatError, read_cloud
 from ca_i2p_core.data.frames import DataError, check_pose, read_color, read_depth, read_intrinsics_txt, require_file
 
 REQUIRED_KEYS = ("scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image")
-DEPTH_SCALE = 1000.0          # the layout stores depth in millimetres
+DEPTH_SCALE = 1000.0  # the layout stores depth in millimetres
 MAX_DEPTH = 6.0
 
 
 @dataclass
 class Pair:
-    image: np.ndarray            # (H, W, 3) uint8 RGB
-    depth: np.ndarray            # (H, W) float32 metres aligned with the image, 0 = invalid
-    K: np.ndarray                # (3, 3) float64 intrinsics of the image
-    points: np.ndarray           # (N, 3) float32 cloud in its own frame
-    cloud_to_image: np.ndarray   # (4, 4) float64 T_cam_cloud
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) float32 metres aligned with the image, 0 = invalid
+    K: np.ndarray  # (3, 3) float64 intrinsics of the image
+    points: np.ndarray  # (N, 3) float32 cloud in its own frame
+    cloud_to_image: np.ndarray  # (4, 4) float64 T_cam_cloud
     scene: str
     pair_id: str
     overlap: float
@@ -91,8 +92,9 @@ def _fragment_cloud(path: Path) -> np.ndarray:
     return pts
 
 
-def load_pair(data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_depth: float = MAX_DEPTH,
-              with_image: bool = True) -> Pair:
+def load_pair(
+    data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_depth: float = MAX_DEPTH, with_image: bool = True
+) -> Pair:
     """Read one record's image, depth, intrinsics and cloud (paths relative to ``data_root``)."""
     data_root = Path(data_root)
     check_record(record, f"metadata entry {pair_id_of(record) if isinstance(record, dict) else record!r}")
@@ -102,8 +104,17 @@ def load_pair(data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_dep
         image = read_color(data_root / record["image_file"], depth.shape)
     else:
         image = np.zeros(depth.shape + (3,), np.uint8)
-    return Pair(image=image, depth=depth, K=K, points=_fragment_cloud(data_root / record["cloud_file"]),
-                cloud_to_image=check_pose(np.asarray(record["cloud_to_image"], dtype=np.float64),
-                                          f"metadata entry {pair_id_of(record)}: cloud_to_image"),
-                scene=str(record["scene_name"]), pair_id=pair_id_of(record), overlap=float(record["overlap"]),
-                record=record)
+    return Pair(
+        image=image,
+        depth=depth,
+        K=K,
+        points=_fragment_cloud(data_root / record["cloud_file"]),
+        cloud_to_image=check_pose(
+            np.asarray(record["cloud_to_image"], dtype=np.float64),
+            f"metadata entry {pair_id_of(record)}: cloud_to_image",
+        ),
+        scene=str(record["scene_name"]),
+        pair_id=pair_id_of(record),
+        overlap=float(record["overlap"]),
+        record=record,
+    )

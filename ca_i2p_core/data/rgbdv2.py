@@ -4,6 +4,7 @@ and ``<root>/pc/XX.pose`` (one line per frame, ``qw qx qy qz tx ty tz``, camera-
 Depth is registered to colour in the release, so one K serves both; depth scale and intrinsics are
 parameters (defaults in ``DataConfig``: 0.1 mm units, f = 525 at (320, 240)).
 """
+
 from __future__ import annotations
 
 import re
@@ -59,8 +60,14 @@ class RGBDScenesV2:
 
     dataset = "rgbdv2"
 
-    def __init__(self, root, scene=1, cfg: DataConfig | None = None,
-                 depth_scale: float | None = None, K: np.ndarray | None = None):
+    def __init__(
+        self,
+        root,
+        scene=1,
+        cfg: DataConfig | None = None,
+        depth_scale: float | None = None,
+        K: np.ndarray | None = None,
+    ):
         self.cfg = cfg or DataConfig()
         self.root = Path(root)
         self.number = scene_number(scene)
@@ -76,8 +83,10 @@ class RGBDScenesV2:
         self.pose_path = self.root / "pc" / f"{self.number:02d}.pose"
         self.poses = read_pose_file(self.pose_path)
         if self.indices[-1] >= len(self.poses):
-            raise DataError(f"{self.pose_path}: has {len(self.poses)} poses but frame {self.indices[-1]} exists "
-                            f"in {self.folder}; expected one line per frame")
+            raise DataError(
+                f"{self.pose_path}: has {len(self.poses)} poses but frame {self.indices[-1]} exists "
+                f"in {self.folder}; expected one line per frame"
+            )
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -95,7 +104,17 @@ class RGBDScenesV2:
 
     def frame(self, index: int, color: bool = True) -> RGBDFrame:
         img = read_color(self.path(index, "color"), SHAPE) if color else np.zeros(SHAPE + (3,), np.uint8)
-        return RGBDFrame(color=img, depth=self.depth(index), pose=self.pose(index), K=self.K, K_depth=self.K,
-                         dataset=self.dataset, scene=self.scene, sequence="", index=index,
-                         color_path=str(self.path(index, "color")), depth_path=str(self.path(index, "depth")),
-                         calibration="registered")
+        return RGBDFrame(
+            color=img,
+            depth=self.depth(index),
+            pose=self.pose(index),
+            K=self.K,
+            K_depth=self.K,
+            dataset=self.dataset,
+            scene=self.scene,
+            sequence="",
+            index=index,
+            color_path=str(self.path(index, "color")),
+            depth_path=str(self.path(index, "depth")),
+            calibration="registered",
+        )

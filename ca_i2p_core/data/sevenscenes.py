@@ -7,6 +7,7 @@ colour camera is modelled:
 - ``none`` (default, what 2D3D-MATR did): one K (585, 320, 240) for both cameras, no offset;
 - ``community``: colour K with focal 525 and depth points shifted -2.5 cm in x into the colour camera.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,8 +51,11 @@ def calibration_of(calibration: str, cfg: DataConfig) -> tuple[np.ndarray, np.nd
     if calibration == "none":
         return K_depth.copy(), K_depth, np.eye(4)
     if calibration == "community":
-        return (geo.intrinsics(*cfg.sevenscenes_community_intrinsics), K_depth,
-                geo.make_pose(np.eye(3), cfg.sevenscenes_community_shift))
+        return (
+            geo.intrinsics(*cfg.sevenscenes_community_intrinsics),
+            K_depth,
+            geo.make_pose(np.eye(3), cfg.sevenscenes_community_shift),
+        )
     raise DataError(f"unknown 7-Scenes calibration {calibration!r}; expected one of {CALIBRATIONS}")
 
 
@@ -60,8 +64,14 @@ class SevenScenes(FrameFolder):
 
     dataset = "7scenes"
 
-    def __init__(self, root, scene: str = "redkitchen", sequence: str = "seq-01",
-                 calibration: str = "none", cfg: DataConfig | None = None):
+    def __init__(
+        self,
+        root,
+        scene: str = "redkitchen",
+        sequence: str = "seq-01",
+        calibration: str = "none",
+        cfg: DataConfig | None = None,
+    ):
         super().__init__(root, scene, sequence, cfg)
         self.calibration = calibration
         self.K, self.K_depth, self.depth_to_color = calibration_of(calibration, self.cfg)
@@ -75,14 +85,26 @@ class SevenScenes(FrameFolder):
         return self.depth_pose(index) @ geo.invert(self.depth_to_color)
 
     def depth(self, index: int) -> np.ndarray:
-        return read_depth(self.path(index, "depth"), self.cfg.sevenscenes_depth_scale, self.cfg.max_depth,
-                          (0, 65535), SHAPE)
+        return read_depth(
+            self.path(index, "depth"), self.cfg.sevenscenes_depth_scale, self.cfg.max_depth, (0, 65535), SHAPE
+        )
 
     def frame(self, index: int, color: bool = True) -> RGBDFrame:
         """The frame; ``color=False`` skips decoding the image (fragment fusion needs only depth)."""
         color_path = self.path(index, "color")
         img = read_color(color_path, SHAPE) if color else np.zeros(SHAPE + (3,), np.uint8)
-        return RGBDFrame(color=img, depth=self.depth(index), pose=self.pose(index), K=self.K,
-                         K_depth=self.K_depth, depth_to_color=self.depth_to_color, dataset=self.dataset,
-                         scene=self.scene, sequence=self.sequence, index=index, color_path=str(color_path),
-                         depth_path=str(self.path(index, "depth")), calibration=self.calibration)
+        return RGBDFrame(
+            color=img,
+            depth=self.depth(index),
+            pose=self.pose(index),
+            K=self.K,
+            K_depth=self.K_depth,
+            depth_to_color=self.depth_to_color,
+            dataset=self.dataset,
+            scene=self.scene,
+            sequence=self.sequence,
+            index=index,
+            color_path=str(color_path),
+            depth_path=str(self.path(index, "depth")),
+            calibration=self.calibration,
+        )

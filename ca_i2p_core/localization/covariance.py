@@ -1,4 +1,5 @@
 """The covariance a published camera pose carries, from the registration's covariance."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,8 +23,9 @@ def _perturbed(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return D @ T
 
 
-def camera_pose_covariance(T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, floor_position: float,
-                           floor_rotation: float) -> np.ndarray:
+def camera_pose_covariance(
+    T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, floor_position: float, floor_rotation: float
+) -> np.ndarray:
     """Covariance of the camera pose in the cloud frame (what PoseWithCovariance carries).
 
     ``cov_cam_cloud`` is the registration's 6x6 covariance of T_cam_cloud, as a left perturbation

@@ -3,6 +3,7 @@
 ``config/localizer.yaml`` lists the same parameters with the same defaults (a test keeps them equal).
 The node declares each with its description, so ``ros2 param describe`` explains it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,27 +22,42 @@ def _p(default, doc: str, choices: tuple = ()):
 class LocalizerParams:
     checkpoint: str = _p("", "model checkpoint file; empty = the checkpoint shipped with the package")
     device: str = _p("cpu", "torch device for the model (cpu, cuda, cuda:1, ...)")
-    cloud_mode: str = _p("scan", "scan: one cloud per image, paired by stamp; map: one prior map, kept until "
-                         "a new one arrives", CLOUD_MODES)
-    image_transport: str = _p("raw", "raw: sensor_msgs/Image on 'image'; compressed: sensor_msgs/"
-                              "CompressedImage on 'image/compressed'", IMAGE_TRANSPORTS)
-    input_qos: str = _p("sensor", "QoS of image, camera_info and scan clouds: sensor (best effort) or reliable",
-                        ("sensor", "reliable"))
+    cloud_mode: str = _p(
+        "scan",
+        "scan: one cloud per image, paired by stamp; map: one prior map, kept until a new one arrives",
+        CLOUD_MODES,
+    )
+    image_transport: str = _p(
+        "raw",
+        "raw: sensor_msgs/Image on 'image'; compressed: sensor_msgs/CompressedImage on 'image/compressed'",
+        IMAGE_TRANSPORTS,
+    )
+    input_qos: str = _p(
+        "sensor", "QoS of image, camera_info and scan clouds: sensor (best effort) or reliable", ("sensor", "reliable")
+    )
     sync_slop_s: float = _p(0.02, "largest stamp difference between an image and its camera_info / scan cloud")
     sync_queue_size: int = _p(10, "messages kept per input topic while waiting for partners")
     min_inliers: int = _p(20, "fewest PnP inliers for a pose to be published; fewer -> no pose, state lost")
     max_points: int = _p(0, "points handed to the model; 0 = the model's own point budget")
     max_cloud_points: int = _p(1000000, "scan clouds with more points are rejected with a warning")
     map_max_range_m: float = _p(6.0, "map mode: farthest map point kept in the frustum crop around the prior")
-    map_frustum_margin: float = _p(0.25, "map mode: the crop's frustum is widened by this fraction of the "
-                                   "image size on every side, for the prior's error")
-    map_global_after_failures: int = _p(3, "map mode: after this many failures in a row the prior is dropped "
-                                        "and the whole map (subsampled) is searched")
+    map_frustum_margin: float = _p(
+        0.25,
+        "map mode: the crop's frustum is widened by this fraction of the "
+        "image size on every side, for the prior's error",
+    )
+    map_global_after_failures: int = _p(
+        3, "map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is searched"
+    )
     covariance_floor_position_m2: float = _p(1.0e-4, "smallest published variance of x, y, z (m^2)")
     covariance_floor_rotation_rad2: float = _p(1.0e-4, "smallest published variance of roll, pitch, yaw (rad^2)")
-    tf_mode: str = _p("map_camera", "what goes on /tf: map_camera (map -> camera), map_base (map -> base; needs "
-                      "base -> camera), map_odom (REP-105 map -> odom; needs odom -> base at the image stamp), "
-                      "none", TF_MODES)
+    tf_mode: str = _p(
+        "map_camera",
+        "what goes on /tf: map_camera (map -> camera), map_base (map -> base; needs "
+        "base -> camera), map_odom (REP-105 map -> odom; needs odom -> base at the image stamp), "
+        "none",
+        TF_MODES,
+    )
     map_frame: str = _p("", "frame of published poses and TF; empty = the point cloud's frame_id")
     camera_frame: str = _p("", "camera optical frame; empty = the image's frame_id")
     base_frame: str = _p("base_link", "robot base frame (tf_mode map_base and map_odom)")
@@ -57,9 +73,17 @@ class LocalizerParams:
             if choices and value not in choices:
                 raise ValueError(f"parameter {f.name}: {value!r} is not one of {list(choices)}")
         positive = ("sync_queue_size", "map_max_range_m", "tf_cache_s", "diagnostics_period_s")
-        non_negative = ("sync_slop_s", "min_inliers", "max_points", "max_cloud_points", "map_frustum_margin",
-                        "map_global_after_failures", "covariance_floor_position_m2",
-                        "covariance_floor_rotation_rad2", "tf_timeout_s")
+        non_negative = (
+            "sync_slop_s",
+            "min_inliers",
+            "max_points",
+            "max_cloud_points",
+            "map_frustum_margin",
+            "map_global_after_failures",
+            "covariance_floor_position_m2",
+            "covariance_floor_rotation_rad2",
+            "tf_timeout_s",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"parameter {name}: must be > 0, got {getattr(self, name)}")

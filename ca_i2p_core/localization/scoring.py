@@ -5,6 +5,7 @@ A frame counts as registered when the RMSE of its cloud under the estimated vs t
 is processed (a pose came back), failed (processed, no pose) or dropped (never processed: superseded by
 a newer frame or lost); the three add up to frames_played.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from ca_i2p_core.metrics.report import median_p90
 @dataclass
 class Result:
     """What came back for one played frame."""
+
     stamp_ns: int
     T_cloud_cam: np.ndarray | None = None
     latency_s: float | None = None
@@ -28,13 +30,20 @@ class Result:
 @dataclass
 class Truth:
     """Ground truth of one frame: the camera's pose in the cloud frame and the cloud its RMSE is taken over."""
+
     T_cloud_cam: np.ndarray
     points: np.ndarray
     cloud_frame: str
 
 
-def score(results: dict[int, Result], truth: dict[int, Truth], played: int, failed: int,
-          cfg: MetricConfig | None = None, stage_timings: list[dict] | None = None) -> dict:
+def score(
+    results: dict[int, Result],
+    truth: dict[int, Truth],
+    played: int,
+    failed: int,
+    cfg: MetricConfig | None = None,
+    stage_timings: list[dict] | None = None,
+) -> dict:
     """The replay summary; ``stage_timings`` (one registrar timings dict a processed frame) adds per-stage
     median / p90 seconds."""
     cfg = cfg or MetricConfig()
@@ -44,7 +53,7 @@ def score(results: dict[int, Result], truth: dict[int, Truth], played: int, fail
         if r.stamp_ns not in truth:
             continue
         t = truth[r.stamp_ns]
-        gt, est = geo.invert(t.T_cloud_cam), geo.invert(r.T_cloud_cam)         # T_cam_cloud, as the metrics take
+        gt, est = geo.invert(t.T_cloud_cam), geo.invert(r.T_cloud_cam)  # T_cam_cloud, as the metrics take
         rmse = registration_rmse(t.points, gt, est) if len(t.points) else float("inf")
         if rmse < cfg.rr_rmse:
             ok += 1
@@ -54,10 +63,14 @@ def score(results: dict[int, Result], truth: dict[int, Truth], played: int, fail
     latencies = [r.latency_s for r in processed if r.latency_s is not None]
     stages = sorted({k for t in stage_timings or [] for k in t})
     return {
-        "frames_played": played, "frames_processed": len(processed),
-        "frames_dropped": played - len(processed) - failed, "frames_failed": failed,
-        "RR": 100.0 * ok / played if played else 0.0, "rr_rmse_m": cfg.rr_rmse,
-        "RRE": float(np.mean(rre)) if rre else None, "RTE": float(np.mean(rte)) if rte else None,
+        "frames_played": played,
+        "frames_processed": len(processed),
+        "frames_dropped": played - len(processed) - failed,
+        "frames_failed": failed,
+        "RR": 100.0 * ok / played if played else 0.0,
+        "rr_rmse_m": cfg.rr_rmse,
+        "RRE": float(np.mean(rre)) if rre else None,
+        "RTE": float(np.mean(rte)) if rte else None,
         "latency_s": median_p90(latencies),
         "stages_s": {k: median_p90([t[k] for t in stage_timings or [] if k in t]) for k in stages},
     }
@@ -78,6 +91,9 @@ def format_summary(s: dict, title: str) -> str:
         f"  latency  median {_num(lat['median'], '.3f')} s   p90 {_num(lat['p90'], '.3f')} s",
     ]
     if s.get("stages_s"):
-        lines.append("  stages   " + "  ".join(f"{k} {_num(v['median'], '.3f')}" for k, v in s["stages_s"].items())
-                     + "   (median s)")
+        lines.append(
+            "  stages   "
+            + "  ".join(f"{k} {_num(v['median'], '.3f')}" for k, v in s["stages_s"].items())
+            + "   (median s)"
+        )
     return "\n".join(lines)

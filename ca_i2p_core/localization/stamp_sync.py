@@ -12,6 +12,7 @@ a short queue.
   an image that cannot find a partner (the partner topic has moved past it) is dropped and counted in
   ``missing[topic]``; ``flush()`` resolves what is left at the end of a bag.
 """
+
 from __future__ import annotations
 
 import threading
@@ -21,15 +22,14 @@ NS_PER_S = 1_000_000_000
 
 
 class ApproximateSync:
-    def __init__(self, anchor: str, others: list[str], slop_ns: int, queue_size: int = 10,
-                 newest_only: bool = True):
+    def __init__(self, anchor: str, others: list[str], slop_ns: int, queue_size: int = 10, newest_only: bool = True):
         if slop_ns < 0 or queue_size < 1:
             raise ValueError(f"sync: slop must be >= 0 and queue size >= 1, got {slop_ns} ns and {queue_size}")
         self.anchor, self.others = anchor, list(others)
         self.slop_ns, self.queue_size, self.newest_only = int(slop_ns), int(queue_size), newest_only
         self._queues: dict[str, deque] = {t: deque() for t in [anchor, *self.others]}
-        self.unsynced = 0           # anchor messages dropped without a complete set
-        self.missing = {t: 0 for t in self.others}    # of those, by the partner topic that had none
+        self.unsynced = 0  # anchor messages dropped without a complete set
+        self.missing = {t: 0 for t in self.others}  # of those, by the partner topic that had none
         self.received = {t: 0 for t in self._queues}
         self._lock = threading.Lock()
 
@@ -39,7 +39,7 @@ class ApproximateSync:
             queue = self._queues[topic]
             self.received[topic] += 1
             queue.append((int(stamp_ns), msg))
-            if len(queue) > 1 and queue[-1][0] < queue[-2][0]:      # out of order (bag loops, clock jumps)
+            if len(queue) > 1 and queue[-1][0] < queue[-2][0]:  # out of order (bag loops, clock jumps)
                 items = sorted(queue, key=lambda item: item[0])
                 queue.clear()
                 queue.extend(items)
@@ -68,7 +68,7 @@ class ApproximateSync:
         return bool(queue) and queue[-1][0] > stamp_ns + self.slop_ns
 
     def _emit(self, stamp: int, msg, partners: dict) -> dict:
-        for t, (p_stamp, _) in partners.items():     # partners up to the used one are consumed
+        for t, (p_stamp, _) in partners.items():  # partners up to the used one are consumed
             queue = self._queues[t]
             while queue and queue[0][0] <= p_stamp:
                 queue.popleft()
@@ -86,7 +86,7 @@ class ApproximateSync:
                 break
         else:
             return []
-        self.unsynced += index                      # older images: superseded before they found partners
+        self.unsynced += index  # older images: superseded before they found partners
         for _ in range(index + 1):
             anchors.popleft()
         return [self._emit(stamp, msg, partners)]
@@ -103,7 +103,7 @@ class ApproximateSync:
                 continue
             gone = [t for t in lacking if final or self._passed(t, stamp)]
             if not gone:
-                break                               # its partners may still arrive
+                break  # its partners may still arrive
             anchors.popleft()
             self.unsynced += 1
             self.missing[gone[0]] += 1

@@ -5,6 +5,7 @@ ROS-free: the node feeds it what arrives on ``/tf`` and ``/tf_static`` as
 ``T_target_source`` through the tree at that time, interpolating each dynamic edge (linear in
 translation, slerp in rotation) and refusing to extrapolate, like tf2.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -25,15 +26,15 @@ class TransformError(LookupError):
 class _Edge:
     parent: str
     static: bool = False
-    stamps: list = field(default_factory=list)   # sorted ns
-    poses: list = field(default_factory=list)    # 4x4 T_parent_child, same order
+    stamps: list = field(default_factory=list)  # sorted ns
+    poses: list = field(default_factory=list)  # 4x4 T_parent_child, same order
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     d = float(np.dot(q0, q1))
-    if d < 0:                       # shortest arc
+    if d < 0:  # shortest arc
         q1, d = -q1, -d
-    if d > 0.9995:                  # nearly equal: normalised lerp is exact enough
+    if d > 0.9995:  # nearly equal: normalised lerp is exact enough
         q = q0 + a * (q1 - q0)
         return q / np.linalg.norm(q)
     theta = np.arccos(d)
@@ -48,7 +49,7 @@ def interpolate(T0: np.ndarray, T1: np.ndarray, a: float) -> np.ndarray:
 class TransformBuffer:
     def __init__(self, cache_s: float = 10.0):
         self.cache_ns = int(cache_s * NS_PER_S)
-        self._edges: dict[str, _Edge] = {}          # child frame -> its edge to the parent
+        self._edges: dict[str, _Edge] = {}  # child frame -> its edge to the parent
         self._lock = threading.Lock()
 
     def set(self, parent: str, child: str, stamp_ns: int, T_parent_child: np.ndarray, static: bool = False) -> None:
@@ -58,7 +59,7 @@ class TransformBuffer:
         with self._lock:
             edge = self._edges.get(child)
             if edge is None or edge.parent != parent or edge.static != static:
-                edge = self._edges[child] = _Edge(parent=parent, static=static)   # re-parenting resets history
+                edge = self._edges[child] = _Edge(parent=parent, static=static)  # re-parenting resets history
             if static:
                 edge.stamps, edge.poses = [0], [T]
                 return
@@ -83,13 +84,15 @@ class TransformBuffer:
         if edge.static:
             return edge.poses[0]
         stamps = edge.stamps
-        if stamp_ns == 0:                                   # 0 = the latest, as in tf2
+        if stamp_ns == 0:  # 0 = the latest, as in tf2
             return edge.poses[-1]
         if stamp_ns < stamps[0] or stamp_ns > stamps[-1]:
             span = f"[{stamps[0] / NS_PER_S:.3f}, {stamps[-1] / NS_PER_S:.3f}] s"
             side = "future" if stamp_ns > stamps[-1] else "past"
-            raise TransformError(f"lookup of {edge.parent!r} -> {child!r} at {stamp_ns / NS_PER_S:.3f} s would "
-                                 f"extrapolate into the {side}; data spans {span}")
+            raise TransformError(
+                f"lookup of {edge.parent!r} -> {child!r} at {stamp_ns / NS_PER_S:.3f} s would "
+                f"extrapolate into the {side}; data spans {span}"
+            )
         i = bisect.bisect_left(stamps, stamp_ns)
         if stamps[i] == stamp_ns:
             return edge.poses[i]
@@ -112,17 +115,21 @@ class TransformBuffer:
             known = set(self._edges) | {e.parent for e in self._edges.values()}
             for frame in (target, source):
                 if frame not in known:
-                    raise TransformError(f"frame {frame!r} does not exist in the TF tree; known frames: "
-                                         f"{sorted(known) or 'none (nothing received on /tf or /tf_static)'}")
+                    raise TransformError(
+                        f"frame {frame!r} does not exist in the TF tree; known frames: "
+                        f"{sorted(known) or 'none (nothing received on /tf or /tf_static)'}"
+                    )
             up_source, up_target = self._chain(source), self._chain(target)
             common = next((f for f in up_source if f in set(up_target)), None)
             if common is None:
-                raise TransformError(f"frames {target!r} and {source!r} are not connected in the TF tree "
-                                     f"(roots {up_target[-1]!r} and {up_source[-1]!r})")
+                raise TransformError(
+                    f"frames {target!r} and {source!r} are not connected in the TF tree "
+                    f"(roots {up_target[-1]!r} and {up_source[-1]!r})"
+                )
             T_common_source = np.eye(4)
-            for child in up_source[:up_source.index(common)]:
+            for child in up_source[: up_source.index(common)]:
                 T_common_source = self._edge_at(child, self._edges[child], stamp_ns) @ T_common_source
             T_common_target = np.eye(4)
-            for child in up_target[:up_target.index(common)]:
+            for child in up_target[: up_target.index(common)]:
                 T_common_target = self._edge_at(child, self._edges[child], stamp_ns) @ T_common_target
         return geo.invert(T_common_target) @ T_common_source

@@ -12,6 +12,7 @@ either happened returns no pose (its result belongs to the old state). In map mo
 the map to the camera's frustum; after ``map_global_after_failures`` failures in a row (or with no
 prior) the whole map is searched.
 """
+
 from __future__ import annotations
 
 import threading
@@ -35,9 +36,9 @@ class FrameError(ValueError):
 @dataclass
 class Frame:
     stamp_ns: int
-    image: np.ndarray                 # (H, W, 3) uint8 RGB
-    K: np.ndarray                     # (3, 3)
-    width: int                        # camera_info's size
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    K: np.ndarray  # (3, 3)
+    width: int  # camera_info's size
     height: int
     points: np.ndarray | None = None  # scan mode: (N, 3) in cloud_frame; map mode: None (the stored map)
     cloud_frame: str = ""
@@ -50,15 +51,15 @@ class Outcome:
     success: bool
     reason: str = ""
     state: str = NOT_INITIALIZED
-    T_cloud_cam: np.ndarray | None = None      # the camera's pose in the cloud (map) frame
-    covariance: np.ndarray | None = None       # 6x6 of that pose, in the cloud frame (ROS order)
+    T_cloud_cam: np.ndarray | None = None  # the camera's pose in the cloud (map) frame
+    covariance: np.ndarray | None = None  # 6x6 of that pose, in the cloud frame (ROS order)
     cloud_frame: str = ""
     num_inliers: int = 0
     num_correspondences: int = 0
-    prior: str = "none"                        # none | last_pose | initialpose
+    prior: str = "none"  # none | last_pose | initialpose
     points_used: int = 0
     bad_input: bool = False
-    pixels: np.ndarray | None = None           # correspondences, for the debug image
+    pixels: np.ndarray | None = None  # correspondences, for the debug image
     inlier_mask: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
 
@@ -68,6 +69,7 @@ def undistort(image: np.ndarray, cam) -> np.ndarray:
     if not cam.distorted:
         return image
     import cv2
+
     if cam.distortion_model == "equidistant":
         return cv2.fisheye.undistortImage(image, cam.K, cam.D[:4], Knew=cam.K)
     return cv2.undistort(image, cam.K, cam.D)
@@ -79,8 +81,10 @@ def validate_frame(frame: Frame, params: LocalizerParams) -> None:
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise FrameError(f"image: expected (H, W, 3) uint8 RGB, got shape {img.shape} dtype {img.dtype}")
     if (img.shape[1], img.shape[0]) != (frame.width, frame.height):
-        raise FrameError(f"image is {img.shape[1]}x{img.shape[0]} but camera_info says {frame.width}x{frame.height}; "
-                         "expected the camera_info of this image (same size)")
+        raise FrameError(
+            f"image is {img.shape[1]}x{img.shape[0]} but camera_info says {frame.width}x{frame.height}; "
+            "expected the camera_info of this image (same size)"
+        )
     try:
         geo.validate_intrinsics(frame.K)
     except geo.GeometryError as err:
@@ -90,11 +94,13 @@ def validate_frame(frame: Frame, params: LocalizerParams) -> None:
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise FrameError(f"point cloud: expected (N, 3) points, got shape {pts.shape}")
         if len(pts) == 0:
-            raise FrameError("point cloud has no finite points (empty, or every point NaN/inf); expected a scan "
-                             "of the scene")
+            raise FrameError(
+                "point cloud has no finite points (empty, or every point NaN/inf); expected a scan of the scene"
+            )
         if len(pts) > params.max_cloud_points:
-            raise FrameError(f"point cloud has {len(pts)} points, more than max_cloud_points = "
-                             f"{params.max_cloud_points}")
+            raise FrameError(
+                f"point cloud has {len(pts)} points, more than max_cloud_points = {params.max_cloud_points}"
+            )
 
 
 class LocalizerCore:
@@ -103,9 +109,9 @@ class LocalizerCore:
         self.params = params.validate()
         self.point_budget = registrar.point_budget(params.max_points)
         self._lock = threading.Lock()
-        self._generation = 0          # bumped by reset / initial pose: results of older frames are stale
+        self._generation = 0  # bumped by reset / initial pose: results of older frames are stale
         self.state = NOT_INITIALIZED
-        self.prior = None             # T_cam_cloud of the last good pose or /initialpose
+        self.prior = None  # T_cam_cloud of the last good pose or /initialpose
         self.prior_source = "none"
         self.prior_frame = ""
         self.failures = 0
@@ -115,11 +121,10 @@ class LocalizerCore:
     # --- inputs that change the state (executor thread) -------------------------------------------
     def set_map(self, points: np.ndarray, frame_id: str) -> None:
         if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-            raise FrameError(f"map: expected (N, 3) finite points, got shape {points.shape}; the map was not "
-                             "replaced")
+            raise FrameError(f"map: expected (N, 3) finite points, got shape {points.shape}; the map was not replaced")
         with self._lock:
             self.map_points = np.ascontiguousarray(points, dtype=np.float64)
-            if frame_id != self.map_frame:       # a prior in another frame means nothing here
+            if frame_id != self.map_frame:  # a prior in another frame means nothing here
                 self.prior, self.prior_source = None, "none"
             self.map_frame = frame_id
 
@@ -149,11 +154,14 @@ class LocalizerCore:
             raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
         if prior is not None and (prior_frame not in ("", map_frame) or failures >= p.map_global_after_failures):
             prior, source = None, "none"
-        points = crop_map(map_points, prior, frame.K, frame.width, frame.height, p.map_max_range_m,
-                          p.map_frustum_margin)
+        points = crop_map(
+            map_points, prior, frame.K, frame.width, frame.height, p.map_max_range_m, p.map_frustum_margin
+        )
         if len(points) == 0:
-            raise FrameError(f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
-                             f"of the prior ({source}); is the prior in the map frame {map_frame!r}?")
+            raise FrameError(
+                f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
+                f"of the prior ({source}); is the prior in the map frame {map_frame!r}?"
+            )
         return points, map_frame, source
 
     def process(self, frame: Frame) -> Outcome:
@@ -164,14 +172,28 @@ class LocalizerCore:
             validate_frame(frame, self.params)
             points, cloud_frame, source = self._inputs(frame)
             result = self.registrar.register(frame.image, frame.K, points, max_points=self.params.max_points)
-        except ValueError as err:      # FrameError, the registrar's own input errors, msg_tools errors
-            return Outcome(frame.stamp_ns, False, str(err), self.state, bad_input=True,
-                           timings={"total": time.perf_counter() - start})
-        out = Outcome(frame.stamp_ns, False, state=self.state, cloud_frame=cloud_frame, prior=source,
-                      points_used=int(result.used_points), num_inliers=int(result.num_inliers),
-                      num_correspondences=int(result.num_correspondences),
-                      pixels=getattr(result, "pixels", None), inlier_mask=getattr(result, "inliers", None),
-                      timings=dict(getattr(result, "timings", {}) or {}))
+        except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
+            return Outcome(
+                frame.stamp_ns,
+                False,
+                str(err),
+                self.state,
+                bad_input=True,
+                timings={"total": time.perf_counter() - start},
+            )
+        out = Outcome(
+            frame.stamp_ns,
+            False,
+            state=self.state,
+            cloud_frame=cloud_frame,
+            prior=source,
+            points_used=int(result.used_points),
+            num_inliers=int(result.num_inliers),
+            num_correspondences=int(result.num_correspondences),
+            pixels=getattr(result, "pixels", None),
+            inlier_mask=getattr(result, "inliers", None),
+            timings=dict(getattr(result, "timings", {}) or {}),
+        )
         good = bool(result.success) and out.num_inliers >= self.params.min_inliers
         if good:
             try:
@@ -191,9 +213,12 @@ class LocalizerCore:
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
                 out.success, out.state = True, TRACKING
                 out.T_cloud_cam = geo.invert(T_cam_cloud)
-                out.covariance = camera_pose_covariance(T_cam_cloud, getattr(result, "covariance", None),
-                                                        self.params.covariance_floor_position_m2,
-                                                        self.params.covariance_floor_rotation_rad2)
+                out.covariance = camera_pose_covariance(
+                    T_cam_cloud,
+                    getattr(result, "covariance", None),
+                    self.params.covariance_floor_position_m2,
+                    self.params.covariance_floor_rotation_rad2,
+                )
             else:
                 self.state, self.failures = LOST, self.failures + 1
                 out.state = LOST

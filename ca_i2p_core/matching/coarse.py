@@ -7,6 +7,7 @@ node), which is what ``gos.readout_threshold`` compares against. With uniform ma
 take mass, so patches and nodes outside the overlap are matched too; the ``dustbin`` readout adds an
 unmatched row and column (SuperGlue) with similarity ``gos.dustbin_score`` where that mass can go.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,8 +52,13 @@ def mutual_topk(scores: torch.Tensor, k: int, threshold: float, fallback: int) -
     return pairs, scores[pairs[:, 0], pairs[:, 1]]
 
 
-def log_sinkhorn(cost: torch.Tensor, epsilon: float, iterations: int,
-                 log_a: torch.Tensor | None = None, log_b: torch.Tensor | None = None) -> torch.Tensor:
+def log_sinkhorn(
+    cost: torch.Tensor,
+    epsilon: float,
+    iterations: int,
+    log_a: torch.Tensor | None = None,
+    log_b: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Entropic OT plan (M, N) for ``cost`` with log marginals ``log_a`` (rows) and ``log_b`` (columns),
     uniform 1/M and 1/N when not given.
 
@@ -91,7 +97,7 @@ def gos(scores: torch.Tensor, cfg_gos, cfg_matching) -> tuple[torch.Tensor, torc
         raise ValueError(f"gos.readout must be one of {READOUTS}, got {cfg_gos.readout!r}")
     if cfg_gos.readout == "dustbin":
         plan = dustbin_plan(scores, cfg_gos)
-        candidates = mutual_topk_mask(plan, 1)[:-1, :-1]      # a patch or node whose best is the bin drops out
+        candidates = mutual_topk_mask(plan, 1)[:-1, :-1]  # a patch or node whose best is the bin drops out
         plan = plan[:-1, :-1]
     else:
         plan = log_sinkhorn(1.0 - scores, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations) * scores.shape[0]
@@ -105,7 +111,7 @@ def coarse_match(image_feats, point_feats, point_valid, cfg) -> tuple[torch.Tens
     valid_idx = point_valid.nonzero()[:, 0]
     if len(valid_idx) == 0 or len(image_feats) == 0:
         return torch.zeros((0, 2), dtype=torch.long, device=image_feats.device), image_feats.new_zeros(0)
-    scores = similarity(image_feats.float(), point_feats[valid_idx].float())      # float32 also under AMP
+    scores = similarity(image_feats.float(), point_feats[valid_idx].float())  # float32 also under AMP
     if cfg.gos.enabled:
         pairs, pair_scores, _ = gos(scores, cfg.gos, cfg.matching)
     else:

@@ -9,6 +9,7 @@
 - PIR: share of predicted patch pairs whose ground-truth patch overlap is > 0.
 - RRE (degrees) and RTE (metres) of the estimate; aggregated over successful pairs only.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,7 +37,9 @@ def correspondence_errors(pixels, points, cloud_to_image, depth, K) -> np.ndarra
         K = to_numpy(K).astype(np.float64)
         z = depth[px[rows, 1], px[rows, 0]].astype(np.float64)
         # back-project the (sub-pixel) pixel with the depth of the pixel it falls in
-        backproj = np.stack([(pixels[rows, 0] - K[0, 2]) * z / K[0, 0], (pixels[rows, 1] - K[1, 2]) * z / K[1, 1], z], 1)
+        backproj = np.stack(
+            [(pixels[rows, 0] - K[0, 2]) * z / K[0, 0], (pixels[rows, 1] - K[1, 2]) * z / K[1, 1], z], 1
+        )
         moved = geo.transform(to_numpy(cloud_to_image).astype(np.float64), points[rows])
         errors[rows] = np.linalg.norm(moved - backproj, axis=1)
     return errors
@@ -50,7 +53,8 @@ def inlier_ratio(pixels, points, cloud_to_image, depth, K, threshold: float) -> 
 def registration_rmse(cloud, gt_transform, est_transform) -> float:
     cloud = to_numpy(cloud).astype(np.float64)
     diff = geo.transform(to_numpy(gt_transform).astype(np.float64), cloud) - geo.transform(
-        to_numpy(est_transform).astype(np.float64), cloud)
+        to_numpy(est_transform).astype(np.float64), cloud
+    )
     return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
 
 
@@ -77,21 +81,37 @@ def patch_inlier_ratio(patch_pairs, patch_overlap) -> float:
 def _pair_fields(pair):
     """A data.pairs.Pair or a PairDataset sample dict -> (depth, K, points, T_gt, scene, pair_id)."""
     if isinstance(pair, dict):
-        return (to_numpy(pair["depth"]), to_numpy(pair["K"]), to_numpy(pair["points"]), to_numpy(pair["transform"]),
-                pair["scene"], pair["pair_id"])
+        return (
+            to_numpy(pair["depth"]),
+            to_numpy(pair["K"]),
+            to_numpy(pair["points"]),
+            to_numpy(pair["transform"]),
+            pair["scene"],
+            pair["pair_id"],
+        )
     return pair.depth, pair.K, pair.points, pair.cloud_to_image, pair.scene, pair.pair_id
 
 
-def evaluate_pair(pixels, points, est_transform, pair, cfg: MetricConfig | None = None,
-                  patch_pairs=None, patch_overlap=None) -> dict:
+def evaluate_pair(
+    pixels, points, est_transform, pair, cfg: MetricConfig | None = None, patch_pairs=None, patch_overlap=None
+) -> dict:
     """Metrics of one registration. ``est_transform`` None = registration failed."""
     cfg = cfg or MetricConfig()
     depth, K, cloud, gt_T, scene, pair_id = _pair_fields(pair)
     n = len(to_numpy(pixels).reshape(-1, 2))
     ir = inlier_ratio(pixels, points, gt_T, depth, K, cfg.ir_threshold) if n else 0.0
-    out = {"scene": scene, "pair_id": pair_id, "num_correspondences": n, "IR": ir,
-           "FMR": bool(ir >= cfg.fmr_threshold), "RR": False, "RMSE": None, "RRE": None, "RTE": None,
-           "PIR": None if patch_pairs is None else patch_inlier_ratio(patch_pairs, patch_overlap)}
+    out = {
+        "scene": scene,
+        "pair_id": pair_id,
+        "num_correspondences": n,
+        "IR": ir,
+        "FMR": bool(ir >= cfg.fmr_threshold),
+        "RR": False,
+        "RMSE": None,
+        "RRE": None,
+        "RTE": None,
+        "PIR": None if patch_pairs is None else patch_inlier_ratio(patch_pairs, patch_overlap),
+    }
     if est_transform is None or n < cfg.min_correspondences:
         return out
     rmse = registration_rmse(cloud, gt_T, est_transform)

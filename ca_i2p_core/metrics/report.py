@@ -5,6 +5,7 @@ IR / FMR / RR / PIR in percent, RRE in degrees and RTE in metres (both over succ
 a value that no pair defines (no PIR given, no success) is null. Each scene also reports its pair
 count under ``pairs``.
 """
+
 from __future__ import annotations
 
 import json
@@ -66,6 +67,7 @@ def format_table(report: dict, rows=METRICS, title: str | None = None) -> str:
     lines.append(f"{'':10s}" + "".join(f"{c:>{width + 2}s}" for c in columns))
     for r in rows:
         lines.append(f"{unit[r]:10s}" + "".join(f"{fmt(r, values[c].get(r)):>{width + 2}s}" for c in columns))
-    lines.append(f"{'pairs':10s}" + "".join(f"{values[c].get('pairs', report['pairs']):>{width + 2}d}"
-                                             for c in columns))
+    lines.append(
+        f"{'pairs':10s}" + "".join(f"{values[c].get('pairs', report['pairs']):>{width + 2}d}" for c in columns)
+    )
     return "\n".join(lines)

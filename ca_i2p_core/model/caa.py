@@ -18,6 +18,7 @@
   (instance-normalised) features are fused back with the inputs by learnable scalars.
   The network runs one pair at a time, so "the batch" is that pair's image and point covariances.
 """
+
 from __future__ import annotations
 
 import torch
@@ -42,12 +43,16 @@ class ICE(nn.Module):
 
     def __init__(self, kernel: int):
         super().__init__()
-        self.spatial, self.channel_height, self.channel_width = GOPoolGate(kernel), GOPoolGate(kernel), GOPoolGate(kernel)
+        self.spatial, self.channel_height, self.channel_width = (
+            GOPoolGate(kernel),
+            GOPoolGate(kernel),
+            GOPoolGate(kernel),
+        )
 
     def forward(self, x):
-        spatial = self.spatial(x)                                                   # pool C: H-W
-        channel_height = self.channel_height(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)   # pool W: C-H
-        channel_width = self.channel_width(x.permute(0, 2, 1, 3)).permute(0, 2, 1, 3)     # pool H: C-W
+        spatial = self.spatial(x)  # pool C: H-W
+        channel_height = self.channel_height(x.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)  # pool W: C-H
+        channel_width = self.channel_width(x.permute(0, 2, 1, 3)).permute(0, 2, 1, 3)  # pool H: C-W
         return (spatial + channel_height + channel_width) / 3.0
 
 
@@ -60,7 +65,7 @@ class PCE(nn.Module):
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"caa.pce_mode must be one of {self.MODES}, got {mode!r}")
-        self.mode, self.scale = mode, channels ** -0.5
+        self.mode, self.scale = mode, channels**-0.5
         self.q = nn.Linear(channels, channels, bias=False)
         self.k = nn.Linear(channels, channels, bias=False)
         self.v = nn.Linear(channels, channels, bias=False)
@@ -68,9 +73,9 @@ class PCE(nn.Module):
     def forward(self, x):
         q, k, v = self.q(x), self.k(x), self.v(x)
         if self.mode == "channel":
-            attention = torch.softmax(q.t() @ k / len(x) * self.scale, dim=-1)    # (C, C)
+            attention = torch.softmax(q.t() @ k / len(x) * self.scale, dim=-1)  # (C, C)
             return v @ attention.t()
-        attention = torch.softmax(q @ k.t() * self.scale, dim=-1)                 # (N, N)
+        attention = torch.softmax(q @ k.t() * self.scale, dim=-1)  # (N, N)
         return attention @ v
 
 
@@ -129,13 +134,17 @@ class CMCF(nn.Module):
     def __init__(self, cfg_caa):
         super().__init__()
         self.cfg = cfg_caa
-        self.image_fusion = nn.ModuleList([WeightedSum(cfg_caa.cmcf_fusion_init) for _ in range(cfg_caa.cmcf_iterations)])
-        self.point_fusion = nn.ModuleList([WeightedSum(cfg_caa.cmcf_fusion_init) for _ in range(cfg_caa.cmcf_iterations)])
+        self.image_fusion = nn.ModuleList(
+            [WeightedSum(cfg_caa.cmcf_fusion_init) for _ in range(cfg_caa.cmcf_iterations)]
+        )
+        self.point_fusion = nn.ModuleList(
+            [WeightedSum(cfg_caa.cmcf_fusion_init) for _ in range(cfg_caa.cmcf_iterations)]
+        )
 
     def forward(self, image: torch.Tensor, points: torch.Tensor):
         """(HW, C), (N, C) -> filtered (HW, C), (N, C) and L_f."""
         cfg, losses = self.cfg, []
-        image, points = image.float(), points.float()      # statistics in float32 also under AMP
+        image, points = image.float(), points.float()  # statistics in float32 also under AMP
         for image_fusion, point_fusion in zip(self.image_fusion, self.point_fusion, strict=True):
             image_n, points_n = instance_norm(image, cfg.cmcf_eps), instance_norm(points, cfg.cmcf_eps)
             cov_image = image_n.t() @ image_n / len(image_n)

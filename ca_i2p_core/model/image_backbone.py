@@ -14,6 +14,7 @@ same way. Outputs:
   (``ops.sampling.sample_fine``) at any pixel, without materialising an H x W x C tensor. (2D3D-MATR runs its last
   two 3x3 convolutions after upsampling to full resolution; here they run at 1/2, which costs 1/4.)
 """
+
 from __future__ import annotations
 
 import torch
@@ -26,8 +27,10 @@ from ca_i2p_core.model.pretrained_encoders import ENCODERS
 
 class ConvNormAct(nn.Sequential):
     def __init__(self, cfg, in_dim, out_dim, kernel, stride=1, act=True):
-        layers = [nn.Conv2d(in_dim, out_dim, kernel, stride, kernel // 2, bias=False),
-                  group_norm(out_dim, cfg.norm_groups, cfg.min_group_channels)]
+        layers = [
+            nn.Conv2d(in_dim, out_dim, kernel, stride, kernel // 2, bias=False),
+            group_norm(out_dim, cfg.norm_groups, cfg.min_group_channels),
+        ]
         if act:
             layers.append(nn.LeakyReLU(cfg.leaky_slope))
         super().__init__(*layers)
@@ -40,8 +43,11 @@ class BasicBlock(nn.Module):
         super().__init__()
         self.conv1 = ConvNormAct(cfg, in_dim, out_dim, 3, stride)
         self.conv2 = ConvNormAct(cfg, out_dim, out_dim, 3, act=False)
-        self.shortcut = (nn.Identity() if stride == 1 and in_dim == out_dim
-                         else ConvNormAct(cfg, in_dim, out_dim, 3, stride, act=False))
+        self.shortcut = (
+            nn.Identity()
+            if stride == 1 and in_dim == out_dim
+            else ConvNormAct(cfg, in_dim, out_dim, 3, stride, act=False)
+        )
         self.act = nn.LeakyReLU(cfg.leaky_slope)
 
     def forward(self, x):
@@ -49,8 +55,9 @@ class BasicBlock(nn.Module):
 
 
 def _stage(cfg, in_dim, out_dim, blocks, stride):
-    return nn.Sequential(*[BasicBlock(cfg, in_dim if i == 0 else out_dim, out_dim, stride if i == 0 else 1)
-                           for i in range(blocks)])
+    return nn.Sequential(
+        *[BasicBlock(cfg, in_dim if i == 0 else out_dim, out_dim, stride if i == 0 else 1) for i in range(blocks)]
+    )
 
 
 def _smooth(cfg, in_dim, out_dim):
@@ -88,7 +95,7 @@ class ImageBackbone(nn.Module):
         self.lateral1 = nn.Conv2d(channels[0], 2 * b, 1)
         self.smooth1 = _smooth(cfg, 2 * b, b)
         self.fine = nn.Conv2d(b, cfg.fine_dim, 1)
-        self.lateral_deep = nn.ModuleList([nn.Conv2d(ch, c, 1) for ch in channels[3:]])   # 1/16, 1/32, ...
+        self.lateral_deep = nn.ModuleList([nn.Conv2d(ch, c, 1) for ch in channels[3:]])  # 1/16, 1/32, ...
 
     def _encode(self, image: torch.Tensor) -> list[torch.Tensor]:
         """Encoder maps at 1/2, 1/4, 1/8 (and deeper)."""

@@ -3,6 +3,7 @@
 ``prepare_inputs(image, K, points, cfg)`` is called by ``training.items.training_item`` and by ``Registrar``;
 the network itself only runs torch ops on its result. It uses no depth.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,10 @@ def prepare_image(image, cfg) -> torch.Tensor:
         img = np.asarray(image)
         tensor = image_tensor(np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img, cfg.data.gray)
     if tensor.shape[0] != cfg.image.in_channels:
-        raise ValueError(f"image has {tensor.shape[0]} channels but image.in_channels is {cfg.image.in_channels} "
-                         f"(data.gray={cfg.data.gray})")
+        raise ValueError(
+            f"image has {tensor.shape[0]} channels but image.in_channels is {cfg.image.in_channels} "
+            f"(data.gray={cfg.data.gray})"
+        )
     tensor = tensor[None]
     if cfg.image.input_scale != 1.0:
         size = [max(1, round(s * cfg.image.input_scale)) for s in tensor.shape[2:]]
@@ -51,10 +54,14 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
     height, width = image.shape[-2:] if torch.is_tensor(image) else np.asarray(image).shape[:2]
     pyramid = build_pyramid(points, cfg.point)
     nodes = node_patches(points, pyramid["points"][-1], cfg.matching.patch_max_points, cfg.matching.patch_min_points)
-    patches = image_patches((height, width), cfg.transformer.token_grid, cfg.transformer.pyramid_levels,
-                            cfg.matching.patch_pixel_stride)
-    inputs = {"image": prepare_image(image, cfg), "K": torch.tensor(np.asarray(K, dtype=np.float64)),
-              "image_size": (int(height), int(width))}
+    patches = image_patches(
+        (height, width), cfg.transformer.token_grid, cfg.transformer.pyramid_levels, cfg.matching.patch_pixel_stride
+    )
+    inputs = {
+        "image": prepare_image(image, cfg),
+        "K": torch.tensor(np.asarray(K, dtype=np.float64)),
+        "image_size": (int(height), int(width)),
+    }
     for key, arrays in pyramid.items():
         inputs[key] = [torch.from_numpy(a) for a in arrays]
     for key, value in {**nodes, **patches}.items():
@@ -64,10 +71,12 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
 
 def inputs_to(inputs: dict, device) -> dict:
     """Move every tensor (also inside the per-level lists) to ``device``."""
+
     def move(v):
         if torch.is_tensor(v):
             return v.to(device)
         if isinstance(v, list):
             return [move(x) for x in v]
         return v
+
     return {k: move(v) for k, v in inputs.items()}

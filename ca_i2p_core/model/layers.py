@@ -1,4 +1,5 @@
 """Small layers shared by the backbones: GroupNorm sizing, point-wise (N, C) norms, rigid KPConv."""
+
 from __future__ import annotations
 
 import math
@@ -45,6 +46,6 @@ class KPConv(nn.Module):
 
     def forward(self, features: torch.Tensor, neighbors: torch.Tensor, influence: torch.Tensor) -> torch.Tensor:
         padded = torch.cat([features, features.new_zeros(1, features.shape[1])])
-        gathered = gather_rows(padded, neighbors)                                     # (M, k, C)
-        weighted = torch.einsum("mkp,mkc->mpc", influence, gathered)                  # (M, K, C)
+        gathered = gather_rows(padded, neighbors)  # (M, k, C)
+        weighted = torch.einsum("mkp,mkc->mpc", influence, gathered)  # (M, K, C)
         return weighted.reshape(len(neighbors), -1) @ self.weight

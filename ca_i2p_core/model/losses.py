@@ -5,6 +5,7 @@ Circle loss of an anchor i with positives j and negatives k on L2 feature distan
 with w_p = lambda_p max(0, d_ij - Dp), w_n = max(0, Dn - d_ik) (detached), applied over rows (image
 side as anchor) and columns (point side as anchor) and averaged.
 """
+
 from __future__ import annotations
 
 import torch
@@ -15,7 +16,6 @@ from ca_i2p_core.ops.sampling import sample_fine
 from ca_i2p_core.ops.tensors import to_numpy
 
 BIG = 1e5
-
 
 
 def feature_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -37,19 +37,26 @@ def _circle_side(dist, pos, neg, pos_scale, cfg, gamma):
 
 def circle_loss(dist, pos, neg, pos_scale, cfg, gamma) -> torch.Tensor:
     """Mean of the row-anchored and column-anchored circle losses."""
-    return 0.5 * (_circle_side(dist, pos, neg, pos_scale, cfg, gamma)
-                  + _circle_side(dist.t(), pos.t(), neg.t(), pos_scale.t(), cfg, gamma))
+    return 0.5 * (
+        _circle_side(dist, pos, neg, pos_scale, cfg, gamma)
+        + _circle_side(dist.t(), pos.t(), neg.t(), pos_scale.t(), cfg, gamma)
+    )
 
 
 def coarse_loss(out: dict, gt: dict, cfg) -> torch.Tensor:
     """Circle loss over image patches x valid nodes: positive at overlap > 0.3 (both sides),
     negative when the larger of the two overlaps is < 0.2; positives weighted by sqrt(overlap)."""
     inputs = out["inputs"]
-    if "overlap_2d" in gt:                                    # precomputed by training_item
+    if "overlap_2d" in gt:  # precomputed by training_item
         o2d, o3d = gt["overlap_2d"].cpu(), gt["overlap_3d"].cpu()
     else:
-        o2d, o3d = patch_overlaps(inputs, to_numpy(gt["corr_pixels"]), to_numpy(gt["corr_points"]), to_numpy(gt["depth"]),
-                                  cfg.matching.patch_pixel_stride)
+        o2d, o3d = patch_overlaps(
+            inputs,
+            to_numpy(gt["corr_pixels"]),
+            to_numpy(gt["corr_points"]),
+            to_numpy(gt["depth"]),
+            cfg.matching.patch_pixel_stride,
+        )
     valid = inputs["node_valid"].cpu()
     o2d, o3d = o2d[:, valid], o3d[:, valid]
     low, high = torch.minimum(o2d, o3d), torch.maximum(o2d, o3d)

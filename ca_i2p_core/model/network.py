@@ -4,6 +4,7 @@ The network handles one image / cloud pair at a time (2D3D-MATR trains with batc
 with a larger batch sums the per-pair losses. Switches: ``caa.ice``, ``caa.pce``, ``caa.cmcf``
 build or skip their modules. Matching the features is ``ca_i2p_core.matching`` (the registrar calls it).
 """
+
 from __future__ import annotations
 
 import torch
@@ -43,8 +44,9 @@ class CAI2P(nn.Module):
 
     @staticmethod
     def _grid_positions(gh: int, gw: int, device) -> torch.Tensor:
-        v, u = torch.meshgrid(torch.linspace(0, 1, gh, device=device), torch.linspace(0, 1, gw, device=device),
-                              indexing="ij")
+        v, u = torch.meshgrid(
+            torch.linspace(0, 1, gh, device=device), torch.linspace(0, 1, gw, device=device), indexing="ij"
+        )
         return torch.stack([u, v], -1).reshape(-1, 2)
 
     def forward(self, inputs: dict) -> dict:
@@ -60,7 +62,7 @@ class CAI2P(nn.Module):
         timer.lap("point_backbone")
 
         tokens = F.interpolate(coarse_map, size=(gh, gw), mode="bilinear", align_corners=True)
-        tokens = tokens[0].flatten(1).t()                                                   # (gh gw, C)
+        tokens = tokens[0].flatten(1).t()  # (gh gw, C)
         nodes = inputs["points"][-1]
         image = self.image_in(tokens) + self.image_position(self._grid_positions(gh, gw, tokens.device))
         points = self.point_in(node_raw) + self.point_position(nodes - nodes.mean(0))
@@ -81,9 +83,16 @@ class CAI2P(nn.Module):
         patch_feats = F.normalize(torch.cat([lvl[0].flatten(1).t() for lvl in levels]), dim=1)
         node_feats = F.normalize(self.point_out(points), dim=1)
         timer.lap("caa")
-        return {"patch_feats": patch_feats, "node_feats": node_feats, "image_fine": image_fine,
-                "point_fine": point_fine, "node_valid": inputs["node_valid"], "cmcf_loss": cmcf_loss,
-                "timings": timings, "inputs": inputs}
+        return {
+            "patch_feats": patch_feats,
+            "node_feats": node_feats,
+            "image_fine": image_fine,
+            "point_fine": point_fine,
+            "node_valid": inputs["node_valid"],
+            "cmcf_loss": cmcf_loss,
+            "timings": timings,
+            "inputs": inputs,
+        }
 
     def loss(self, out: dict, gt: dict, generator: torch.Generator | None = None) -> dict:
         """Losses of one pair. ``gt`` holds the data layer's sample keys depth (H, W) metres,

@@ -6,6 +6,7 @@ runs a strided residual block (max-pool shortcut) from level l-1 and two residua
 with the encoder features of that level and a unary layer. Outputs: coarse = last-level nodes
 (w4-d), fine = level-0 points (fine_dim-d).
 """
+
 from __future__ import annotations
 
 import torch
@@ -69,29 +70,37 @@ class PointBackbone(nn.Module):
         levels = len(cfg.voxel_sizes) + 1
         if len(w) != levels + 1:
             raise ValueError(f"point.widths needs {levels + 1} entries for {levels} levels, got {w}")
-        self.register_buffer("kernel", torch.from_numpy(kernel_disposition(cfg.kernel_points, cfg.kernel_shell)),
-                             persistent=False)
+        self.register_buffer(
+            "kernel", torch.from_numpy(kernel_disposition(cfg.kernel_points, cfg.kernel_shell)), persistent=False
+        )
         self.stem = KPConvBlock(cfg, 1, w[0])
         self.encoders = nn.ModuleList([nn.ModuleList([ResidualBlock(cfg, w[0], w[1])])])
         for level in range(1, levels):
-            self.encoders.append(nn.ModuleList([
-                ResidualBlock(cfg, w[level], w[level], strided=True),
-                ResidualBlock(cfg, w[level], w[level + 1]),
-                ResidualBlock(cfg, w[level + 1], w[level + 1])]))
+            self.encoders.append(
+                nn.ModuleList(
+                    [
+                        ResidualBlock(cfg, w[level], w[level], strided=True),
+                        ResidualBlock(cfg, w[level], w[level + 1]),
+                        ResidualBlock(cfg, w[level + 1], w[level + 1]),
+                    ]
+                )
+            )
         self.decoders = nn.ModuleList()
-        for level in range(levels - 2, -1, -1):      # from the second-coarsest level down to 0
+        for level in range(levels - 2, -1, -1):  # from the second-coarsest level down to 0
             in_dim = w[level + 2] + w[level + 1]
-            self.decoders.append(nn.Linear(in_dim, cfg.fine_dim) if level == 0
-                                 else Unary(cfg, in_dim, w[level + 1]))
+            self.decoders.append(nn.Linear(in_dim, cfg.fine_dim) if level == 0 else Unary(cfg, in_dim, w[level + 1]))
 
     def influences(self, inputs) -> tuple[list, list]:
         """Kernel influences per level (self neighbourhoods) and per strided step (geometry only)."""
         pts, kernel = inputs["points"], self.kernel
-        own = [kernel_influence(p, p, n, kernel * stage_radius(self.cfg, lv), stage_sigma(self.cfg, lv))
-               for lv, (p, n) in enumerate(zip(pts, inputs["neighbors"], strict=True))]
-        down = [kernel_influence(pts[lv + 1], pts[lv], n, kernel * stage_radius(self.cfg, lv),
-                                 stage_sigma(self.cfg, lv))
-                for lv, n in enumerate(inputs["subsampling"])]
+        own = [
+            kernel_influence(p, p, n, kernel * stage_radius(self.cfg, lv), stage_sigma(self.cfg, lv))
+            for lv, (p, n) in enumerate(zip(pts, inputs["neighbors"], strict=True))
+        ]
+        down = [
+            kernel_influence(pts[lv + 1], pts[lv], n, kernel * stage_radius(self.cfg, lv), stage_sigma(self.cfg, lv))
+            for lv, n in enumerate(inputs["subsampling"])
+        ]
         return own, down
 
     def forward(self, inputs) -> tuple[torch.Tensor, torch.Tensor]:

@@ -4,6 +4,7 @@ Every layer's weights are shared by the two modalities. A ``cross`` layer update
 from the points first, then the points from the updated image tokens. Post-LayerNorm, ReLU FFN,
 no dropout (2D3D-MATR).
 """
+
 from __future__ import annotations
 
 import torch

@@ -1,10 +1,11 @@
 """The image backbone's input normalisation, shared by training samples and inference."""
+
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721], dtype=np.float32)   # ITU-R BT.709 luma, as skimage
+GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721], dtype=np.float32)  # ITU-R BT.709 luma, as skimage
 
 
 def image_tensor(rgb: np.ndarray, gray: bool) -> torch.Tensor:

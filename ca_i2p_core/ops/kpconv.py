@@ -5,6 +5,7 @@ built with numpy / scipy's cKDTree outside autograd, once per cloud, so no compi
 needed. Neighbour index arrays are padded with the support size (an index one past the last point);
 the convolution appends a far-away "shadow" point with zero features for that index.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,15 +16,15 @@ from scipy.spatial import cKDTree
 
 from ca_i2p_core.geometry import voxel_downsample
 
-SHADOW_DISTANCE = 1e6   # shadow neighbours sit this far away, so their kernel influence is 0
+SHADOW_DISTANCE = 1e6  # shadow neighbours sit this far away, so their kernel influence is 0
 
 
 def stage_radius(cfg_point, level: int) -> float:
-    return cfg_point.kernel_radius * 2.0 ** level
+    return cfg_point.kernel_radius * 2.0**level
 
 
 def stage_sigma(cfg_point, level: int) -> float:
-    return cfg_point.kernel_sigma * 2.0 ** level
+    return cfg_point.kernel_sigma * 2.0**level
 
 
 def radius_neighbors(queries: np.ndarray, support: np.ndarray, radius: float, limit: int) -> np.ndarray:
@@ -36,7 +37,7 @@ def radius_neighbors(queries: np.ndarray, support: np.ndarray, radius: float, li
     idx = np.asarray(idx, dtype=np.int64).reshape(len(queries), k)
     # columns that are padding in every row carry nothing: drop them (neighbours come sorted by distance)
     used = int((idx < n).sum(1).max())
-    return np.ascontiguousarray(idx[:, :max(used, 1)])
+    return np.ascontiguousarray(idx[:, : max(used, 1)])
 
 
 def build_pyramid(points: np.ndarray, cfg_point) -> dict:
@@ -70,7 +71,7 @@ def kernel_disposition(num_points: int, shell: float) -> np.ndarray:
     n = num_points - 1
     i = np.arange(n) + 0.5
     phi = np.arccos(1.0 - 2.0 * i / n)
-    theta = math.pi * (1.0 + 5.0 ** 0.5) * i
+    theta = math.pi * (1.0 + 5.0**0.5) * i
     sphere = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
     return np.concatenate([np.zeros((1, 3)), shell * sphere]).astype(np.float32)
 
@@ -81,17 +82,18 @@ def gather_rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def kernel_influence(queries: torch.Tensor, support: torch.Tensor, neighbors: torch.Tensor,
-                     kernel: torch.Tensor, sigma: float) -> torch.Tensor:
+def kernel_influence(
+    queries: torch.Tensor, support: torch.Tensor, neighbors: torch.Tensor, kernel: torch.Tensor, sigma: float
+) -> torch.Tensor:
     """(M, k, K) linear influence max(0, 1 - d / sigma) of each neighbour on each kernel point.
 
     Geometry only, so it is computed once per pyramid level and shared by every KPConv of that level.
     Rows are divided by the number of real neighbours, which makes the convolution a mean, not a sum.
     """
     shadow = torch.full((1, 3), SHADOW_DISTANCE, dtype=support.dtype, device=support.device)
-    offsets = gather_rows(torch.cat([support, shadow]), neighbors) - queries[:, None, :]     # (M, k, 3)
+    offsets = gather_rows(torch.cat([support, shadow]), neighbors) - queries[:, None, :]  # (M, k, 3)
     sq = (offsets * offsets).sum(-1, keepdim=True) - 2.0 * offsets @ kernel.t() + (kernel * kernel).sum(-1)
-    dist = torch.sqrt(torch.clamp(sq, min=0.0))                                              # (M, k, K)
+    dist = torch.sqrt(torch.clamp(sq, min=0.0))  # (M, k, K)
     influence = torch.clamp(1.0 - dist / sigma, min=0.0)
     count = (neighbors < len(support)).sum(1).clamp(min=1).to(influence.dtype)
     return influence / count[:, None, None]

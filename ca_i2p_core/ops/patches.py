@@ -8,6 +8,7 @@ Patches are numbered level by level, row-major inside a level.
 Point patches: every level-0 point goes to its nearest node (coarsest pyramid level); a node keeps its
 ``patch_max_points`` nearest points and is valid with more than ``patch_min_points``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,7 +28,7 @@ def image_patches(image_size: tuple[int, int], token_grid: tuple, levels: int, s
     """Lattice pixels (L, 2) and each patch's lattice indices (P, max_pixels) padded with L."""
     height, width = image_size
     us, vs = np.arange(0, width, stride), np.arange(0, height, stride)
-    lattice = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2).astype(np.int64)        # (L, 2) u, v
+    lattice = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2).astype(np.int64)  # (L, 2) u, v
     per_level, patch_level, offset = [], [], 0
     cells_of_lattice = []
     for level, (gh, gw) in enumerate(pyramid_grids(token_grid, levels)):
@@ -43,10 +44,15 @@ def image_patches(image_size: tuple[int, int], token_grid: tuple, levels: int, s
         cells_of_lattice.append(cell + offset)
         offset += gh * gw
     width_max = max(t.shape[1] for t in per_level)
-    patch_pixels = np.concatenate([np.pad(t, ((0, 0), (0, width_max - t.shape[1])), constant_values=len(lattice))
-                                   for t in per_level])
-    return {"lattice": lattice, "patch_pixels": patch_pixels, "patch_level": np.asarray(patch_level),
-            "lattice_patch": np.stack(cells_of_lattice, 1)}          # (L, levels) patch of each lattice pixel
+    patch_pixels = np.concatenate(
+        [np.pad(t, ((0, 0), (0, width_max - t.shape[1])), constant_values=len(lattice)) for t in per_level]
+    )
+    return {
+        "lattice": lattice,
+        "patch_pixels": patch_pixels,
+        "patch_level": np.asarray(patch_level),
+        "lattice_patch": np.stack(cells_of_lattice, 1),
+    }  # (L, levels) patch of each lattice pixel
 
 
 def node_patches(points: np.ndarray, nodes: np.ndarray, max_points: int, min_points: int) -> dict:
@@ -55,7 +61,7 @@ def node_patches(points: np.ndarray, nodes: np.ndarray, max_points: int, min_poi
     _, owner = cKDTree(nodes).query(points, k=1)
     owner = np.asarray(owner, dtype=np.int64)
     dist = np.linalg.norm(points - nodes[owner], axis=1)
-    order = np.lexsort((dist, owner))                        # by node, nearest first
+    order = np.lexsort((dist, owner))  # by node, nearest first
     counts = np.bincount(owner, minlength=len(nodes))
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     rank = np.arange(n) - np.repeat(starts, counts)
@@ -63,13 +69,14 @@ def node_patches(points: np.ndarray, nodes: np.ndarray, max_points: int, min_poi
     table = np.full((len(nodes), max_points), n, dtype=np.int64)
     table[owner[order][keep], rank[keep]] = order[keep]
     kept = np.minimum(counts, max_points)
-    in_patch = np.full(n, -1, dtype=np.int64)                # node of each point, -1 if dropped by the cap
+    in_patch = np.full(n, -1, dtype=np.int64)  # node of each point, -1 if dropped by the cap
     in_patch[order[keep]] = owner[order][keep]
     return {"node_points": table, "node_counts": kept, "node_valid": kept > min_points, "point_node": in_patch}
 
 
-def patch_overlaps(inputs: dict, corr_pixels: np.ndarray, corr_points: np.ndarray, depth: np.ndarray,
-                   stride: int) -> tuple[torch.Tensor, torch.Tensor]:
+def patch_overlaps(
+    inputs: dict, corr_pixels: np.ndarray, corr_points: np.ndarray, depth: np.ndarray, stride: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Overlap ratios (P, Nn) of every image patch with every node patch, seen from each side.
 
     2D: patch pixels (on the lattice, with valid depth) that correspond to a point of the node, over
@@ -97,10 +104,10 @@ def patch_overlaps(inputs: dict, corr_pixels: np.ndarray, corr_points: np.ndarra
     o2d = np.zeros(num_patches * num_nodes)
     o3d = np.zeros(num_patches * num_nodes)
     for level in range(lattice_patch.shape[1]):
-        pair = lattice_patch[lat, level] * num_nodes + node                   # flat (patch, node)
-        pixel_keys = np.unique(pair * len(lattice) + lat)                      # distinct pixels per pair
+        pair = lattice_patch[lat, level] * num_nodes + node  # flat (patch, node)
+        pixel_keys = np.unique(pair * len(lattice) + lat)  # distinct pixels per pair
         o2d += np.bincount(pixel_keys // len(lattice), minlength=len(o2d))
-        point_keys = np.unique(pair * len(point_node) + pts)                   # distinct points per pair
+        point_keys = np.unique(pair * len(point_node) + pts)  # distinct points per pair
         o3d += np.bincount(point_keys // len(point_node), minlength=len(o3d))
     o2d, o3d = o2d.reshape(num_patches, num_nodes), o3d.reshape(num_patches, num_nodes)
     o2d /= np.maximum(pixel_total, 1.0)[:, None]

@@ -1,4 +1,5 @@
 """Reading a feature map at sub-pixel positions."""
+
 from __future__ import annotations
 
 import torch
@@ -12,7 +13,8 @@ def sample_fine(fine: torch.Tensor, pixels: torch.Tensor, image_size: tuple[int,
     pixels, because align_corners maps pixel 0 and pixel W-1 onto the map's first and last column.
     """
     height, width = image_size
-    grid = torch.stack([2.0 * pixels[:, 0] / max(width - 1, 1) - 1.0,
-                        2.0 * pixels[:, 1] / max(height - 1, 1) - 1.0], dim=-1).to(fine.dtype)
-    out = F.grid_sample(fine, grid[None, None], mode="bilinear", align_corners=True)   # (1, C, 1, M)
+    grid = torch.stack(
+        [2.0 * pixels[:, 0] / max(width - 1, 1) - 1.0, 2.0 * pixels[:, 1] / max(height - 1, 1) - 1.0], dim=-1
+    ).to(fine.dtype)
+    out = F.grid_sample(fine, grid[None, None], mode="bilinear", align_corners=True)  # (1, C, 1, M)
     return out[0, :, 0].t()

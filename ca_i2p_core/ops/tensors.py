@@ -1,4 +1,5 @@
 """Small conversions shared by every layer."""
+
 from __future__ import annotations
 
 import numpy as np

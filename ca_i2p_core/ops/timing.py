@@ -1,4 +1,5 @@
 """Per-stage wall-clock times, accumulated into a dict (the registrar reports them per call)."""
+
 from __future__ import annotations
 
 import time

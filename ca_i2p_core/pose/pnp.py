@@ -17,6 +17,7 @@ delta = (x, y, z, rx, ry, rz) (translation in metres, rotation vector in radians
 Sigma = s^2 (J^T J)^-1, J the (2n x 6) Jacobian of the inliers' reprojections, s^2 the residual
 variance sum(r^2) / (2n - 6).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,24 +27,33 @@ import numpy as np
 
 from ca_i2p_core.geometry import make_pose
 
-PNP_METHODS = {"P3P": cv2.SOLVEPNP_P3P, "AP3P": cv2.SOLVEPNP_AP3P, "EPNP": cv2.SOLVEPNP_EPNP,
-               "ITERATIVE": cv2.SOLVEPNP_ITERATIVE, "SQPNP": cv2.SOLVEPNP_SQPNP}
+PNP_METHODS = {
+    "P3P": cv2.SOLVEPNP_P3P,
+    "AP3P": cv2.SOLVEPNP_AP3P,
+    "EPNP": cv2.SOLVEPNP_EPNP,
+    "ITERATIVE": cv2.SOLVEPNP_ITERATIVE,
+    "SQPNP": cv2.SOLVEPNP_SQPNP,
+}
 USAC_PRESETS = {"usac_magsac": cv2.USAC_MAGSAC, "usac_prosac": cv2.USAC_PROSAC, "usac_accurate": cv2.USAC_ACCURATE}
 SOLVERS = ("usac", *USAC_PRESETS, "legacy")
 USAC_SAMPLERS = {"prosac": cv2.SAMPLING_PROSAC, "uniform": cv2.SAMPLING_UNIFORM}
 USAC_SCORES = {"msac": cv2.SCORE_METHOD_MSAC, "magsac": cv2.SCORE_METHOD_MAGSAC}
-USAC_LOCAL_OPTIM = {"none": cv2.LOCAL_OPTIM_NULL, "inner": cv2.LOCAL_OPTIM_INNER_LO,
-                    "inner_iter": cv2.LOCAL_OPTIM_INNER_AND_ITER_LO, "gc": cv2.LOCAL_OPTIM_GC,
-                    "sigma": cv2.LOCAL_OPTIM_SIGMA}
-NO_RELIABLE_POSE = "no reliable pose"      # reason prefix of the verdicts (a failure, not a wrong pose)
+USAC_LOCAL_OPTIM = {
+    "none": cv2.LOCAL_OPTIM_NULL,
+    "inner": cv2.LOCAL_OPTIM_INNER_LO,
+    "inner_iter": cv2.LOCAL_OPTIM_INNER_AND_ITER_LO,
+    "gc": cv2.LOCAL_OPTIM_GC,
+    "sigma": cv2.LOCAL_OPTIM_SIGMA,
+}
+NO_RELIABLE_POSE = "no reliable pose"  # reason prefix of the verdicts (a failure, not a wrong pose)
 
 
 @dataclass
 class PnPResult:
     success: bool
-    transform: np.ndarray       # (4, 4) cloud-to-camera; identity when not successful
-    inliers: np.ndarray         # (M,) bool
-    covariance: np.ndarray      # (6, 6); NaN when it cannot be estimated
+    transform: np.ndarray  # (4, 4) cloud-to-camera; identity when not successful
+    inliers: np.ndarray  # (M,) bool
+    covariance: np.ndarray  # (6, 6); NaN when it cannot be estimated
     reason: str = ""
 
     @property
@@ -60,9 +70,10 @@ def reprojection_jacobian(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     x, y, z = points_cam.T
     fx, fy = K[0, 0], K[1, 1]
     zeros = np.zeros_like(z)
-    d_proj = np.stack([np.stack([fx / z, zeros, -fx * x / z ** 2], 1),
-                       np.stack([zeros, fy / z, -fy * y / z ** 2], 1)], 1)           # (n, 2, 3)
-    skew = np.zeros((len(z), 3, 3))                                                  # d(w x p)/dw = -[p]x
+    d_proj = np.stack(
+        [np.stack([fx / z, zeros, -fx * x / z**2], 1), np.stack([zeros, fy / z, -fy * y / z**2], 1)], 1
+    )  # (n, 2, 3)
+    skew = np.zeros((len(z), 3, 3))  # d(w x p)/dw = -[p]x
     skew[:, 0, 1], skew[:, 0, 2] = z, -y
     skew[:, 1, 0], skew[:, 1, 2] = -z, x
     skew[:, 2, 0], skew[:, 2, 1] = y, -x
@@ -100,8 +111,13 @@ def _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp):
 
 def check_config(cfg_pnp) -> None:
     """ValueError naming the pnp key whose value is not one of its choices."""
-    for key, allowed in (("solver", SOLVERS), ("method", PNP_METHODS), ("usac_sampler", USAC_SAMPLERS),
-                         ("usac_score", USAC_SCORES), ("usac_local_optim", USAC_LOCAL_OPTIM)):
+    for key, allowed in (
+        ("solver", SOLVERS),
+        ("method", PNP_METHODS),
+        ("usac_sampler", USAC_SAMPLERS),
+        ("usac_score", USAC_SCORES),
+        ("usac_local_optim", USAC_LOCAL_OPTIM),
+    ):
         if getattr(cfg_pnp, key) not in allowed:
             raise ValueError(f"pnp.{key} must be one of {sorted(allowed)}, got {getattr(cfg_pnp, key)!r}")
 
@@ -114,8 +130,10 @@ def weak_matches(n: int, scores, cfg_pnp) -> str:
     if scores is not None:
         confident = int(np.count_nonzero(np.asarray(scores) >= cfg_pnp.verdict_score))
         if confident < cfg_pnp.verdict_min_confident:
-            return (f"{confident} of {n} matches score {cfg_pnp.verdict_score:g} or more, fewer than "
-                    f"{cfg_pnp.verdict_min_confident}")
+            return (
+                f"{confident} of {n} matches score {cfg_pnp.verdict_score:g} or more, fewer than "
+                f"{cfg_pnp.verdict_min_confident}"
+            )
     return ""
 
 
@@ -123,9 +141,15 @@ def _usac(pixels, points, K, cfg_pnp):
     """OpenCV USAC on matches ordered best first: (ok, rvec, tvec)."""
     if cfg_pnp.solver in USAC_PRESETS:
         ok, rvec, tvec, _ = cv2.solvePnPRansac(
-            points, pixels, K, None, iterationsCount=cfg_pnp.usac_max_iterations,
-            reprojectionError=cfg_pnp.reprojection_error, confidence=cfg_pnp.confidence,
-            flags=USAC_PRESETS[cfg_pnp.solver])
+            points,
+            pixels,
+            K,
+            None,
+            iterationsCount=cfg_pnp.usac_max_iterations,
+            reprojectionError=cfg_pnp.reprojection_error,
+            confidence=cfg_pnp.confidence,
+            flags=USAC_PRESETS[cfg_pnp.solver],
+        )
         return ok, rvec, tvec
     params = cv2.UsacParams()
     params.threshold, params.confidence = cfg_pnp.reprojection_error, cfg_pnp.confidence
@@ -144,8 +168,15 @@ def _inliers(pixels, points, K, rvec, tvec, threshold) -> np.ndarray:
 def _legacy(pixels, points, K, cfg_pnp):
     """The solver before issue 11: (ok, rvec, tvec, mask)."""
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        points, pixels, K, None, iterationsCount=cfg_pnp.iterations, reprojectionError=cfg_pnp.reprojection_error,
-        confidence=cfg_pnp.confidence, flags=PNP_METHODS[cfg_pnp.method])
+        points,
+        pixels,
+        K,
+        None,
+        iterationsCount=cfg_pnp.iterations,
+        reprojectionError=cfg_pnp.reprojection_error,
+        confidence=cfg_pnp.confidence,
+        flags=PNP_METHODS[cfg_pnp.method],
+    )
     if not ok or inliers is None or len(inliers) < 4:
         return False, None, None, None
     mask = np.zeros(len(points), dtype=bool)
@@ -177,15 +208,18 @@ def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, sc
             return _failed(n, "PnP-RANSAC found no pose with at least 4 inliers")
     else:
         order = np.arange(n) if scores is None else np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-        order = order[:cfg_pnp.max_correspondences]
+        order = order[: cfg_pnp.max_correspondences]
         ok, rvec, tvec = _usac(pixels[order], points[order], K, cfg_pnp)
         if not ok or rvec is None:
             return _failed(n, f"{NO_RELIABLE_POSE}: PnP-RANSAC found no pose")
-        mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)   # all matches, past the cap too
+        mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)  # all matches, past the cap too
         needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * n)))
         if mask.sum() < needed:
-            return _failed(n, f"{NO_RELIABLE_POSE}: the best pose has {int(mask.sum())} inliers of {n} matches, "
-                              f"fewer than {needed} (pnp.min_inliers, pnp.min_inlier_ratio)")
+            return _failed(
+                n,
+                f"{NO_RELIABLE_POSE}: the best pose has {int(mask.sum())} inliers of {n} matches, "
+                f"fewer than {needed} (pnp.min_inliers, pnp.min_inlier_ratio)",
+            )
         if cfg_pnp.usac_refine:
             rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
     T = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))

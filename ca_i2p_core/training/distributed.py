@@ -1,4 +1,5 @@
 """DistributedDataParallel set-up from torchrun's environment: gloo on CPU, nccl on CUDA."""
+
 from __future__ import annotations
 
 import os
@@ -25,8 +26,9 @@ class DistInfo:
 
 def setup(device: str) -> tuple[DistInfo, torch.device]:
     """Read RANK / WORLD_SIZE / LOCAL_RANK (set by torchrun) and join the process group if > 1 process."""
-    info = DistInfo(int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)),
-                    int(os.environ.get("LOCAL_RANK", 0)))
+    info = DistInfo(
+        int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
+    )
     if device.startswith("cuda"):
         if not torch.cuda.is_available():
             raise ValueError(f"--device {device}: CUDA is not available on this machine; use --device cpu")

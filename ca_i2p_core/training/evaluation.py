@@ -1,5 +1,6 @@
 """Registration metrics of a model on metadata records: the same ``Registrar.register`` call as inference
 (image, K and cloud only; depth is read for the metrics alone). Shared by validation and ``ca-i2p eval``."""
+
 from __future__ import annotations
 
 import time
@@ -14,9 +15,9 @@ from ca_i2p_core.metrics import aggregate, evaluate_pair, median_p90
 
 @dataclass
 class PairOutcome:
-    pair: object            # data.Pair
-    result: object          # RegistrationResult
-    metrics: dict           # evaluate_pair's dict
+    pair: object  # data.Pair
+    result: object  # RegistrationResult
+    metrics: dict  # evaluate_pair's dict
     latency_s: float
 
 
@@ -27,8 +28,9 @@ def spread_subset(records: list, cap: int | None) -> list:
     return [records[i] for i in np.unique(np.linspace(0, len(records) - 1, cap).round().astype(int))]
 
 
-def evaluate_records(registrar, data_root, records: list, metric_cfg, progress: bool = True,
-                     on_pair=None, desc: str = "eval") -> tuple[dict, list[PairOutcome]]:
+def evaluate_records(
+    registrar, data_root, records: list, metric_cfg, progress: bool = True, on_pair=None, desc: str = "eval"
+) -> tuple[dict, list[PairOutcome]]:
     """Register every record, score it, aggregate. ``on_pair(outcome)`` sees each pair (figures)."""
     outcomes = []
     for record in tqdm(records, desc=desc, disable=not progress, leave=False):
@@ -38,8 +40,15 @@ def evaluate_records(registrar, data_root, records: list, metric_cfg, progress: 
         latency = time.perf_counter() - start
         # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
         overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
-        metrics = evaluate_pair(result.pixels, result.points, result.transform if result.success else None,
-                                pair, metric_cfg, patch_pairs=result.patch_pairs, patch_overlap=overlap)
+        metrics = evaluate_pair(
+            result.pixels,
+            result.points,
+            result.transform if result.success else None,
+            pair,
+            metric_cfg,
+            patch_pairs=result.patch_pairs,
+            patch_overlap=overlap,
+        )
         outcome = PairOutcome(pair, result, metrics, latency)
         outcomes.append(outcome)
         if on_pair is not None:

@@ -1,4 +1,5 @@
 """A training sample in the form the network and its losses take (inputs plus the ground truth they read)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,8 +14,11 @@ def training_item(sample: dict, cfg) -> dict:
 
     The patch overlaps of the coarse loss depend on geometry only, so they are computed here (in the
     DataLoader worker) as gt["overlap_2d"], gt["overlap_3d"] (P, Nn) tensors."""
-    inputs = prepare_inputs(sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg)
+    inputs = prepare_inputs(
+        sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg
+    )
     gt = {k: to_numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
-    gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"],
-                                                        cfg.matching.patch_pixel_stride)
+    gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(
+        inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"], cfg.matching.patch_pixel_stride
+    )
     return {"inputs": inputs, "gt": gt}

@@ -1,5 +1,6 @@
 """Append-only CSV logs that survive an interrupt: on resume, rows past the resumed step are dropped
 (they were written after the checkpoint that training restarts from)."""
+
 from __future__ import annotations
 
 import csv
@@ -22,7 +23,8 @@ class CsvLog:
     def write(self, row: dict) -> None:
         with open(self.path, "a", newline="") as f:
             csv.DictWriter(f, self.fields, extrasaction="ignore").writerow(
-                {k: _fmt(row.get(k, "")) for k in self.fields})
+                {k: _fmt(row.get(k, "")) for k in self.fields}
+            )
 
 
 def _fmt(v):

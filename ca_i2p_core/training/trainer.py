@@ -15,6 +15,7 @@ Run directory layout (``--out``):
 Training pairs of several scenes are drawn scene-balanced (each scene equally often, pairs with
 replacement inside a scene), so the scene with the most pairs does not drown the others.
 """
+
 from __future__ import annotations
 
 import math
@@ -55,26 +56,26 @@ VAL_KEYS = ("RR", "IR", "FMR", "PIR", "RRE", "RTE")
 @dataclass
 class TrainOptions:
     data_root: str
-    metadata: str | list                   # one .pkl or several (e.g. one a scene), concatenated
+    metadata: str | list  # one .pkl or several (e.g. one a scene), concatenated
     out: str
     val_metadata: str | None = None
-    val_data_root: str | None = None       # defaults to data_root
+    val_data_root: str | None = None  # defaults to data_root
     cross_val_metadata: str | None = None  # pairs of a scene not in training: picks best.pt when given
-    cross_val_data_root: str | None = None # defaults to data_root
-    scene_balance: bool = True             # draw every training scene equally often
-    epochs: int | None = None              # default cfg.train.epochs
-    max_steps: int | None = None           # stop after this many optimizer steps in total
+    cross_val_data_root: str | None = None  # defaults to data_root
+    scene_balance: bool = True  # draw every training scene equally often
+    epochs: int | None = None  # default cfg.train.epochs
+    max_steps: int | None = None  # stop after this many optimizer steps in total
     resume: bool = False
-    init: str | None = None                # start from these weights (fresh optimizer, step 0); not with resume
-    init_drop_modules: bool = False        # --init from a checkpoint with more CAA modules (M8 -> M1)
+    init: str | None = None  # start from these weights (fresh optimizer, step 0); not with resume
+    init_drop_modules: bool = False  # --init from a checkpoint with more CAA modules (M8 -> M1)
     device: str = "cpu"
-    amp: bool | None = None                # default: on for CUDA
+    amp: bool | None = None  # default: on for CUDA
     num_workers: int = 1
-    val_every: int = 0                     # steps between validations; 0 = at epoch ends only
-    val_pairs: int = 30                    # cap on validation pairs (evenly spread)
-    save_every: int = 50                   # steps between last.pt writes
-    seed: int | None = None                # default cfg.train.seed
-    threads: int | None = None             # torch intra-op threads of the main process (default_threads)
+    val_every: int = 0  # steps between validations; 0 = at epoch ends only
+    val_pairs: int = 30  # cap on validation pairs (evenly spread)
+    save_every: int = 50  # steps between last.pt writes
+    seed: int | None = None  # default cfg.train.seed
+    threads: int | None = None  # torch intra-op threads of the main process (default_threads)
     progress: bool = True
 
 
@@ -84,8 +85,16 @@ class EpochSampler(Sampler):
     With ``groups`` (a scene label per item) of more than one value, the epoch draws n items so that
     every group is equally likely (with replacement inside a group); otherwise it is a permutation."""
 
-    def __init__(self, n: int, seed: int, epoch: int, rank: int = 0, world_size: int = 1, skip: int = 0,
-                 groups: list | None = None):
+    def __init__(
+        self,
+        n: int,
+        seed: int,
+        epoch: int,
+        rank: int = 0,
+        world_size: int = 1,
+        skip: int = 0,
+        groups: list | None = None,
+    ):
         g = torch.Generator().manual_seed(seed * 100_003 + epoch)
         if groups is not None and len(set(groups)) > 1:
             _, inverse, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
@@ -94,7 +103,7 @@ class EpochSampler(Sampler):
         else:
             order = torch.randperm(n, generator=g).tolist()
         per_rank = math.ceil(n / world_size)
-        order += order[: per_rank * world_size - n]          # pad so every rank takes the same number of steps
+        order += order[: per_rank * world_size - n]  # pad so every rank takes the same number of steps
         self.indices = order[rank::world_size][skip:]
 
     def __iter__(self):
@@ -117,7 +126,7 @@ def default_threads(num_workers: int, world_size: int = 1) -> int:
 
 def _seed_worker(worker_id: int) -> None:
     # numpy / random in workers would otherwise share the parent's state (identical augmentation)
-    seed = torch.initial_seed() % 2 ** 32
+    seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
 
@@ -138,9 +147,13 @@ class TrainingItems(Dataset):
 
 def _rng_state() -> dict:
     np_state = np.random.get_state()
-    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
-             "python_version": random.getstate()[0], "python_gauss": random.getstate()[2],
-             "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), *np_state[2:]]}
+    state = {
+        "torch": torch.get_rng_state(),
+        "python": list(random.getstate()[1]),
+        "python_version": random.getstate()[0],
+        "python_gauss": random.getstate()[2],
+        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), *np_state[2:]],
+    }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -159,13 +172,17 @@ def describe_data(records: list[dict], metadata_path: str, data_root: str) -> di
     """What a checkpoint was trained on, from the records themselves."""
     frames = [r["image_frame"] for r in records if "image_frame" in r]
     overlaps = [float(r["overlap"]) for r in records]
-    return {"metadata": str(metadata_path), "data_root": str(data_root), "pairs": len(records),
-            "scenes": sorted({str(r["scene_name"]) for r in records}),
-            "datasets": sorted({str(r.get("dataset", "?")) for r in records}),
-            "image_frames": [int(min(frames)), int(max(frames))] if frames else None,
-            "overlap": [min(overlaps), max(overlaps)] if overlaps else None,
-            "calibration": sorted({str(r.get("calibration", "?")) for r in records}),
-            "attribution": "; ".join(attributions(records))}
+    return {
+        "metadata": str(metadata_path),
+        "data_root": str(data_root),
+        "pairs": len(records),
+        "scenes": sorted({str(r["scene_name"]) for r in records}),
+        "datasets": sorted({str(r.get("dataset", "?")) for r in records}),
+        "image_frames": [int(min(frames)), int(max(frames))] if frames else None,
+        "overlap": [min(overlaps), max(overlaps)] if overlaps else None,
+        "calibration": sorted({str(r.get("calibration", "?")) for r in records}),
+        "attribution": "; ".join(attributions(records)),
+    }
 
 
 class Trainer:
@@ -190,20 +207,29 @@ class Trainer:
         cross = read_metadata(opts.cross_val_metadata) if opts.cross_val_metadata else []
         overlap = self._shared_scenes(cross)
         if overlap:
-            raise ValueError(f"{opts.cross_val_metadata}: cross-scene validation holds scenes {overlap} that are also "
-                             f"in the training pairs; expected scenes the run never trains on")
+            raise ValueError(
+                f"{opts.cross_val_metadata}: cross-scene validation holds scenes {overlap} that are also "
+                f"in the training pairs; expected scenes the run never trains on"
+            )
         # (name, records, data root, metadata path); the last one picks best.pt: cross-scene when there is one
-        self.val_sets = [(name, recs, root or opts.data_root, path) for name, recs, root, path in
-                         (("in_scene", in_scene, opts.val_data_root, opts.val_metadata),
-                          ("cross_scene", cross, opts.cross_val_data_root, opts.cross_val_metadata)) if recs]
+        self.val_sets = [
+            (name, recs, root or opts.data_root, path)
+            for name, recs, root, path in (
+                ("in_scene", in_scene, opts.val_data_root, opts.val_metadata),
+                ("cross_scene", cross, opts.cross_val_data_root, opts.cross_val_metadata),
+            )
+            if recs
+        ]
         self.dataset = TrainingItems(PairDataset(opts.data_root, self.train_records, cfg, train=True), cfg)
         self.steps_per_epoch = steps_per_epoch(len(self.dataset), cfg.train.batch_size, self.dist.world_size)
         if self.steps_per_epoch == 0:
-            raise ValueError(f"{len(self.dataset)} pairs over {self.dist.world_size} processes make no batch of "
-                             f"{cfg.train.batch_size}")
+            raise ValueError(
+                f"{len(self.dataset)} pairs over {self.dist.world_size} processes make no batch of "
+                f"{cfg.train.batch_size}"
+            )
 
         self.model = CAI2P(cfg)
-        self.pretrained = pretrained_entry(cfg.image)   # the published weights the image encoder starts from
+        self.pretrained = pretrained_entry(cfg.image)  # the published weights the image encoder starts from
         if self.pretrained and not (opts.resume or opts.init):
             load_pretrained(self.model.image_backbone, cfg.image)
         self.model = self.model.to(self.device)
@@ -211,11 +237,11 @@ class Trainer:
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.train.lr_decay)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp and self.amp_dtype == torch.float16)
         self.step, self.epoch, self.step_in_epoch = 0, 0, 0
-        self.best = (-1.0, -1.0)          # (RR, IR) of best.pt
-        self.skipped = 0                  # steps dropped for a non-finite loss or gradient
+        self.best = (-1.0, -1.0)  # (RR, IR) of best.pt
+        self.skipped = 0  # steps dropped for a non-finite loss or gradient
         self.elapsed = 0.0
-        self.last_val, self.last_val_step = None, None     # {set: metrics} of the latest validation
-        self.init_info = None             # --init: where the starting weights came from
+        self.last_val, self.last_val_step = None, None  # {set: metrics} of the latest validation
+        self.init_info = None  # --init: where the starting weights came from
         if opts.resume:
             self._resume()
         elif opts.init:
@@ -223,16 +249,21 @@ class Trainer:
         self.net = self.model
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
-                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
-                find_unused_parameters=True)
+                self.model,
+                device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=True,
+            )
         resume_step = self.step if opts.resume else None
         self.train_log = self.val_log = None
         if self.dist.is_main:
-            self.train_log = CsvLog(self.out / "train_log.csv",
-                                    ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped"],
-                                    resume_step)
-            self.val_log = CsvLog(self.out / "val_log.csv",
-                                  ["step", "epoch", "set", "pairs", *VAL_KEYS, "latency_median_s"], resume_step)
+            self.train_log = CsvLog(
+                self.out / "train_log.csv",
+                ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped"],
+                resume_step,
+            )
+            self.val_log = CsvLog(
+                self.out / "val_log.csv", ["step", "epoch", "set", "pairs", *VAL_KEYS, "latency_median_s"], resume_step
+            )
 
     # ----------------------------------------------------------------------------------------- set-up
     def _shared_scenes(self, records: list[dict]) -> list[str]:
@@ -241,7 +272,7 @@ class Trainer:
 
     def _seed_everything(self, seed: int) -> None:
         random.seed(seed)
-        np.random.seed(seed % 2 ** 32)
+        np.random.seed(seed % 2**32)
         torch.manual_seed(seed)
 
     def _resume(self) -> None:
@@ -260,15 +291,18 @@ class Trainer:
         if state["world_size"] == self.dist.world_size:
             _set_rng_state(state["rng"][self.dist.rank] if self.dist.rank < len(state["rng"]) else state["rng"][0])
         if self.dist.is_main:
-            print(f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
-                  file=sys.stderr)
+            print(
+                f"resumed {path}: epoch {self.epoch}, step {self.step} ({self.step_in_epoch} into the epoch)",
+                file=sys.stderr,
+            )
 
     def _load_weights(self, path, drop_modules: bool = False) -> dict:
         """Load a checkpoint's weights into the model (its architecture must match, or hold the model's
         and more CAA modules with ``drop_modules``); the raw checkpoint."""
         payload = read_checkpoint(path, map_location=self.device)
-        load_into_model(self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path),
-                        drop_modules=drop_modules)
+        load_into_model(
+            self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path), drop_modules=drop_modules
+        )
         return payload
 
     def _init_from(self, path: str) -> None:
@@ -276,21 +310,33 @@ class Trainer:
         payload = self._load_weights(path, self.opts.init_drop_modules)
         meta = payload.get("metadata", {})
         # the provenance of the starting weights goes into every checkpoint of this run
-        self.init_info = {"path": str(path), "training": meta.get("training"), "data": meta.get("data"),
-                          "dropped_modules": dropped_modules(payload["config"], self.cfg)}
+        self.init_info = {
+            "path": str(path),
+            "training": meta.get("training"),
+            "data": meta.get("data"),
+            "dropped_modules": dropped_modules(payload["config"], self.cfg),
+        }
         if self.dist.is_main:
             print(f"initialised from {path} (step {(meta.get('training') or {}).get('step')})", file=sys.stderr)
 
     def _loader(self) -> DataLoader:
         skip = self.step_in_epoch * self.cfg.train.batch_size
         groups = [str(r["scene_name"]) for r in self.train_records] if self.opts.scene_balance else None
-        sampler = EpochSampler(len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip,
-                               groups)
+        sampler = EpochSampler(
+            len(self.dataset), self.seed, self.epoch, self.dist.rank, self.dist.world_size, skip, groups
+        )
         # its own generator: creating the loader must not draw from the global RNG, or a resumed run's
         # random stream (augmentation, loss sampling) would be shifted against an uninterrupted one
         generator = torch.Generator().manual_seed(self.seed * 7919 + self.epoch * 31 + self.dist.rank)
-        return DataLoader(self.dataset, batch_size=None, sampler=sampler, num_workers=self.opts.num_workers,
-                          worker_init_fn=_seed_worker, generator=generator, pin_memory=self.device.type == "cuda")
+        return DataLoader(
+            self.dataset,
+            batch_size=None,
+            sampler=sampler,
+            num_workers=self.opts.num_workers,
+            worker_init_fn=_seed_worker,
+            generator=generator,
+            pin_memory=self.device.type == "cuda",
+        )
 
     # ----------------------------------------------------------------------------------------- loop
     def train(self) -> dict:
@@ -299,23 +345,31 @@ class Trainer:
         try:
             while self.epoch < self.epochs and not self._done():
                 self._train_epoch()
-                if self.step_in_epoch >= self.steps_per_epoch:        # a full epoch, not a max-steps stop
+                if self.step_in_epoch >= self.steps_per_epoch:  # a full epoch, not a max-steps stop
                     self._end_epoch()
             self._validate_all_ranks()
             if self.dist.is_main:
                 self._draw_curves()
             self._save_last()
         except KeyboardInterrupt:
-            self._save_last(collective=False)          # other ranks may be gone: no collective call
+            self._save_last(collective=False)  # other ranks may be gone: no collective call
             if self.dist.is_main:
-                print(f"interrupted: saved {self.out / 'last.pt'} at step {self.step}; continue with --resume",
-                      file=sys.stderr)
+                print(
+                    f"interrupted: saved {self.out / 'last.pt'} at step {self.step}; continue with --resume",
+                    file=sys.stderr,
+                )
             raise
         finally:
             signal.signal(signal.SIGTERM, previous)
             distributed.teardown(self.dist)
-        return {"step": self.step, "epoch": self.epoch, "best_rr": self.best[0], "skipped": self.skipped,
-                "elapsed_s": self.elapsed, "out": str(self.out)}
+        return {
+            "step": self.step,
+            "epoch": self.epoch,
+            "best_rr": self.best[0],
+            "skipped": self.skipped,
+            "elapsed_s": self.elapsed,
+            "out": str(self.out),
+        }
 
     def _done(self) -> bool:
         return self.opts.max_steps is not None and self.step >= self.opts.max_steps
@@ -324,8 +378,13 @@ class Trainer:
         self.model.train()
         loader = self._loader()
         bs = self.cfg.train.batch_size
-        bar = tqdm(total=self.steps_per_epoch, initial=self.step_in_epoch, desc=f"epoch {self.epoch + 1}/{self.epochs}",
-                   disable=not (self.opts.progress and self.dist.is_main), dynamic_ncols=True)
+        bar = tqdm(
+            total=self.steps_per_epoch,
+            initial=self.step_in_epoch,
+            desc=f"epoch {self.epoch + 1}/{self.epochs}",
+            disable=not (self.opts.progress and self.dist.is_main),
+            dynamic_ncols=True,
+        )
         micro, started = [], time.perf_counter()
         for item in loader:
             micro.append(item)
@@ -365,7 +424,7 @@ class Trainer:
                     totals[k] += float(losses[k].detach()) / len(micro)
         self.scaler.unscale_(self.optimizer)
         finite &= all(torch.isfinite(p.grad).all() for p in self.model.parameters() if p.grad is not None)
-        if self.dist.enabled:                 # every rank must agree, or their weights drift apart
+        if self.dist.enabled:  # every rank must agree, or their weights drift apart
             flag = torch.tensor([float(finite)], device=self.device)
             torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MIN)
             finite = bool(flag.item())
@@ -377,7 +436,7 @@ class Trainer:
         return totals
 
     def _losses(self, item) -> dict:
-        inputs, gt = inputs_to(item["inputs"], self.device), item["gt"]       # gt stays numpy (CAI2P.loss)
+        inputs, gt = inputs_to(item["inputs"], self.device), item["gt"]  # gt stays numpy (CAI2P.loss)
         with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp):
             out = self.net(inputs)
             return self.model.loss(out, gt)
@@ -387,8 +446,16 @@ class Trainer:
 
     def _log_step(self, losses: dict, seconds: float) -> None:
         if self.train_log:
-            self.train_log.write({"step": self.step, "epoch": self.epoch + 1, "lr": self._lr(), "seconds": seconds,
-                                  "skipped": self.skipped, **{f"loss_{k}": v for k, v in losses.items()}})
+            self.train_log.write(
+                {
+                    "step": self.step,
+                    "epoch": self.epoch + 1,
+                    "lr": self._lr(),
+                    "seconds": seconds,
+                    "skipped": self.skipped,
+                    **{f"loss_{k}": v for k, v in losses.items()},
+                }
+            )
 
     def _end_epoch(self) -> None:
         self._validate_all_ranks()
@@ -414,11 +481,20 @@ class Trainer:
         self.last_val = {}
         for name, all_records, root, _ in self.val_sets:
             records = spread_subset(all_records, self.opts.val_pairs)
-            report, _ = evaluate_records(registrar, root, records, self.cfg.metric, progress=self.opts.progress,
-                                         desc=f"validation {name}")
+            report, _ = evaluate_records(
+                registrar, root, records, self.cfg.metric, progress=self.opts.progress, desc=f"validation {name}"
+            )
             self.last_val[name] = {k: report["mean"].get(k) for k in VAL_KEYS}
-            self.val_log.write({"step": self.step, "epoch": self.epoch + 1, "set": name, "pairs": len(records),
-                                **self.last_val[name], "latency_median_s": report["latency_s"]["median"]})
+            self.val_log.write(
+                {
+                    "step": self.step,
+                    "epoch": self.epoch + 1,
+                    "set": name,
+                    "pairs": len(records),
+                    **self.last_val[name],
+                    "latency_median_s": report["latency_s"]["median"],
+                }
+            )
         self.model.train()
         self.last_val_step = self.step
         chosen = self.last_val[self._selection_set()]
@@ -437,19 +513,38 @@ class Trainer:
     # ----------------------------------------------------------------------------------------- checkpoints
     def _metadata(self) -> dict:
         return {
-            "training": {"ablation": ablation_of(self.cfg), "step": self.step, "epoch": self.epoch, "epochs": self.epochs, "seed": self.seed,
-                         "device": str(self.device), "device_name": _device_name(self.device),
-                         "world_size": self.dist.world_size, "amp": self.amp, "lr": self._lr(),
-                         "skipped_steps": self.skipped, "elapsed_s": round(self.elapsed, 1),
-                         "options": asdict(self.opts), "command": " ".join(sys.argv), "init": self.init_info,
-                         "pretrained": self.pretrained},
-            "data": {"train": describe_data(self.train_records, self.train_metadata, self.opts.data_root),
-                     **{name: describe_data(records, path, root) for name, records, root, path in self.val_sets}},
-            "metrics": {"val": self.last_val, "val_step": self.last_val_step,
-                        "val_pairs": {name: min(len(records), self.opts.val_pairs or len(records))
-                                      for name, records, _, _ in self.val_sets},
-                        "selected_by": self._selection_set() if self.val_sets else None,
-                        "best_val_rr": self.best[0] if self.best[0] >= 0 else None},
+            "training": {
+                "ablation": ablation_of(self.cfg),
+                "step": self.step,
+                "epoch": self.epoch,
+                "epochs": self.epochs,
+                "seed": self.seed,
+                "device": str(self.device),
+                "device_name": _device_name(self.device),
+                "world_size": self.dist.world_size,
+                "amp": self.amp,
+                "lr": self._lr(),
+                "skipped_steps": self.skipped,
+                "elapsed_s": round(self.elapsed, 1),
+                "options": asdict(self.opts),
+                "command": " ".join(sys.argv),
+                "init": self.init_info,
+                "pretrained": self.pretrained,
+            },
+            "data": {
+                "train": describe_data(self.train_records, self.train_metadata, self.opts.data_root),
+                **{name: describe_data(records, path, root) for name, records, root, path in self.val_sets},
+            },
+            "metrics": {
+                "val": self.last_val,
+                "val_step": self.last_val_step,
+                "val_pairs": {
+                    name: min(len(records), self.opts.val_pairs or len(records))
+                    for name, records, _, _ in self.val_sets
+                },
+                "selected_by": self._selection_set() if self.val_sets else None,
+                "best_val_rr": self.best[0] if self.best[0] >= 0 else None,
+            },
         }
 
     def _save_last(self, collective: bool = True) -> None:
@@ -460,11 +555,21 @@ class Trainer:
             rng = gathered
         if not self.dist.is_main:
             return
-        state = {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
-                 "scaler": self.scaler.state_dict(), "step": self.step, "epoch": self.epoch,
-                 "step_in_epoch": self.step_in_epoch, "best": list(self.best), "skipped": self.skipped,
-                 "elapsed_s": self.elapsed, "world_size": self.dist.world_size, "rng": rng,
-                 "last_val": self.last_val, "last_val_step": self.last_val_step}
+        state = {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "step": self.step,
+            "epoch": self.epoch,
+            "step_in_epoch": self.step_in_epoch,
+            "best": list(self.best),
+            "skipped": self.skipped,
+            "elapsed_s": self.elapsed,
+            "world_size": self.dist.world_size,
+            "rng": rng,
+            "last_val": self.last_val,
+            "last_val_step": self.last_val_step,
+        }
         save_checkpoint(self.out / "last.pt", self.model, self.cfg, self._metadata(), training_state=state)
 
 
