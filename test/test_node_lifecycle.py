@@ -1,139 +1,310 @@
 """The managed (lifecycle) localizer in map mode on real DDS, fed bags/redkitchen_map with sensor QoS.
 
-Transitions: unconfigured (nothing subscribed) -> configure (model loaded, outputs advertised, still
-not subscribed) -> activate (subscribed; the latched map arrives; /initialpose sets the prior;
-frames are processed) -> deactivate (unsubscribed) -> cleanup.
+Transitions: unconfigured (nothing advertised or subscribed) -> configure (model loaded, outputs
+advertised, still not subscribed) -> activate (subscribed; the latched map arrives; /initialpose sets
+the prior; frames are processed) -> deactivate (unsubscribed, outputs kept) -> cleanup (outputs gone).
+
+One node process for the module (starting one costs seconds). Every test starts from a node taken
+back to unconfigured and brought up by real transitions to the state it needs (the fixtures
+``unconfigured``, ``inactive``, ``active``), so each configure is a fresh core (no map, no prior,
+counters at zero) and every test runs alone and in any order. The map is published once, latched,
+before any activation: every activation must take it from the transient-local history.
 """
+
 from __future__ import annotations
 
 import pytest
-
-from _dds import NodeProcess, Peer, bag_frames, shipped_checkpoint, new_domain, pose_error, stamp_ns, wait_until
+from _dds import (
+    NodeProcess,
+    Peer,
+    bag_frames,
+    new_domain,
+    next_diagnostics,
+    pose_error,
+    shipped_checkpoint,
+    stamp_ns,
+    wait_until,
+    watch_diagnostics,
+)
 
 IMAGE, INFO, MAP, GT = "/camera/color/image_raw", "/camera/color/camera_info", "/map/points", "/ground_truth/pose"
 NODE = "/ca_i2p_localizer"
+MAP_POINTS = "29651"  # points of the map in bags/redkitchen_map
 
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
     from lifecycle_msgs.srv import ChangeState, GetState
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
     from ca_i2p_ros import qos
+
     domain = new_domain()
-    node = NodeProcess(domain, {"cloud_mode": "map"}, {"image": IMAGE, "camera_info": INFO, "points": MAP},
-                       lifecycle=True, log_dir=tmp_path_factory.mktemp("lifecycle"))
+    node = NodeProcess(
+        domain,
+        {"cloud_mode": "map", "diagnostics_period_s": 0.2},
+        {"image": IMAGE, "camera_info": INFO, "points": MAP},
+        lifecycle=True,
+        log_dir=tmp_path_factory.mktemp("lifecycle"),
+    )
     peer = Peer(domain)
     n = peer.node
-    got = {"pose": [], "diag": []}
-    n.create_subscription(PoseStamped, f"{NODE}/pose", got["pose"].append, qos.POSE)
-
-    def on_diag(msg):
-        for st in msg.status:
-            if st.hardware_id == NODE:
-                got["diag"].append({kv.key: kv.value for kv in st.values} | {"_message": st.message})
-    n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DIAGNOSTICS)
-    env = {"node": node, "peer": peer, "got": got, "frames": bag_frames("redkitchen_map"),
-           "change": n.create_client(ChangeState, f"{NODE}/change_state"),
-           "get": n.create_client(GetState, f"{NODE}/get_state"),
-           "pubs": {IMAGE: n.create_publisher(Image, IMAGE, qos_profile_sensor_data),
-                    INFO: n.create_publisher(CameraInfo, INFO, qos_profile_sensor_data),
-                    MAP: n.create_publisher(PointCloud2, MAP, qos.MAP),
-                    "initialpose": n.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE)}}
-    wait_until(lambda: env["change"].service_is_ready() and env["get"].service_is_ready(), 60,
-               "the lifecycle services (discovery)", peer.spin, node.proc)
+    poses: list = []
+    n.create_subscription(PoseStamped, f"{NODE}/pose", poses.append, qos.POSE)
+    frames = bag_frames("redkitchen_map")
+    env = {
+        "node": node,
+        "peer": peer,
+        "pose": poses,
+        "diag": watch_diagnostics(peer, NODE),
+        "frames": frames,
+        "change": n.create_client(ChangeState, f"{NODE}/change_state"),
+        "get": n.create_client(GetState, f"{NODE}/get_state"),
+        "pubs": {
+            IMAGE: n.create_publisher(Image, IMAGE, qos_profile_sensor_data),
+            INFO: n.create_publisher(CameraInfo, INFO, qos_profile_sensor_data),
+            MAP: n.create_publisher(PointCloud2, MAP, qos.MAP),
+            "initialpose": n.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE),
+        },
+    }
+    env["pubs"][MAP].publish(frames[0][MAP])  # latched: no subscriber yet, every activation takes it
+    wait_until(
+        lambda: env["change"].service_is_ready() and env["get"].service_is_ready(),
+        60,
+        "the lifecycle services (discovery)",
+        peer.spin,
+        node.proc,
+    )
     yield env
     peer.close()
     assert node.stop() == 0, node.log()[-3000:]
 
 
+def _spin(env):
+    return env["peer"].spin
+
+
 def _call(env, client, request):
     future = client.call_async(request)
-    wait_until(future.done, 60, f"a response from {client.srv_name}", env["peer"].spin, env["node"].proc)
+    wait_until(future.done, 60, f"a response from {client.srv_name}", _spin(env), env["node"].proc)
     return future.result()
 
 
 def _state(env) -> str:
     from lifecycle_msgs.srv import GetState
+
     return _call(env, env["get"], GetState.Request()).current_state.label
 
 
-def _transition(env, label: str) -> None:
+def _transition(env, label: str, expected_state: str) -> None:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
-           "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
+
+    ids = {
+        "configure": Transition.TRANSITION_CONFIGURE,
+        "activate": Transition.TRANSITION_ACTIVATE,
+        "deactivate": Transition.TRANSITION_DEACTIVATE,
+        "cleanup": Transition.TRANSITION_CLEANUP,
+    }
     req = ChangeState.Request()
     req.transition.id = ids[label]
     assert _call(env, env["change"], req).success, f"transition {label} failed:\n{env['node'].log()[-2000:]}"
+    assert _state(env) == expected_state, f"after {label}"
 
 
-def _subscribed(env, topic: str) -> int:
-    return env["peer"].node.count_subscribers(topic)
+def _matched_inputs(env) -> dict:
+    """Per input topic, how many of the node's subscriptions the test's publisher is matched with."""
+    return {topic: pub.get_subscription_count() for topic, pub in env["pubs"].items()}
 
 
-def test_unconfigured_then_configure_advertises_but_does_not_subscribe(env):
+def _advertised(env, topic: str) -> int:
+    return env["peer"].node.count_publishers(topic)
+
+
+def _diag(env, predicate=lambda d: True, what: str = "diagnostics") -> dict:
+    return next_diagnostics(env["diag"], env["peer"], env["node"].proc, predicate, what=what)
+
+
+# --- bringing the node to a state --------------------------------------------------------------------
+def _to_unconfigured(env) -> None:
+    state = _state(env)
+    if state == "active":
+        _transition(env, "deactivate", "inactive")
+        state = "inactive"
+    if state == "inactive":
+        _transition(env, "cleanup", "unconfigured")
     assert _state(env) == "unconfigured"
-    assert _subscribed(env, IMAGE) == 0
-    _transition(env, "configure")
-    assert _state(env) == "inactive"
-    wait_until(lambda: env["peer"].node.count_publishers(f"{NODE}/pose") > 0, 30, "~/pose advertised",
-               env["peer"].spin)
-    assert _subscribed(env, IMAGE) == 0 and _subscribed(env, MAP) == 0
+    wait_until(
+        lambda: not any(_matched_inputs(env).values()) and _advertised(env, f"{NODE}/pose") == 0,
+        30,
+        "no subscription and no ~/pose publisher left from an earlier configuration",
+        _spin(env),
+        env["node"].proc,
+    )
 
 
-def test_activate_subscribes_and_takes_the_latched_map(env):
-    _transition(env, "activate")
-    assert _state(env) == "active"
-    wait_until(lambda: all(p.get_subscription_count() > 0 for p in env["pubs"].values()), 30,
-               "the node's subscriptions", env["peer"].spin)
-    env["pubs"][MAP].publish(env["frames"][0][MAP])
-    diag = wait_until(lambda: next((d for d in reversed(env["got"]["diag"]) if d.get("map_points") == "29651"), None),
-                      30, "diagnostics with the 29651-point map", env["peer"].spin, env["node"].proc)
-    assert "whole map" in diag["search"] and "whole map" in diag["_message"]
+def _configure(env) -> dict:
+    """unconfigured -> inactive; returns the first diagnostics of the new configuration."""
+    _transition(env, "configure", "inactive")
+    wait_until(lambda: _advertised(env, f"{NODE}/pose") == 1, 30, "~/pose advertised", _spin(env), env["node"].proc)
+    return _diag(env, what="diagnostics of the new configuration")
 
 
-def test_initial_pose_sets_the_prior_and_frames_are_processed(env):
+def _activate(env) -> dict:
+    """inactive -> active; returns the diagnostics that report the latched map taken."""
+    _transition(env, "activate", "active")
+    wait_until(
+        lambda: all(_matched_inputs(env).values()),
+        30,
+        "the node's subscriptions to match",
+        _spin(env),
+        env["node"].proc,
+    )
+    return _diag(env, lambda d: d["map_points"] == MAP_POINTS, f"diagnostics with the {MAP_POINTS}-point map")
+
+
+@pytest.fixture
+def unconfigured(env):
+    _to_unconfigured(env)
+    return env
+
+
+@pytest.fixture
+def inactive(unconfigured):
+    _configure(unconfigured)
+    return unconfigured
+
+
+@pytest.fixture
+def active(inactive):
+    _activate(inactive)
+    return inactive
+
+
+def _initial_pose(env, frame: dict) -> dict:
+    """Publish the frame's ground-truth pose on /initialpose; returns the diagnostics that report it."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    first = env["frames"][0]
+
     msg = PoseWithCovarianceStamped()
-    msg.header = first[GT].header
-    msg.pose.pose = first[GT].pose
+    msg.header = frame[GT].header
+    msg.pose.pose = frame[GT].pose
     env["pubs"]["initialpose"].publish(msg)
-    wait_until(lambda: env["got"]["diag"] and env["got"]["diag"][-1]["prior"] == "initialpose", 30,
-               "the prior from /initialpose", env["peer"].spin, env["node"].proc)
-    for frame in env["frames"][:2]:
-        stamp = stamp_ns(frame[IMAGE])
-        env["pubs"][INFO].publish(frame[INFO])
-        env["pubs"][IMAGE].publish(frame[IMAGE])
-        wait_until(lambda: any(d["last_stamp_ns"] == str(stamp) for d in env["got"]["diag"]), 60,
-                   f"the frame stamped {stamp} to be processed", env["peer"].spin, env["node"].proc)
+    return _diag(env, lambda d: d["prior"] == "initialpose", "the prior from /initialpose")
 
 
-def test_map_mode_poses_are_within_10cm(env):
+def _send(env, frame: dict) -> int:
+    env["pubs"][INFO].publish(frame[INFO])
+    env["pubs"][IMAGE].publish(frame[IMAGE])
+    return stamp_ns(frame[IMAGE])
+
+
+def _outcome(env, stamp: int):
+    """Wait until the frame is processed: its pose, or None with the diagnostics saying why not."""
+    got = wait_until(
+        lambda: (
+            next((p for p in env["pose"] if stamp_ns(p) == stamp), None)
+            or next((d for d in env["diag"] if d["last_stamp_ns"] == str(stamp) and d["last_reason"]), None)
+        ),
+        60,
+        f"the frame stamped {stamp} to be processed",
+        _spin(env),
+        env["node"].proc,
+    )
+    return None if isinstance(got, dict) else got
+
+
+# --- the tests --------------------------------------------------------------------------------------------
+def test_unconfigured_then_configure_advertises_but_does_not_subscribe(unconfigured):
+    env = unconfigured
+    assert _advertised(env, f"{NODE}/pose") == 0 and not any(_matched_inputs(env).values())
+    mark = env["node"].mark()
+    diag = _configure(env)
+    assert diag["state"] == "not_initialized" and diag["frames_received"] == "0", diag
+    assert diag["map_points"] == "0", "a fresh configuration has no map before it subscribes"
+    assert _advertised(env, f"{NODE}/pose_with_covariance") == 1
+    # outputs are discovered and diagnostics flow, so a subscription made at configure would show by now
+    assert _matched_inputs(env) == dict.fromkeys(env["pubs"], 0)
+    log = env["node"].log_since(mark)
+    assert "configured: cloud_mode map" in log and "active: subscribed" not in log, log
+
+
+def test_activate_subscribes_and_takes_the_latched_map(inactive):
+    env = inactive
+    assert _diag(env)["map_points"] == "0", "inactive: the latched map must not be taken before activation"
+    mark = env["node"].mark()
+    diag = _activate(env)
+    assert _matched_inputs(env) == dict.fromkeys(env["pubs"], 1)
+    assert diag["state"] == "not_initialized" and diag["prior"] == "none", diag
+    assert "whole map" in diag["search"] and "whole map" in diag["_message"], diag
+    assert f"map received: {MAP_POINTS} points in frame 'map'" in env["node"].log_since(mark)
+
+
+def test_initial_pose_sets_the_prior(active):
+    import numpy as np
+
+    from msg_tools.poses import pose_to_matrix
+
+    env = active
+    before = _diag(env)
+    assert before["prior"] == "none" and "search" in before, before
+    first = env["frames"][0]
+    mark = env["node"].mark()
+    diag = _initial_pose(env, first)
+    # the map is now cropped around the prior, not searched whole; tracking starts with the first pose
+    assert "search" not in diag and diag["_message"] == "not_initialized", diag
+    position = np.round(pose_to_matrix(first[GT])[:3, 3], 3).tolist()
+    assert f"initial pose set: camera at {position} in 'map'" in env["node"].log_since(mark)
+
+
+def test_map_mode_poses_are_within_10cm(active):
     shipped_checkpoint()
+    env = active
+    frames = env["frames"]
+    _initial_pose(env, frames[0])
+    # the first two frames start tracking from the initial pose; the bar is on the rest
+    for frame in frames[:2]:
+        _outcome(env, _send(env, frame))
     errors = []
-    for frame in env["frames"][2:]:
-        stamp = stamp_ns(frame[IMAGE])
-        env["pubs"][INFO].publish(frame[INFO])
-        env["pubs"][IMAGE].publish(frame[IMAGE])
-        pose = wait_until(lambda: next((p for p in env["got"]["pose"] if stamp_ns(p) == stamp), None), 60,
-                          f"a pose stamped {stamp}", env["peer"].spin, env["node"].proc)
+    for frame in frames[2:]:
+        stamp = _send(env, frame)
+        pose = _outcome(env, stamp)
+        assert pose is not None, f"no pose for the frame stamped {stamp}: {env['diag'][-1]['last_reason']}"
         assert pose.header.frame_id == "map"
         errors.append(pose_error(pose, "redkitchen_map", stamp))
     # RR over these frames, as the checkpoint's validation RR (92.5 %) is measured: a frame near the 10 cm
     # criterion can flip with float-level differences (torch thread count); measured 0.03-0.10 m here.
     # None may be a gross failure.
     rmse = [e for e, _ in errors]
-    assert sum(e < 0.10 for e in rmse) >= len(rmse) - 1 and max(rmse) < 0.15, \
+    assert len(rmse) == 3
+    assert sum(e < 0.10 for e in rmse) >= len(rmse) - 1 and max(rmse) < 0.15, (
         f"(RMSE, camera position error) per frame: {errors}"
+    )
+    diag = _diag(env)
+    assert diag["state"] == "tracking" and int(diag["frames_localized"]) >= 3, diag
+    assert diag["frames_received"] == str(len(frames)), diag
 
 
-def test_deactivate_unsubscribes_and_cleanup_unconfigures(env):
-    _transition(env, "deactivate")
-    assert _state(env) == "inactive"
-    wait_until(lambda: _subscribed(env, IMAGE) == 0, 30, "the image subscription to go", env["peer"].spin)
-    _transition(env, "cleanup")
-    assert _state(env) == "unconfigured"
+def test_deactivate_unsubscribes_and_cleanup_unconfigures(active):
+    env = active
+    mark = env["node"].mark()
+    _transition(env, "deactivate", "inactive")
+    wait_until(
+        lambda: not any(_matched_inputs(env).values()),
+        30,
+        "the node's subscriptions to go",
+        _spin(env),
+        env["node"].proc,
+    )
+    assert _advertised(env, f"{NODE}/pose") == 1, "inactive keeps its outputs advertised"
+    assert _diag(env)["state"] == "not_initialized", "inactive still publishes diagnostics"
+    _transition(env, "cleanup", "unconfigured")
+    wait_until(
+        lambda: _advertised(env, f"{NODE}/pose") == 0 and _advertised(env, f"{NODE}/pose_with_covariance") == 0,
+        30,
+        "the outputs to be withdrawn",
+        _spin(env),
+        env["node"].proc,
+    )
+    assert "handling a" not in env["node"].log_since(mark), "the worker reported an error"

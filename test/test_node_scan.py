@@ -1,56 +1,114 @@
 """The localizer as a real process on real DDS, scan mode, fed frames of bags/redkitchen_pairs.
 
-One node for the module (its own ROS_DOMAIN_ID, loopback discovery); the tests run in order:
-status and diagnostics, images without camera_info, bad input (each followed by a good frame),
-dropping instead of queueing, reset, and — with the shipped checkpoint — poses, TF and covariance.
+One node for the module (its own ROS_DOMAIN_ID, loopback discovery): status and diagnostics, bad input
+(each followed by a good frame), dropping instead of queueing, reset, and — with the shipped checkpoint —
+poses, TF, covariance and the per-stage times. Each test asserts on what changed after its own action
+(counters as differences, the log after a mark, diagnostics published after the action), so none
+relies on what an earlier test did; the warning about images without camera_info, which only a node
+that never had camera_info gives, has a node of its own.
 """
+
 from __future__ import annotations
 
 import copy
+import time
 
 import numpy as np
 import pytest
-
-from _dds import NodeProcess, Peer, bag_frames, shipped_checkpoint, new_domain, pose_error, stamp_ns, wait_until
+from _dds import (
+    NodeProcess,
+    Peer,
+    bag_frames,
+    new_domain,
+    next_diagnostics,
+    pose_error,
+    shipped_checkpoint,
+    stamp_ns,
+    wait_until,
+    watch_diagnostics,
+)
 
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
 S = 1_000_000_000
-BASE_STAMP = 1_800_000_000 * S           # test frames get fresh stamps from here on
+BASE_STAMP = 1_800_000_000 * S  # test frames get fresh stamps from here on
+COUNTERS = (
+    "frames_received",
+    "frames_localized",
+    "frames_failed",
+    "frames_dropped",
+    "frames_unsynced",
+    "frames_bad_input",
+)
+STAGES = (
+    "prepare",
+    "image_backbone",
+    "point_backbone",
+    "transformer",
+    "caa",
+    "coarse_matching",
+    "fine_matching",
+    "pnp",
+    "total",
+)
+
+
+def _start(log_dir) -> dict:
+    """A scan-mode node on a domain of its own, and the test's peer with its publishers and subscriptions."""
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from std_msgs.msg import String
+
+    from ca_i2p_ros import qos
+
+    domain = new_domain()
+    node = NodeProcess(
+        domain,
+        {"input_qos": "reliable", "tf_mode": "map_camera", "diagnostics_period_s": 0.2},
+        {"image": IMAGE, "camera_info": INFO, "points": CLOUD},
+        log_dir=log_dir,
+    )
+    peer = Peer(domain)
+    n = peer.node
+    pubs = {
+        IMAGE: n.create_publisher(Image, IMAGE, qos.reliable(5)),
+        INFO: n.create_publisher(CameraInfo, INFO, qos.reliable(5)),
+        CLOUD: n.create_publisher(PointCloud2, CLOUD, qos.reliable(5)),
+        "initialpose": n.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE),
+    }
+    got = {"pose": [], "status": [], "diag": watch_diagnostics(peer, NODE)}
+    n.create_subscription(PoseStamped, f"{NODE}/pose", got["pose"].append, qos.POSE)
+    n.create_subscription(String, f"{NODE}/status", lambda m: got["status"].append(m.data), qos.STATUS)
+    wait_until(
+        lambda: all(p.get_subscription_count() > 0 for p in pubs.values()),
+        60,
+        "the node's subscriptions to match (discovery)",
+        peer.spin,
+        node.proc,
+    )
+    # what the node says before any frame: the latched status and its first diagnostics
+    wait_until(lambda: got["status"] and got["diag"], 30, "the latched ~/status and /diagnostics", peer.spin, node.proc)
+    return {"node": node, "peer": peer, "pubs": pubs, "got": got, "next": 0}
+
+
+def _stop(env) -> None:
+    env["peer"].close()
+    assert env["node"].stop() == 0, env["node"].log()[-3000:]
 
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
-    from std_msgs.msg import String
-    from ca_i2p_ros import qos
-    domain = new_domain()
-    node = NodeProcess(domain, {"input_qos": "reliable", "tf_mode": "map_camera"},
-                       {"image": IMAGE, "camera_info": INFO, "points": CLOUD}, log_dir=tmp_path_factory.mktemp("scan"))
-    peer = Peer(domain)
-    n = peer.node
-    pubs = {IMAGE: n.create_publisher(Image, IMAGE, qos.reliable(5)),
-            INFO: n.create_publisher(CameraInfo, INFO, qos.reliable(5)),
-            CLOUD: n.create_publisher(PointCloud2, CLOUD, qos.reliable(5)),
-            "initialpose": n.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE)}
-    got = {"pose": [], "status": [], "diag": []}
-    n.create_subscription(PoseStamped, f"{NODE}/pose", got["pose"].append, qos.POSE)
-    n.create_subscription(String, f"{NODE}/status", lambda m: got["status"].append(m.data), qos.STATUS)
-
-    def on_diag(msg):
-        for st in msg.status:
-            if st.hardware_id == NODE:
-                got["diag"].append({kv.key: kv.value for kv in st.values} | {"_message": st.message})
-    n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DIAGNOSTICS)
-    wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 60,
-               "the node's subscriptions to match (discovery)", peer.spin, node.proc)
-    state = {"node": node, "peer": peer, "pubs": pubs, "got": got, "frames": bag_frames("redkitchen_pairs"),
-             "next": 0}
+    state = _start(tmp_path_factory.mktemp("scan")) | {"frames": bag_frames("redkitchen_pairs")}
     yield state
-    peer.close()
-    assert node.stop() == 0, node.log()[-3000:]
+    _stop(state)
+
+
+@pytest.fixture
+def fresh(tmp_path):
+    """A node of its own that has received nothing yet."""
+    state = _start(tmp_path) | {"frames": bag_frames("redkitchen_pairs")[:1]}
+    yield state
+    _stop(state)
 
 
 def _restamped(msgs: dict, stamp: int) -> dict:
@@ -70,17 +128,51 @@ def _next_stamp(env) -> int:
 def _publish(env, msgs: dict, topics=(INFO, CLOUD, IMAGE)) -> None:
     """Publish and wait until the node has acknowledged (reliable keep-last would otherwise overwrite)."""
     from rclpy.duration import Duration
+
     for t in topics:
         if t in msgs:
             env["pubs"][t].publish(msgs[t])
             assert env["pubs"][t].wait_for_all_acked(Duration(seconds=30)), f"{t} not acknowledged by the node"
 
 
+def _diag(env, predicate=lambda d: True, what: str = "diagnostics", timeout: float = 30) -> dict:
+    return next_diagnostics(env["got"]["diag"], env["peer"], env["node"].proc, predicate, timeout, what)
+
+
 def _processed(env, stamp: int, timeout: float = 60) -> dict:
     """Wait until the node's diagnostics say it finished the frame with this stamp."""
-    return wait_until(lambda: next((d for d in reversed(env["got"]["diag"]) if d["last_stamp_ns"] == str(stamp)),
-                                   None), timeout, f"the node to process the frame stamped {stamp}",
-                      env["peer"].spin, env["node"].proc)
+    return wait_until(
+        lambda: next((d for d in reversed(env["got"]["diag"]) if d["last_stamp_ns"] == str(stamp)), None),
+        timeout,
+        f"the node to process the frame stamped {stamp}",
+        env["peer"].spin,
+        env["node"].proc,
+    )
+
+
+def _pose(env, stamp: int, timeout: float = 10):
+    """The pose published for this stamp (it follows the diagnostics that count it within moments)."""
+    return wait_until(
+        lambda: next((p for p in env["got"]["pose"] if stamp_ns(p) == stamp), None),
+        timeout,
+        f"a pose stamped {stamp}",
+        env["peer"].spin,
+        env["node"].proc,
+    )
+
+
+def _counts(diag: dict) -> dict:
+    return {k: int(diag[k]) for k in COUNTERS}
+
+
+def _delta(after: dict, before: dict) -> dict:
+    """How the counters changed from ``before`` to ``after`` (diagnostics or counts)."""
+    return {k: int(after[k]) - int(before[k]) for k in COUNTERS}
+
+
+def _idle_counts(env) -> dict:
+    """The counters now; every test waits for its frames, so nothing is in flight."""
+    return _counts(_diag(env, what="diagnostics before the test's input"))
 
 
 def _good_frame(env, index: int = 0) -> tuple[int, dict]:
@@ -91,28 +183,68 @@ def _good_frame(env, index: int = 0) -> tuple[int, dict]:
 
 
 def test_status_is_latched_and_diagnostics_report_the_node(env):
-    got = env["got"]
-    wait_until(lambda: got["status"], 20, "the latched ~/status", env["peer"].spin)
+    from std_msgs.msg import String
+
+    from ca_i2p_ros import qos
+
+    got, peer = env["got"], env["peer"]
+    first = got["diag"][0]  # the module's node published these before any frame reached it
     assert got["status"][0] == "not_initialized"
-    diag = wait_until(lambda: got["diag"][-1] if got["diag"] else None, 10, "/diagnostics", env["peer"].spin)
-    for key in ("state", "rate_hz", "latency_s", "inliers", "frames_dropped", "last_success_age_s",
-                "image_rate_hz", "camera_info_rate_hz", "points_rate_hz", "frames_received"):
-        assert key in diag
-    assert diag["state"] == "not_initialized" and diag["last_success_age_s"] == "never"
+    for key in (
+        "state",
+        "rate_hz",
+        "latency_s",
+        "inliers",
+        "frames_dropped",
+        "last_success_age_s",
+        "image_rate_hz",
+        "camera_info_rate_hz",
+        "points_rate_hz",
+        *COUNTERS,
+    ):
+        assert key in first, key
+    assert first["state"] == "not_initialized" and first["last_success_age_s"] == "never", first
+    assert first["cloud_mode"] == "scan" and first["last_stamp_ns"] == "0", first
+    assert set(_counts(first).values()) == {0}, first
+    assert "map_points" not in first and "search" not in first, "map-mode keys in scan mode"
+    # a subscriber that joins late gets the current state at once (transient local)
+    late: list = []
+    sub = peer.node.create_subscription(String, f"{NODE}/status", lambda m: late.append(m.data), qos.STATUS)
+    try:
+        wait_until(lambda: late, 10, "the latched ~/status for a late subscriber", peer.spin, env["node"].proc)
+        assert late == [got["status"][-1]]
+        assert late[0] == _diag(env)["state"]
+    finally:
+        peer.node.destroy_subscription(sub)
 
 
-def test_images_without_camera_info_are_reported(env):
+def test_images_without_camera_info_are_reported(fresh):
+    env = fresh
+    mark = env["node"].mark()
     stamp0 = _next_stamp(env)
-    for k in range(12):                             # more than sync_queue_size
-        msgs = _restamped(env["frames"][0], stamp0 + k * S // 100)
-        _publish(env, msgs, topics=(IMAGE,))
-    wait_until(lambda: "but nothing yet on /camera/color/camera_info" in env["node"].log(), 30,
-               "the warning about missing camera_info", env["peer"].spin, env["node"].proc)
+    for k in range(12):  # more than sync_queue_size (10)
+        _publish(env, _restamped(env["frames"][0], stamp0 + k * S // 100), topics=(IMAGE,))
+    wait_until(
+        lambda: "images but nothing yet on" in env["node"].log_since(mark),
+        30,
+        "the warning about missing camera_info",
+        env["peer"].spin,
+        env["node"].proc,
+    )
+    assert (
+        "11 images but nothing yet on /camera/color/camera_info, /cloud/points: images are not processed "
+        "without them" in env["node"].log_since(mark)
+    ), env["node"].log_since(mark)
+    diag = _diag(env, lambda d: d["frames_received"] == "12", "diagnostics counting the 12 images")
+    # the two oldest fell out of the 10-image queue unpaired; the other ten wait; none was registered
+    assert _counts(diag) == dict.fromkeys(COUNTERS, 0) | {"frames_received": 12, "frames_unsynced": 2}, diag
+    assert diag["state"] == "not_initialized" and diag["last_stamp_ns"] == "0", diag
     assert not env["got"]["pose"]
 
 
 def _bad_cloud(env, points: np.ndarray) -> dict:
     from msg_tools.pointcloud import numpy_to_cloud
+
     stamp = _next_stamp(env)
     msgs = _restamped(env["frames"][1], stamp)
     msgs[CLOUD] = numpy_to_cloud(points, frame_id="world", stamp_ns=stamp, flavor="rclpy")
@@ -128,91 +260,203 @@ def _bad_image(env, encoding: str, width: int, height: int, bytes_per_pixel: int
     return msgs
 
 
+# case: (make the messages, the warning, whether the frame reaches the worker and becomes the last outcome).
+# The node logs one kind of warning at most every WARN_THROTTLE_S: the two clouds with no finite points
+# (the same warning) are first and last, and the second waits out the window if the first was too recent.
 BAD = {
-    "empty cloud": (lambda env: _bad_cloud(env, np.zeros((0, 3))), "no finite points"),
-    "cloud of NaNs": (lambda env: _bad_cloud(env, np.full((5000, 3), np.nan)), "no finite points"),
-    "5M-point cloud": (lambda env: _bad_cloud(env, np.random.default_rng(0).uniform(-3, 3, (5_000_000, 3))
-                                              .astype(np.float32)), "more than max_cloud_points"),
-    "image size differs from camera_info": (lambda env: _bad_image(env, "rgb8", 320, 240, 3),
-                                            "image is 320x240 but camera_info says 640x480"),
-    "unsupported encoding": (lambda env: _bad_image(env, "yuv422", 640, 480, 2), "unknown image encoding 'yuv422'"),
-    "image stamp 0": (lambda env: _restamped(env["frames"][1], 0), "image with stamp 0 ignored"),
+    "empty cloud": (lambda env: _bad_cloud(env, np.zeros((0, 3))), "no finite points", True),
+    "image size differs from camera_info": (
+        lambda env: _bad_image(env, "rgb8", 320, 240, 3),
+        "image is 320x240 but camera_info says 640x480",
+        True,
+    ),
+    "5M-point cloud": (
+        lambda env: _bad_cloud(env, np.random.default_rng(0).uniform(-3, 3, (5_000_000, 3)).astype(np.float32)),
+        "point cloud has 5000000 points, more than max_cloud_points",
+        True,
+    ),
+    "unsupported encoding": (
+        lambda env: _bad_image(env, "yuv422", 640, 480, 2),
+        "unknown image encoding 'yuv422'",
+        True,
+    ),
+    "image stamp 0": (lambda env: _restamped(env["frames"][1], 0), "image with stamp 0 ignored", False),
+    "cloud of NaNs": (lambda env: _bad_cloud(env, np.full((5000, 3), np.nan)), "no finite points", True),
 }
+
+
+_warned_at: dict[str, float] = {}  # expected warning -> when the test saw it (after the node logged it)
 
 
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_input_is_reported_and_the_next_good_frame_is_processed(env, case):
-    make, expected = BAD[case]
-    poses_before, log_before = len(env["got"]["pose"]), len(env["node"].log())
-    _publish(env, make(env))
-    wait_until(lambda: expected in env["node"].log()[log_before:], 60, f"the warning {expected!r}",
-               env["peer"].spin, env["node"].proc)
+    from ca_i2p_ros.localizer import WARN_THROTTLE_S
+
+    make, expected, outcome = BAD[case]
+    if expected in _warned_at:  # the same warning within the window would be throttled, by design
+        wait_until(
+            lambda: time.monotonic() > _warned_at[expected] + WARN_THROTTLE_S,
+            2 * WARN_THROTTLE_S,
+            f"the throttle window of {expected!r} to pass",
+            env["peer"].spin,
+        )
+    before = _diag(env, what="diagnostics before the bad input")  # every test waits for its frames: all counted
+    poses_before, mark = len(env["got"]["pose"]), env["node"].mark()
+    msgs = make(env)
+    _publish(env, msgs)
+    wait_until(
+        lambda: expected in env["node"].log_since(mark),
+        60,
+        f"the warning {expected!r}",
+        env["peer"].spin,
+        env["node"].proc,
+    )
+    _warned_at[expected] = time.monotonic()
+    bad = _diag(env, lambda d: int(d["frames_bad_input"]) > int(before["frames_bad_input"]), "the bad input counted")
+    assert _delta(bad, before) == dict.fromkeys(COUNTERS, 0) | {
+        "frames_received": 1,
+        "frames_failed": 1,
+        "frames_bad_input": 1,
+    }, bad
+    if outcome:  # the frame reached the worker: it is the last outcome, with the reason
+        assert bad["last_stamp_ns"] == str(stamp_ns(msgs[IMAGE])) and expected in bad["last_reason"], bad
+    else:  # refused on arrival: the last outcome is still the one before
+        assert (bad["last_stamp_ns"], bad["last_reason"]) == (before["last_stamp_ns"], before["last_reason"]), bad
     assert len(env["got"]["pose"]) == poses_before, "a pose was published for bad input"
-    stamp, diag = _good_frame(env)
-    assert not any(stamp_ns(p) != stamp for p in env["got"]["pose"][poses_before:]), "a pose for the bad frame"
-    if diag["last_reason"]:                       # processed but not localized: the model's reason, not bad input
-        assert expected not in diag["last_reason"]
+
+    stamp, good = _good_frame(env)
+    assert _delta(good, bad)["frames_received"] == 1 and _delta(good, bad)["frames_bad_input"] == 0, good
+    assert good["last_reason"] == "", f"the good frame after {case} was not localized: {good}"
+    assert stamp_ns(_pose(env, stamp)) == stamp
+    assert all(stamp_ns(p) == stamp for p in env["got"]["pose"][poses_before:]), "a pose for the bad frame"
 
 
 def test_zero_quaternion_initial_pose_is_refused(env):
     from geometry_msgs.msg import PoseWithCovarianceStamped
+
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = "world"
     msg.pose.pose.orientation.w = 0.0
-    log_before = len(env["node"].log())
+    mark = env["node"].mark()
     env["pubs"]["initialpose"].publish(msg)
-    wait_until(lambda: "/initialpose ignored" in env["node"].log()[log_before:] and "zero" in env["node"].log(), 30,
-               "the warning about the zero quaternion", env["peer"].spin, env["node"].proc)
-    _good_frame(env)
+    expected = "/initialpose ignored: geometry_msgs/msg/PoseWithCovarianceStamped: quaternion [0.0, 0.0, 0.0, 0.0] "
+    wait_until(
+        lambda: expected in env["node"].log_since(mark),
+        30,
+        "the warning about the zero quaternion",
+        env["peer"].spin,
+        env["node"].proc,
+    )
+    assert "has zero (or non-finite) norm" in env["node"].log_since(mark)
+    assert "initial pose set" not in env["node"].log_since(mark)
+    assert _diag(env)["prior"] != "initialpose", "the refused pose became the prior"
+    stamp, diag = _good_frame(env)  # the node goes on
+    assert diag["last_reason"] == "" and diag["prior"] != "initialpose", diag
 
 
 def test_only_the_newest_frame_is_processed_the_rest_are_dropped_and_counted(env):
+    before = _idle_counts(env)
+    poses_before = len(env["got"]["pose"])
     stamps = [_next_stamp(env) for _ in range(6)]
-    for k, stamp in enumerate(stamps):              # far faster than the node registers (~0.5 s a frame)
+    for k, stamp in enumerate(stamps):  # far faster than the node registers (~0.5 s a frame)
         _publish(env, _restamped(env["frames"][k % 4], stamp))
-    diag = _processed(env, stamps[-1], timeout=90)  # the last frame is never dropped: nothing replaces it
-    received = int(diag["frames_received"])
-    accounted = sum(int(diag[k]) for k in ("frames_localized", "frames_failed", "frames_dropped", "frames_unsynced"))
-    assert accounted == received
-    assert int(diag["frames_dropped"]) + int(diag["frames_unsynced"]) >= 3
+    _processed(env, stamps[-1], timeout=90)  # the last frame is never dropped: nothing replaces it
+    diag = _diag(env, what="diagnostics after the last frame")  # one that surely counts all six
+    delta = _delta(diag, before)
+    registered = delta["frames_localized"] + delta["frames_failed"]
+    skipped = delta["frames_dropped"] + delta["frames_unsynced"]
+    assert delta["frames_received"] == 6 and registered + skipped == 6, delta
+    assert skipped >= 3 and delta["frames_bad_input"] == 0, delta
+    posed = wait_until(
+        lambda: [stamp_ns(p) for p in env["got"]["pose"][poses_before:]] or None,
+        10,
+        "the poses of the registered frames",
+        env["peer"].spin,
+    )
+    assert len(posed) == delta["frames_localized"] and set(posed) <= set(stamps), (posed, delta)
 
 
 def test_reset_returns_to_not_initialized(env):
     from std_srvs.srv import Trigger
+
     n, peer = env["peer"].node, env["peer"]
+    if _diag(env)["state"] == "not_initialized":  # run alone or first: get out of not_initialized
+        _good_frame(env)
+    before = _diag(env)
+    assert before["state"] in ("tracking", "lost") and before["prior"] == "last_pose", before
     client = n.create_client(Trigger, f"{NODE}/reset")
     wait_until(lambda: client.service_is_ready(), 30, "the ~/reset service", peer.spin)
+    statuses = len(env["got"]["status"])
     future = client.call_async(Trigger.Request())
     wait_until(future.done, 30, "the ~/reset response", peer.spin)
     assert future.result().success
-    wait_until(lambda: env["got"]["status"] and env["got"]["status"][-1] == "not_initialized", 10,
-               "~/status not_initialized after the reset", peer.spin)
+    wait_until(
+        lambda: "not_initialized" in env["got"]["status"][statuses:],
+        10,
+        "~/status not_initialized after the reset",
+        peer.spin,
+    )
+    after = _diag(env)
+    assert after["state"] == "not_initialized" and after["prior"] == "none", after
+    assert _counts(after) == _counts(before), "a reset is not a frame"
 
 
 def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(env):
     shipped_checkpoint()
     from geometry_msgs.msg import PoseWithCovarianceStamped
+
     from ca_i2p_ros import qos
     from ca_i2p_ros.localizer import TFMessage
-    n, peer, got = env["peer"].node, env["peer"], env["got"]
-    tfs = []
-    n.create_subscription(TFMessage, "/tf", tfs.append, qos.TF)
-    errors = []
+
+    n, peer = env["peer"].node, env["peer"]
+    tfs: list = []
+    tf_sub = n.create_subscription(TFMessage, "/tf", tfs.append, qos.TF)
+    wait_until(lambda: tf_sub.get_publisher_count() > 0, 30, "/tf to match", peer.spin, env["node"].proc)
+    errors, poses = [], []
     for k, frame in enumerate(env["frames"]):
         stamp = _next_stamp(env)
         msgs = _restamped(frame, stamp)
         _publish(env, msgs)
-        _processed(env, stamp)
-        pose = next((p for p in got["pose"] if stamp_ns(p) == stamp), None)
-        assert pose is not None, f"no pose for frame {k}"
+        diag = _processed(env, stamp)
+        assert diag["last_reason"] == "", f"no pose for frame {k}: {diag['last_reason']}"
+        pose = _pose(env, stamp)
         assert pose.header.frame_id == msgs[CLOUD].header.frame_id
+        poses.append(pose)
         errors.append(pose_error(pose, "redkitchen_pairs", stamp_ns(frame[IMAGE])))
+    assert len(errors) == 4
     assert max(rmse for rmse, _ in errors) < 0.10, f"(RMSE, camera position error) per frame: {errors}"
-    wait_until(lambda: any(t.transforms[0].child_frame_id == "camera_color_optical_frame" for t in tfs), 10,
-               "/tf map_camera", peer.spin)
-    late = []
-    n.create_subscription(PoseWithCovarianceStamped, f"{NODE}/pose_with_covariance", late.append,
-                          qos.POSE_WITH_COVARIANCE)
+
+    # map_camera: one transform per pose, map (the cloud's frame) -> the image's frame, the same pose
+    for pose in poses:
+        tf = wait_until(
+            lambda p=pose: next((t.transforms[0] for t in tfs if stamp_ns(t.transforms[0]) == stamp_ns(p)), None),
+            10,
+            f"/tf stamped {stamp_ns(pose)}",
+            peer.spin,
+        )
+        assert (tf.header.frame_id, tf.child_frame_id) == ("world", "camera_color_optical_frame")
+        t, q = tf.transform.translation, tf.transform.rotation
+        p, o = pose.pose.position, pose.pose.orientation
+        assert np.allclose([t.x, t.y, t.z, q.w, q.x, q.y, q.z], [p.x, p.y, p.z, o.w, o.x, o.y, o.z], atol=1e-9)
+
+    late: list = []
+    n.create_subscription(
+        PoseWithCovarianceStamped, f"{NODE}/pose_with_covariance", late.append, qos.POSE_WITH_COVARIANCE
+    )
     wait_until(lambda: late, 10, "the latched ~/pose_with_covariance for a late subscriber", peer.spin)
+    assert len(late) == 1 and stamp_ns(late[0]) == stamp_ns(poses[-1]), "latched: the last pose only"
     cov = np.asarray(late[0].pose.covariance).reshape(6, 6)
-    assert np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0)
+    assert np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0) and np.allclose(cov, cov.T)
+
+    # per-stage registration times over the processed frames (the last 100)
+    diag = _diag(env, what="diagnostics after the last frame")
+    times = {k: v for k, v in diag.items() if k.startswith("time_")}
+    for stage in ("pnp", "point_backbone", "total"):
+        assert f"time_{stage}_median_s" in times and f"time_{stage}_p90_s" in times, f"{stage}: {sorted(times)}"
+    assert set(times) <= {f"time_{s}_{q}_s" for s in STAGES for q in ("median", "p90")}, sorted(times)
+    for key in (k for k in times if k.endswith("_median_s")):
+        median, p90 = float(times[key]), float(times[key.replace("_median_s", "_p90_s")])
+        assert 0 <= median <= p90, f"{key}: {median}, p90 {p90}"
+    for stage in ("pnp", "point_backbone", "total"):  # printed to 0.1 ms: these take far longer
+        assert float(times[f"time_{stage}_median_s"]) > 0, times
+    assert float(times["time_pnp_median_s"]) < float(times["time_total_median_s"]), times
