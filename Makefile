@@ -1,12 +1,14 @@
 # Two commands on a fresh machine: `make test` and `make demo`. Each builds .venv when it is missing.
+# `make lint` (CI runs it before the tests): ruff and mypy, settings in pyproject.toml.
 PY      ?= python3
 VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
+LINT_STAMP := $(VENV)/.lint-installed
 SHARED  ?= $(abspath ../shared)
 export CA_I2P_SHARED := $(SHARED)
 
-.PHONY: venv test demo clean-venv train-pairs train-compact
+.PHONY: venv test lint demo clean-venv train-pairs train-compact
 
 venv: $(STAMP)
 
@@ -20,6 +22,16 @@ $(STAMP): requirements.txt requirements-nodeps.txt setup.py tools/gen_tf2_msgs.s
 
 test: $(STAMP)
 	$(VPY) -m pytest -q test
+
+# the lint pins go into the same venv, again whenever requirements-lint.txt or the venv changes
+$(LINT_STAMP): requirements-lint.txt $(STAMP)
+	$(VPY) -m pip install -q --disable-pip-version-check -r requirements-lint.txt
+	touch $(LINT_STAMP)
+
+lint: $(STAMP) $(LINT_STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 # The README's main command: the pairs-mode sample bag played to a real localizer process over DDS
 # (shipped checkpoint), scored against the bag's ground truth.

@@ -34,7 +34,7 @@ class CheckpointError(ValueError):
 
 def save_checkpoint(
     path,
-    state_dict: dict,
+    state_dict: dict | torch.nn.Module,
     cfg: Config,
     metadata: dict | None = None,
     *,

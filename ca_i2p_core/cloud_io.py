@@ -77,7 +77,8 @@ def _read_ply(path: Path) -> np.ndarray:
         if f.readline().strip() != b"ply":
             raise CloudFormatError(f"point cloud {path}: missing the 'ply' magic line")
         header = _header_lines(f, path, b"end_header")
-        fmt, elements = None, []  # elements: [name, count, [(prop name, dtype | ('list', ct, it))]]
+        fmt: str | None = None
+        elements: list[tuple[str, int, list]] = []  # (name, count, [(prop name, dtype | ('list', ct, it))])
         for line in header:
             words = line.split()
             if not words or words[0] in ("comment", "obj_info", "end_header"):
@@ -85,7 +86,7 @@ def _read_ply(path: Path) -> np.ndarray:
             if words[0] == "format":
                 fmt = words[1]
             elif words[0] == "element":
-                elements.append([words[1], int(words[2]), []])
+                elements.append((words[1], int(words[2]), []))
             elif words[0] == "property" and elements:
                 if words[1] == "list":
                     elements[-1][2].append((words[4], ("list", _ply_type(words[2], path), _ply_type(words[3], path))))
@@ -196,8 +197,8 @@ def _read_pcd(path: Path) -> np.ndarray:
             raise CloudFormatError(
                 f"point cloud {path}: truncated: {n} points need {n * dtype.itemsize} bytes, file has {len(body)}"
             )
-        data = np.frombuffer(body, dtype=dtype, count=n)
-        points = np.stack([data[c].astype(np.float64) for c in "xyz"], axis=1)
+        records = np.frombuffer(body, dtype=dtype, count=n)
+        points = np.stack([records[c].astype(np.float64) for c in "xyz"], axis=1)
     else:
         raise CloudFormatError(
             f"point cloud {path}: PCD DATA {mode!r} is not supported; expected ascii or binary "

@@ -130,9 +130,9 @@ def training_curves(path, train_csv, val_csv) -> Path:
     a.grid(alpha=0.3)
     for name in dict.fromkeys(r.get("set") or "val" for r in val):  # validation sets, in log order
         rows = [r for r in val if (r.get("set") or "val") == name]
-        steps = [float(r["step"]) for r in rows]
+        val_steps = [float(r["step"]) for r in rows]
         for key, style in (("RR", "-o"), ("IR", "--s")):
-            b.plot(steps, [float(r[key]) if r[key] else np.nan for r in rows], style, ms=4, label=f"{name} {key}")
+            b.plot(val_steps, [float(r[key]) if r[key] else np.nan for r in rows], style, ms=4, label=f"{name} {key}")
     if val:
         b.legend(loc="best")
     b.set_xlabel("step")

@@ -10,6 +10,7 @@ Conventions used everywhere in the package:
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 ROTATION_TOLERANCE = 1e-4
 
@@ -47,7 +48,7 @@ def nearest_rotation(R: np.ndarray) -> np.ndarray:
     return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
-def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def make_pose(R: np.ndarray, t: npt.ArrayLike) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = np.asarray(t).reshape(3)
@@ -99,7 +100,7 @@ def matrix_to_quat(R: np.ndarray, order: str = "wxyz") -> np.ndarray:
     tr = np.trace(R)
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
     else:
         i = int(np.argmax(np.diag(R)))
         j, k = (i + 1) % 3, (i + 2) % 3

@@ -14,8 +14,10 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Literal
 
 import zstandard
+from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import Reader, ReaderError
 
 from msg_tools.errors import BagError, BagTruncatedError, MessageError, MissingTopicError
@@ -50,7 +52,7 @@ class BagMessage:
     topic: str
     msgtype: str
     log_time_ns: int
-    msg: object  # rosbags message object, or the CDR bytes with decode=False
+    msg: Any  # rosbags message object, or the CDR bytes with decode=False
 
 
 def _mcap_file(path: Path) -> Path:
@@ -183,6 +185,11 @@ def _ends_with_magic(path: Path) -> bool:
         return f.read() == MCAP_MAGIC
 
 
+def _offered_qos(ext) -> list:
+    """The offered QoS profiles of a rosbag2 connection (a rosbag2 reader's connections all carry them)."""
+    return list(ext.offered_qos_profiles) if isinstance(ext, ConnectionExtRosbag2) else []
+
+
 class BagReader:
     """``with BagReader(path) as bag: for m in bag.messages(["/camera/color/image_raw"]): ...``
 
@@ -196,7 +203,7 @@ class BagReader:
             raise BagError(f"{self.path}: no such bag (expected a rosbag2 directory or an .mcap file)")
         self.truncated = False
         self.truncation: str | None = None  # the BagTruncatedError text of a truncated bag
-        self._reader = None
+        self._reader: Reader | None = None  # None only for a truncated MCAP file (read by scan_mcap)
         try:
             self._reader = self._open_rosbags(self.path)
         except ReaderError as err:
@@ -216,7 +223,9 @@ class BagReader:
         return reader
 
     def _scan_topics(self) -> None:
-        channels, counts, self._times = {}, {}, []
+        channels: dict[int, tuple[str, str]] = {}
+        counts: dict[str, int] = {}
+        self._times = []
         try:
             for topic, _, t, _ in scan_mcap(self._mcap, channels):
                 counts[topic] = counts.get(topic, 0) + 1
@@ -228,13 +237,19 @@ class BagReader:
     def __enter__(self) -> BagReader:
         return self
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc) -> Literal[False]:
         self.close()
         return False
 
     def close(self) -> None:
         if self._reader is not None and self._reader.is_open:
             self._reader.close()
+
+    @property
+    def _rosbags(self) -> Reader:
+        """The rosbags reader of a bag that is not truncated."""
+        assert self._reader is not None, "a truncated bag has no rosbags reader"
+        return self._reader
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
@@ -245,23 +260,23 @@ class BagReader:
                 name,
                 info.msgtype or "",
                 info.msgcount,
-                list(info.connections[0].ext.offered_qos_profiles) if info.connections else [],
+                _offered_qos(info.connections[0].ext) if info.connections else [],
             )
-            for name, info in self._reader.topics.items()
+            for name, info in self._rosbags.topics.items()
         }
 
     @property
     def message_count(self) -> int:
-        return len(self._times) if self.truncated else self._reader.message_count
+        return len(self._times) if self.truncated else self._rosbags.message_count
 
     @property
     def start_ns(self) -> int:
-        return (min(self._times) if self._times else 0) if self.truncated else self._reader.start_time
+        return (min(self._times) if self._times else 0) if self.truncated else self._rosbags.start_time
 
     @property
     def end_ns(self) -> int:
         """Time of the last message (inclusive)."""
-        return (max(self._times) if self._times else 0) if self.truncated else self._reader.end_time - 1
+        return (max(self._times) if self._times else 0) if self.truncated else self._rosbags.end_time - 1
 
     @property
     def duration_ns(self) -> int:
@@ -295,10 +310,10 @@ class BagReader:
         if self.truncated:
             source = ((topic, msgtype, t, raw) for topic, msgtype, t, raw in scan_mcap(self._mcap) if topic in names)
         else:
-            conns = [c for c in self._reader.connections if c.topic in names]
+            conns = [c for c in self._rosbags.connections if c.topic in names]
             source = (
                 (c.topic, c.msgtype, t, raw)
-                for c, t, raw in (self._reader.messages(conns, start_ns, stop_ns) if conns else ())
+                for c, t, raw in (self._rosbags.messages(conns, start_ns, stop_ns) if conns else ())
             )
         for topic, msgtype, t, raw in source:
             if not start <= t < stop:

@@ -57,11 +57,12 @@ def _time(ns: int) -> str:
     return f"{text}.{rest:09d} UTC ({sec}.{rest:09d})"
 
 
-def _size(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB"):
+        if n < 1024:
             return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
         n /= 1024
+    return f"{n:.1f} GiB"
 
 
 def _chunk_compression(bag: BagReader) -> str:

@@ -7,6 +7,8 @@ message's ``step`` (padding skipped) and byte order (``is_bigendian``).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from ca_i2p_core.config import BagConfig
@@ -49,7 +51,7 @@ def image_to_numpy(msg) -> np.ndarray:
     if data.size != h * step:
         raise MessageError(f"{what}: data has {data.size} bytes, expected height x step = {h} x {step} = {h * step}")
     rows = data.reshape(h, step)[:, :row_bytes]
-    order = ">" if msg.is_bigendian else "<"
+    order: Literal[">", "<"] = ">" if msg.is_bigendian else "<"
     pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).astype(dtype)  # astype: native, copy
     return pixels.reshape((h, w) if channels == 1 else (h, w, channels))
 

@@ -47,7 +47,7 @@ class Cloud:
 def _field_layout(msg, what: str) -> dict:
     """name -> (offset, numpy dtype, count), every field checked against point_step."""
     point_step = int(msg.point_step)
-    layout = {}
+    layout: dict[str, tuple[int, np.dtype | None, int]] = {}  # name -> (offset, dtype or None: unusable, count)
     for f in msg.fields:
         name, offset, count, datatype = str(f.name), int(f.offset), int(f.count), int(f.datatype)
         if datatype not in DATATYPES:
@@ -99,7 +99,7 @@ def cloud_to_numpy(msg, rgb: bool = False, fields: tuple = (), dtype=np.float64)
     layout = _field_layout(msg, what)
     order = ">" if msg.is_bigendian else "<"
     wanted = {axis: _require(layout, axis, what) for axis in "xyz"}
-    rgb_names = ()
+    rgb_names: tuple[str, ...] = ()
     if rgb:
         packed = [n for n in PACKED_RGB if n in layout]
         if packed:
@@ -126,7 +126,7 @@ def cloud_to_numpy(msg, rgb: bool = False, fields: tuple = (), dtype=np.float64)
     xyz = np.empty((records.size, 3), dtype=dtype)
     for i, axis in enumerate("xyz"):
         xyz[:, i] = records[axis]
-    valid = np.isfinite(xyz).all(axis=1)
+    valid = np.asarray(np.isfinite(xyz).all(axis=1))  # (N,) bool (asarray: for the type, no copy)
     dropped = int(records.size - np.count_nonzero(valid))
     keep = (lambda a: a[valid]) if dropped else (lambda a: a)
     colour = None
@@ -186,7 +186,9 @@ def numpy_to_cloud(
         if len(rgb) != n:
             raise MessageError(f"point cloud: {len(rgb)} colours for {n} points")
         packed = (rgb[:, 0].astype(np.uint32) << 16) | (rgb[:, 1].astype(np.uint32) << 8) | rgb[:, 2]
-        names.append("rgb"), formats.append(np.dtype(np.float32)), offsets.append(end)
+        names.append("rgb")
+        formats.append(np.dtype(np.float32))
+        offsets.append(end)
         columns.append(packed.view(np.float32))
         end += 4
     for name, values in (fields or {}).items():
@@ -196,7 +198,9 @@ def numpy_to_cloud(
                 f"point cloud: field {name!r} must be {n} values of a PointField datatype, "
                 f"got {len(values)} of {values.dtype}"
             )
-        names.append(name), formats.append(values.dtype), offsets.append(end)
+        names.append(name)
+        formats.append(values.dtype)
+        offsets.append(end)
         columns.append(values)
         end += values.dtype.itemsize
     point_step = end if point_step is None else int(point_step)

@@ -47,6 +47,7 @@ def ground_truth(bag_path, layout: dict, params: LocalizerParams) -> dict[int, T
     out = {}
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
         points = np.asarray(s.points, dtype=np.float64)
+        assert s.T_cloud_cam is not None  # the ground truth topic is one of SampleSync's partners
         if s.from_map:
             points = points[
                 frustum_mask(

@@ -29,11 +29,12 @@ import resource
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from ca_i2p_core.config import ABLATIONS, PRESETS
+from ca_i2p_core.config import ABLATIONS, PRESETS, Config
 from ca_i2p_core.metrics.report import median_p90
 
 BENCH_PAIRS = Path(__file__).resolve().parents[1] / "bench_pairs"
@@ -100,7 +101,7 @@ def load_pairs(args) -> tuple[list, list[str], Path]:
     return [load_pair(root, r) for r in records], [str(f) for f in files], root
 
 
-def build_registrars(args) -> tuple[object, str, dict]:
+def build_registrars(args) -> tuple[Config, str, dict]:
     """(config, weights label, {"<matcher>/<solver>": Registrar}); one model per matcher, shared by the solvers."""
     import torch
 
@@ -166,7 +167,7 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
     for registrar in registrars.values():
         for _ in range(warmup):
             once(registrar, pairs[0])
-    log = {name: {"totals": [], "stages": {}, "per_pair": []} for name in registrars}
+    log: dict[str, dict[str, Any]] = {name: {"totals": [], "stages": {}, "per_pair": []} for name in registrars}
     for pair in tqdm(pairs, desc="bench", disable=not progress, leave=False):
         for name, registrar in registrars.items():
             for _ in range(runs):

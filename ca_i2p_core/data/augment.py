@@ -63,8 +63,8 @@ def _motion_kernel(rng: np.random.Generator, cfg) -> np.ndarray:
     kernel = np.zeros((length, length), np.float32)
     kernel[length // 2, :] = 1.0
     centre = ((length - 1) / 2.0, (length - 1) / 2.0)
-    kernel = cv2.warpAffine(kernel, cv2.getRotationMatrix2D(centre, rng.uniform(0.0, 180.0), 1.0), (length, length))
-    return kernel / kernel.sum()
+    rotated = cv2.warpAffine(kernel, cv2.getRotationMatrix2D(centre, rng.uniform(0.0, 180.0), 1.0), (length, length))
+    return rotated / rotated.sum()
 
 
 def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
@@ -87,7 +87,9 @@ def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
     if _draw(rng, cfg.jpeg_prob):
         quality = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
         _, buf = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
-        out = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        assert decoded is not None  # the bytes imencode just wrote
+        out = cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
     return out
 
 

@@ -21,8 +21,10 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -73,6 +75,8 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
     root = Path(opts.root)
     if not root.is_dir():
         raise DataError(f"{root}: dataset root not found")
+    found: Sequence[tuple[str, str | None]]  # (scene, sequence folder); an RGB-D V2 scene has no sequence (None)
+    make: Callable[[str, Any], frames_layout.FrameFolder | rgbdv2.RGBDScenesV2]
     if opts.dataset == "7scenes":
         scenes = opts.scenes or [s for s in sevenscenes.SCENES if (root / s).is_dir()]
         wanted = [(s, q) for s in scenes for q in sevenscenes.split_sequences(s, opts.split)]
@@ -85,9 +89,9 @@ def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:
         outside = [n for n in numbers if n not in allowed]
         if outside:
             raise DataError(f"RGB-D Scenes V2 scenes {outside} are not in split {opts.split!r} ({allowed})")
-        wanted = [(f"scene_{n:02d}", None) for n in numbers]
-        found = [(s, q) for s, q in wanted if (root / "imgs" / s).is_dir()]
-        missing = [s for s, _ in wanted if (s, None) not in found]
+        scene_names = [f"scene_{n:02d}" for n in numbers]
+        found = [(s, None) for s in scene_names if (root / "imgs" / s).is_dir()]
+        missing = [s for s in scene_names if (s, None) not in found]
         make = lambda s, q: rgbdv2.RGBDScenesV2(root, s, cfg)  # noqa: E731
     elif opts.dataset == "frames":
         if opts.split != "all":
@@ -163,7 +167,9 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
         raise DataError("--frames-per-fragment and --image-stride must be >= 1 and --voxel-size > 0")
     data_dir = Path(opts.out) / "data"
     records, all_overlaps, cloud_sizes, fragment_counts = [], [], [], []
-    for source in open_sources(opts, cfg):
+    sources = open_sources(opts, cfg)
+    assert min_overlap is not None  # open_sources refused a dataset without a default
+    for source in sources:
         frags = windows(source.indices, opts.frames, n_frag)
         images = image_frames(source.indices, opts.frames, stride)
         if not frags or not images:
@@ -255,7 +261,7 @@ def _write_intrinsics(path: Path, K: np.ndarray) -> None:
 
 def _summary(opts, records, overlaps, cloud_sizes, fragment_counts, params) -> dict:
     kept = np.array([r["overlap"] for r in records])
-    per_scene = {}
+    per_scene: dict[str, int] = {}
     for r in records:
         per_scene[r["scene_name"]] = per_scene.get(r["scene_name"], 0) + 1
     hist = lambda a: np.histogram(a, bins=HIST_BINS)[0].tolist()  # noqa: E731

@@ -104,6 +104,7 @@ class PairDataset(Dataset):
         augmented = self.train and self.cfg.augment.enabled
         changed = False
         if augmented:
+            assert rng is not None  # augmented implies train
             view = aug.warp_view(image, depth, K, transform, rng, self.cfg.augment)
             if view is not None:
                 image, depth, K, transform = view.image, view.depth, view.K, view.cloud_to_image
@@ -123,9 +124,9 @@ class PairDataset(Dataset):
         pixels, idx = gt.cached_correspondences(
             cache_file, depth, K, points, transform, d.gt_dist_3d, d.gt_dist_2d, d.pixel_stride
         )
-        if augmented:
-            image = aug.photometric(image, rng, self.cfg.augment)
-        if self.train:
+        if rng is not None:  # train
+            if augmented:
+                image = aug.photometric(image, rng, self.cfg.augment)
             points, transform = augment(points, transform, rng, d)
         return {
             "image": image_tensor(image, d.gray),

@@ -71,7 +71,7 @@ class FramesSequence(FrameFolder):
             raise DataError(f"depth scale {self.depth_scale}: expected units a metre > 0 (1000 for millimetres)")
         self.K = read_intrinsics_txt(self.root / scene / INTRINSICS_FILE) if K is None else np.asarray(K, float)
         self.calibration = "registered"
-        self._shape = None
+        self._shape: tuple[int, int] | None = None
 
     def pose(self, index: int) -> np.ndarray:
         return read_pose_matrix(self.path(index, "pose"))

@@ -10,6 +10,8 @@ colour camera is modelled:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ca_i2p_core import geometry as geo
@@ -19,7 +21,7 @@ from ca_i2p_core.data.frames_layout import FrameFolder
 
 SCENES = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
 # Official split of the release (TrainSplit.txt / TestSplit.txt of each scene), sequence numbers.
-SPLIT = {
+SPLIT: dict[str, dict[str, tuple[int, ...]]] = {
     "chess": {"train": (1, 2, 4, 6), "test": (3, 5)},
     "fire": {"train": (1, 2), "test": (3, 4)},
     "heads": {"train": (2,), "test": (1,)},
@@ -37,7 +39,7 @@ def split_sequences(scene: str, split: str) -> list[str]:
     if scene not in SPLIT:
         raise DataError(f"unknown 7-Scenes scene {scene!r}; expected one of {SCENES}")
     if split == "all":
-        seqs = sorted(SPLIT[scene]["train"] + SPLIT[scene]["test"])
+        seqs: Sequence[int] = sorted(SPLIT[scene]["train"] + SPLIT[scene]["test"])
     elif split in ("train", "test"):
         seqs = SPLIT[scene][split]
     else:

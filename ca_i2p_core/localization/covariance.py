@@ -24,7 +24,7 @@ def _perturbed(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 def camera_pose_covariance(
-    T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray, floor_position: float, floor_rotation: float
+    T_cam_cloud: np.ndarray, cov_cam_cloud: np.ndarray | None, floor_position: float, floor_rotation: float
 ) -> np.ndarray:
     """Covariance of the camera pose in the cloud frame (what PoseWithCovariance carries).
 

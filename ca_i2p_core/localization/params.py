@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 CLOUD_MODES = ("scan", "map")
 IMAGE_TRANSPORTS = ("raw", "compressed")
@@ -101,7 +102,7 @@ class LocalizerParams:
         unknown = sorted(set(values) - set(defaults))
         if unknown:
             raise ValueError(f"unknown parameters {unknown}; expected names of {list(defaults)}")
-        typed = {}
+        typed: dict[str, Any] = {}  # each value converted to its field's type
         for name, text in values.items():
             kind = type(defaults[name])
             try:

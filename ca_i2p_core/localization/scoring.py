@@ -50,7 +50,7 @@ def score(
     processed = [r for r in results.values() if r.T_cloud_cam is not None]
     ok, rre, rte = 0, [], []
     for r in processed:
-        if r.stamp_ns not in truth:
+        if r.stamp_ns not in truth or r.T_cloud_cam is None:  # (every processed frame has a pose; narrows the type)
             continue
         t = truth[r.stamp_ns]
         gt, est = geo.invert(t.T_cloud_cam), geo.invert(r.T_cloud_cam)  # T_cam_cloud, as the metrics take

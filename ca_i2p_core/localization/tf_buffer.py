@@ -9,6 +9,7 @@ translation, slerp in rotation) and refusing to extrapolate, like tf2.
 from __future__ import annotations
 
 import bisect
+import builtins
 import threading
 from dataclasses import dataclass, field
 
@@ -72,7 +73,7 @@ class TransformBuffer:
             cut = bisect.bisect_left(edge.stamps, edge.stamps[-1] - self.cache_ns)
             del edge.stamps[:cut], edge.poses[:cut]
 
-    def frames(self) -> set[str]:
+    def frames(self) -> builtins.set[str]:  # builtins: ``set`` here is the method above
         with self._lock:
             return set(self._edges) | {e.parent for e in self._edges.values()}
 

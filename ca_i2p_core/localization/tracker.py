@@ -111,7 +111,7 @@ class LocalizerCore:
         self._lock = threading.Lock()
         self._generation = 0  # bumped by reset / initial pose: results of older frames are stale
         self.state = NOT_INITIALIZED
-        self.prior = None  # T_cam_cloud of the last good pose or /initialpose
+        self.prior: np.ndarray | None = None  # T_cam_cloud of the last good pose or /initialpose
         self.prior_source = "none"
         self.prior_frame = ""
         self.failures = 0
@@ -142,8 +142,9 @@ class LocalizerCore:
             self.failures = 0
 
     # --- one frame (worker thread) ------------------------------------------------------------------
-    def _inputs(self, frame: Frame) -> tuple[np.ndarray, str, str]:
-        """The cloud to register against, its frame, and where the prior that cropped it came from."""
+    def _inputs(self, frame: Frame) -> tuple[np.ndarray | None, str, str]:
+        """The cloud to register against, its frame, and where the prior that cropped it came from (scan
+        mode: the frame's own points, None for a frame without any, which the registrar rejects)."""
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame

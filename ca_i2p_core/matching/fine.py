@@ -68,8 +68,8 @@ def fine_match(
     if found_pix:
         pix, pts, scores = torch.cat(found_pix), torch.cat(found_pts), torch.cat(found_scores)
         key = pix * (len(points) + 1) + pts
-        _, first = np.unique(key.cpu().numpy(), return_index=True)
-        first = torch.from_numpy(first).to(pix.device)
+        _, first_np = np.unique(key.cpu().numpy(), return_index=True)
+        first = torch.from_numpy(first_np).to(pix.device)
         pix, pts, scores = pix[first], pts[first], scores[first]
     else:
         pix = pts = torch.zeros(0, dtype=torch.long)

@@ -83,10 +83,11 @@ class ImageBackbone(nn.Module):
             self.layer1 = _stage(cfg, b, b, cfg.num_blocks[0], 1)
             self.layer2 = _stage(cfg, b, 2 * b, cfg.num_blocks[1], 2)
             self.layer3 = _stage(cfg, 2 * b, 4 * b, cfg.num_blocks[2], 2)
-            channels = (b, 2 * b, 4 * b)
+            channels: tuple[int, ...] = (b, 2 * b, 4 * b)
         elif cfg.encoder in ENCODERS:
-            self.encoder = ENCODERS[cfg.encoder](cfg.in_channels)
-            channels = self.encoder.channels
+            encoder = ENCODERS[cfg.encoder](cfg.in_channels)
+            self.encoder = encoder
+            channels = encoder.channels
         else:
             raise ValueError(f"unknown image.encoder {cfg.encoder!r}; expected one of {['resnet', *ENCODERS]}")
         self.lateral3 = nn.Conv2d(channels[2], c, 1)

@@ -69,10 +69,10 @@ class CAI2P(nn.Module):
         image, points = self.transformer(image, points)
         timer.lap("transformer")
 
-        if self.ice is not None:
+        if self.ice is not None and self.ice_fusion is not None:  # built together (caa.ice)
             grid = image.t().reshape(1, -1, gh, gw)
             image = self.ice_fusion(image, self.ice(grid)[0].flatten(1).t())
-        if self.pce is not None:
+        if self.pce is not None and self.pce_fusion is not None:  # built together (caa.pce)
             points = self.pce_fusion(points, self.pce(points))
         cmcf_loss = image.new_zeros(())
         if self.cmcf is not None:

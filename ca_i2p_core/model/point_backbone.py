@@ -9,6 +9,8 @@ with the encoder features of that level and a unary layer. Outputs: coarse = las
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -63,6 +65,8 @@ class ResidualBlock(nn.Module):
 
 
 class PointBackbone(nn.Module):
+    kernel: torch.Tensor  # buffer, registered in __init__
+
     def __init__(self, cfg):
         super().__init__()
         self.cfg = cfg
@@ -110,7 +114,7 @@ class PointBackbone(nn.Module):
         x = self.stem(x, nbrs[0], own[0])
         skips = []
         for level, blocks in enumerate(self.encoders):
-            for block in blocks:
+            for block in cast(nn.ModuleList, blocks):
                 x = block(x, subs[level - 1], down[level - 1]) if block.strided else block(x, nbrs[level], own[level])
             skips.append(x)
         coarse = x

@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 from pathlib import Path
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -57,6 +58,9 @@ class PretrainedWeightsError(ValueError):
 
 class FrozenBatchNorm(nn.Module):
     """Batch norm that always normalises with its stored statistics (see the module docstring)."""
+
+    running_mean: torch.Tensor  # buffers, registered in __init__
+    running_var: torch.Tensor
 
     def __init__(self, channels: int, eps: float, affine: bool):
         super().__init__()
@@ -229,7 +233,8 @@ class EfficientNetLite0Encoder(nn.Module):
         return tensor.sum(1, keepdim=True) if self.in_channels == 1 else tensor
 
 
-ENCODERS = {"xfeat": XFeatEncoder, "efficientnet_lite0": EfficientNetLite0Encoder}
+Encoder = XFeatEncoder | EfficientNetLite0Encoder
+ENCODERS: dict[str, type[Encoder]] = {"xfeat": XFeatEncoder, "efficientnet_lite0": EfficientNetLite0Encoder}
 
 
 def pretrained_entry(cfg) -> dict | None:
@@ -281,7 +286,7 @@ def load_pretrained(backbone: nn.Module, cfg) -> dict | None:
         return None
     path = weights_path(entry)
     state = torch.load(path, map_location="cpu", weights_only=True)
-    encoder = backbone.encoder
+    encoder = cast(Encoder, backbone.encoder)  # an ImageBackbone with a pretrained_entry has one of ENCODERS
     copied, missing, shapes = {}, [], []
     for key, own in encoder.state_dict().items():
         source = encoder.package_key(key)

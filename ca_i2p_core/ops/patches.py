@@ -101,8 +101,9 @@ def patch_overlaps(
     node = point_node[pts]
     ok = (node >= 0) & valid_pixel[lat]
     lat, pts, node = lat[ok], pts[ok], node[ok]
-    o2d = np.zeros(num_patches * num_nodes)
-    o3d = np.zeros(num_patches * num_nodes)
+    # flat (patch, node) sums, reshaped to (P, Nn) below
+    o2d: np.ndarray = np.zeros(num_patches * num_nodes)
+    o3d: np.ndarray = np.zeros(num_patches * num_nodes)
     for level in range(lattice_patch.shape[1]):
         pair = lattice_patch[lat, level] * num_nodes + node  # flat (patch, node)
         pixel_keys = np.unique(pair * len(lattice) + lat)  # distinct pixels per pair

@@ -5,18 +5,22 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
 
-from ca_i2p_core.data import load_pair
+from ca_i2p_core.data import Pair, load_pair
 from ca_i2p_core.metrics import aggregate, evaluate_pair, median_p90
+
+if TYPE_CHECKING:
+    from ca_i2p_core.registrar import RegistrationResult
 
 
 @dataclass
 class PairOutcome:
-    pair: object  # data.Pair
-    result: object  # RegistrationResult
+    pair: Pair
+    result: RegistrationResult
     metrics: dict  # evaluate_pair's dict
     latency_s: float
 

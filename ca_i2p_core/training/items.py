@@ -17,7 +17,7 @@ def training_item(sample: dict, cfg) -> dict:
     inputs = prepare_inputs(
         sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg
     )
-    gt = {k: to_numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
+    gt: dict = {k: to_numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
     gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(
         inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"], cfg.matching.patch_pixel_stride
     )

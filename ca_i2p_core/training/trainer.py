@@ -146,7 +146,8 @@ class TrainingItems(Dataset):
 
 
 def _rng_state() -> dict:
-    np_state = np.random.get_state()
+    np_state = np.random.get_state()  # legacy=True: the (name, keys, pos, has_gauss, cached_gaussian) tuple
+    assert isinstance(np_state, tuple)
     state = {
         "torch": torch.get_rng_state(),
         "python": list(random.getstate()[1]),
@@ -168,7 +169,7 @@ def _set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def describe_data(records: list[dict], metadata_path: str, data_root: str) -> dict:
+def describe_data(records: list[dict], metadata_path: str | None, data_root: str) -> dict:
     """What a checkpoint was trained on, from the records themselves."""
     frames = [r["image_frame"] for r in records if "image_frame" in r]
     overlaps = [float(r["overlap"]) for r in records]
@@ -240,13 +241,14 @@ class Trainer:
         self.best = (-1.0, -1.0)  # (RR, IR) of best.pt
         self.skipped = 0  # steps dropped for a non-finite loss or gradient
         self.elapsed = 0.0
-        self.last_val, self.last_val_step = None, None  # {set: metrics} of the latest validation
-        self.init_info = None  # --init: where the starting weights came from
+        self.last_val: dict[str, dict] | None = None  # {set: metrics} of the latest validation
+        self.last_val_step: int | None = None
+        self.init_info: dict | None = None  # --init: where the starting weights came from
         if opts.resume:
             self._resume()
         elif opts.init:
             self._init_from(opts.init)
-        self.net = self.model
+        self.net: torch.nn.Module = self.model
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model,
@@ -254,7 +256,8 @@ class Trainer:
                 find_unused_parameters=True,
             )
         resume_step = self.step if opts.resume else None
-        self.train_log = self.val_log = None
+        self.train_log: CsvLog | None = None
+        self.val_log: CsvLog | None = None
         if self.dist.is_main:
             self.train_log = CsvLog(
                 self.out / "train_log.csv",
@@ -413,7 +416,9 @@ class Trainer:
         totals = {k: 0.0 for k in LOSS_KEYS}
         finite = True
         for i, item in enumerate(micro):
-            sync = nullcontext() if (i == len(micro) - 1 or not self.dist.enabled) else self.net.no_sync()
+            # DDP (self.dist.enabled) all-reduces the gradients on the last micro-batch only
+            ddp = torch.nn.parallel.DistributedDataParallel
+            sync = self.net.no_sync() if isinstance(self.net, ddp) and i < len(micro) - 1 else nullcontext()
             with sync:
                 losses = self._losses(item)
                 total = losses["total"] / len(micro)
@@ -485,6 +490,7 @@ class Trainer:
                 registrar, root, records, self.cfg.metric, progress=self.opts.progress, desc=f"validation {name}"
             )
             self.last_val[name] = {k: report["mean"].get(k) for k in VAL_KEYS}
+            assert self.val_log is not None  # validation runs on the main process, which keeps the logs
             self.val_log.write(
                 {
                     "step": self.step,
@@ -548,9 +554,9 @@ class Trainer:
         }
 
     def _save_last(self, collective: bool = True) -> None:
-        rng = [_rng_state()]
+        rng: list[dict | None] = [_rng_state()]
         if self.dist.enabled and collective:
-            gathered = [None] * self.dist.world_size
+            gathered: list[dict | None] = [None] * self.dist.world_size
             torch.distributed.all_gather_object(gathered, rng[0])
             rng = gathered
         if not self.dist.is_main:
