@@ -21,6 +21,7 @@ Counters, rates, latencies and the last outcome are shared by both threads under
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import threading
 import time
@@ -30,7 +31,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -157,9 +158,26 @@ class LocalizerLogic:
         self.last_outcome: Outcome | None = None
         self.last_success_time: float | None = None
         self._warned: dict[str, float] = {}
-        docs = LocalizerParams.docs()
+        self.last_image_time: float | None = None  # monotonic, for input_timeout_s
+        docs, runtime = LocalizerParams.docs(), LocalizerParams.runtime()
         for name, default in LocalizerParams.defaults().items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=docs[name]))
+            descriptor = ParameterDescriptor(description=docs[name], read_only=name not in runtime)
+            self.declare_parameter(name, default, descriptor)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _on_set_parameters(self, changes) -> SetParametersResult:
+        """The runtime parameters (LocalizerParams.runtime()) change the running core at its next frame;
+        a value that does not validate is refused with the reason (read-only ones rclpy refuses itself)."""
+        if self.p is None:
+            return SetParametersResult(successful=True)
+        try:
+            new = dataclasses.replace(self.p, **{c.name: c.value for c in changes}).validate()
+        except (TypeError, ValueError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.p = new
+        if self.core is not None:
+            self.core.params = new
+        return SetParametersResult(successful=True)
 
     def _read_parameters(self) -> LocalizerParams:
         values = {name: self.get_parameter(name).value for name in LocalizerParams.defaults()}
@@ -191,6 +209,7 @@ class LocalizerLogic:
             return False
         self.core = LocalizerCore(registrar, p)
         self.tf = TransformBuffer(p.tf_cache_s)
+        self.last_image_time = None  # a new configuration has had no input yet
         with self._lock:  # a new configuration starts its counts afresh
             self.stats = dict.fromkeys(STAT_KEYS, 0)
             self.latencies.clear()
@@ -298,6 +317,7 @@ class LocalizerLogic:
     def _add(self, topic: str, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if topic == "image":
+            self.last_image_time = time.monotonic()
             self._count("frames_received")
             if stamp == 0:
                 self._count("frames_bad_input", "frames_failed")
@@ -435,13 +455,15 @@ class LocalizerLogic:
                 self.get_logger().error(f"handling a {kind} message failed: {err!r}")
 
     def _process(self, synced: dict) -> None:
-        camera_frame = ""
+        camera_frame, stamp = "", synced["stamp_ns"]
         try:
             frame, camera_frame = self._frame(synced)
-        except ValueError as err:  # MessageError, FrameError
-            outcome = Outcome(synced["stamp_ns"], False, str(err), self.core.state, bad_input=True)
-        else:
             outcome = self.core.process(frame)
+        except ValueError as err:  # MessageError, FrameError
+            outcome = Outcome(stamp, False, str(err), self.core.state, bad_input=True)
+        except Exception as err:  # anything else from one frame: that frame fails, the node goes on
+            self.get_logger().error(f"frame {stamp / NS_PER_S:.3f} s: {type(err).__name__}: {err}")
+            outcome = Outcome(stamp, False, f"internal error ({type(err).__name__}): {err}", self.core.state)
         if self.active:
             self._publish_outcome(outcome, camera_frame, synced)
 
@@ -559,12 +581,25 @@ class LocalizerLogic:
                 values["search"] = "no prior: registering against a subsample of the whole map"
         return values
 
+    def _input_age(self) -> float | None:
+        return None if self.last_image_time is None else time.monotonic() - self.last_image_time
+
     def _publish_diagnostics(self) -> None:
         if self.core is None:
             return
+        age, timeout = self._input_age(), self.p.input_timeout_s
+        stale = bool(timeout) and age is not None and age > timeout
+        if stale and self.core.input_stopped():
+            self._warn("input_timeout", f"no image for {age:.1f} s (input_timeout_s {timeout:g}): state lost")
+            self._publish_status()
         values = self.diagnostics_values()
+        values["input_age_s"] = "never" if age is None else f"{age:.2f}"
         level = DiagnosticStatus.OK if self.core.state == "tracking" else DiagnosticStatus.WARN
         message = self.core.state + (f" ({values['search']})" if "search" in values else "")
+        if stale:
+            level, message = DiagnosticStatus.STALE, f"{message}; no image for {age:.1f} s"
+        if self._worker is not None and not self._worker.is_alive():
+            level, message = DiagnosticStatus.ERROR, "the registration worker thread has stopped: no frame is processed"
         status = DiagnosticStatus(
             level=level,
             name=f"{self.get_name()}: localization",

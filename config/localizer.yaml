@@ -53,3 +53,5 @@
     publish_debug_matches: false
     # period of /diagnostics
     diagnostics_period_s: 1.0
+    # no image for this long (wall clock) while tracking: state lost, /diagnostics STALE; 0 = never
+    input_timeout_s: 2.0

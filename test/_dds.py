@@ -78,9 +78,12 @@ class NodeProcess:
         lifecycle: bool = False,
         log_dir: Path | None = None,
         extra_env: dict | None = None,
+        executable: list[str] | None = None,
     ):
+        """``executable``: how to start the node (default: this interpreter's ``-m ca_i2p_ros.localizer``)."""
         self.log_path = Path(log_dir or tempfile.mkdtemp(prefix="ca_i2p_node_")) / "node.log"
-        cmd = [sys.executable, "-m", "ca_i2p_ros.localizer"] + (["--lifecycle"] if lifecycle else []) + ["--ros-args"]
+        cmd = executable or [sys.executable, "-m", "ca_i2p_ros.localizer"]
+        cmd = cmd + (["--lifecycle"] if lifecycle else []) + ["--ros-args"]
         for k, v in params.items():
             cmd += ["-p", f"{k}:={v}"]
         for k, v in (remaps or {}).items():

@@ -96,3 +96,40 @@ def test_every_ros_package_module_needs_rclpy():
         if m.startswith("ca_i2p_ros.") and MODULES[m].read_text().strip():
             roots = {i.split(".")[0] for i in imports(m)}
             assert roots & ROS_ROOTS, f"{m} imports nothing of ROS: move it into ca_i2p_core.localization"
+
+
+# import name -> (pip distribution in setup.py, rosdep key in package.xml or None when it comes from pip)
+THIRD_PARTY = {
+    "numpy": ("numpy", "python3-numpy"),
+    "scipy": ("scipy", "python3-scipy"),
+    "torch": ("torch", None),
+    "tqdm": ("tqdm", "python3-tqdm"),
+    "cv2": ("opencv-python-headless", "python3-opencv"),
+    "matplotlib": ("matplotlib", "python3-matplotlib"),
+    "sklearn": ("scikit-learn", "python3-sklearn"),
+    "rosbags": ("rosbags", "python3-rosbags-pip"),
+    "zstandard": ("zstandard", "python3-zstandard"),
+    "mcap": ("mcap", None),
+}
+
+
+def test_every_run_time_import_is_declared():
+    """What the shipped packages import is in setup.py's install_requires (pip) and package.xml (rosdep)."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    root = Path(__file__).resolve().parents[1]
+    setup = root.joinpath("setup.py").read_text()
+    block = setup.split("install_requires=[")[1].split("]")[0]
+    requires = set(re.findall(r'^\s+"([A-Za-z0-9_.-]+)[=<>"]', block, re.M))
+    depends = {e.text for e in ET.parse(root / "package.xml").getroot() if e.tag in ("exec_depend", "depend")}
+    roots = {i.split(".")[0] for m in MODULES for i in imports(m)}
+    roots -= set(sys.stdlib_module_names) | {"ca_i2p_core", "msg_tools", "ca_i2p_ros"}
+    ros = roots & ROS_ROOTS
+    assert ros <= depends, f"ROS packages imported but not exec_depend in package.xml: {sorted(ros - depends)}"
+    unknown = roots - ROS_ROOTS - set(THIRD_PARTY)
+    assert not unknown, f"imports with no entry in THIRD_PARTY (add the pip name and rosdep key): {sorted(unknown)}"
+    for name in roots - ROS_ROOTS:
+        pip_name, key = THIRD_PARTY[name]
+        assert pip_name in requires, f"{name} is imported but {pip_name} is not in setup.py install_requires"
+        assert key is None or key in depends, f"{name} is imported but {key} is not an exec_depend in package.xml"

@@ -44,7 +44,8 @@ def env(tmp_path_factory):
     domain = new_domain()
     node = NodeProcess(
         domain,
-        {"cloud_mode": "map", "diagnostics_period_s": 0.2},
+        # input_timeout_s 0: these tests pause between frames (test_node_scan.py covers the timeout)
+        {"cloud_mode": "map", "diagnostics_period_s": 0.2, "input_timeout_s": 0.0},
         {"image": IMAGE, "camera_info": INFO, "points": MAP},
         lifecycle=True,
         log_dir=tmp_path_factory.mktemp("lifecycle"),

@@ -53,7 +53,7 @@ STAGES = (
 )
 
 
-def _start(log_dir) -> dict:
+def _start(log_dir, **params) -> dict:
     """A scan-mode node on a domain of its own, and the test's peer with its publishers and subscriptions."""
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -64,7 +64,7 @@ def _start(log_dir) -> dict:
     domain = new_domain()
     node = NodeProcess(
         domain,
-        {"input_qos": "reliable", "tf_mode": "map_camera", "diagnostics_period_s": 0.2},
+        {"input_qos": "reliable", "tf_mode": "map_camera", "diagnostics_period_s": 0.2} | params,
         {"image": IMAGE, "camera_info": INFO, "points": CLOUD},
         log_dir=log_dir,
     )
@@ -98,14 +98,15 @@ def _stop(env) -> None:
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    state = _start(tmp_path_factory.mktemp("scan")) | {"frames": bag_frames("redkitchen_pairs")}
+    # input_timeout_s 0: the module's tests pause between frames; test_input_timeout has a node of its own
+    state = _start(tmp_path_factory.mktemp("scan"), input_timeout_s=0.0) | {"frames": bag_frames("redkitchen_pairs")}
     yield state
     _stop(state)
 
 
 @pytest.fixture
 def fresh(tmp_path):
-    """A node of its own that has received nothing yet."""
+    """A node of its own that has received nothing yet (default input_timeout_s)."""
     state = _start(tmp_path) | {"frames": bag_frames("redkitchen_pairs")[:1]}
     yield state
     _stop(state)
@@ -460,3 +461,18 @@ def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(
     for stage in ("pnp", "point_backbone", "total"):  # printed to 0.1 ms: these take far longer
         assert float(times[f"time_{stage}_median_s"]) > 0, times
     assert float(times["time_pnp_median_s"]) < float(times["time_total_median_s"]), times
+
+
+def test_input_timeout_makes_tracking_lost_and_diagnostics_stale(fresh):
+    """Images stop while tracking: after input_timeout_s (2 s, wall clock) the state is lost (latched
+    ~/status) and /diagnostics says STALE with the input's age; the next frame tracks again."""
+    shipped_checkpoint()
+    env = fresh
+    stamp, diag = _good_frame(env)
+    assert diag["state"] == "tracking", diag
+    assert env["got"]["status"][-1] == "tracking"
+    stale = _diag(env, lambda d: d["state"] == "lost", "diagnostics after the input timeout", timeout=20)
+    assert float(stale["input_age_s"]) > 2.0 and "no image for" in stale["_message"], stale
+    wait_until(lambda: env["got"]["status"][-1] == "lost", 10, "~/status lost", env["peer"].spin, env["node"].proc)
+    _, again = _good_frame(env)
+    assert again["state"] == "tracking" and float(again["input_age_s"]) < 2.0, again

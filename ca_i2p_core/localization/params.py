@@ -11,6 +11,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 CLOUD_MODES = ("scan", "map")
+# read every frame, so a change takes effect at the next one; everything else is read once at configure
+RUNTIME_PARAMETERS = (
+    "min_inliers",
+    "map_global_after_failures",
+    "covariance_floor_position_m2",
+    "covariance_floor_rotation_rad2",
+    "input_timeout_s",
+)
 IMAGE_TRANSPORTS = ("raw", "compressed")
 TF_MODES = ("map_camera", "map_base", "map_odom", "none")
 
@@ -67,6 +75,10 @@ class LocalizerParams:
     tf_cache_s: float = _p(10.0, "how much TF history is kept")
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
     diagnostics_period_s: float = _p(1.0, "period of /diagnostics")
+    input_timeout_s: float = _p(
+        2.0,
+        "no image for this long (wall clock) while tracking: state lost, /diagnostics STALE; 0 = never",
+    )
 
     def validate(self) -> LocalizerParams:
         for f in dataclasses.fields(self):
@@ -75,6 +87,7 @@ class LocalizerParams:
                 raise ValueError(f"parameter {f.name}: {value!r} is not one of {list(choices)}")
         positive = ("sync_queue_size", "map_max_range_m", "tf_cache_s", "diagnostics_period_s")
         non_negative = (
+            "input_timeout_s",
             "sync_slop_s",
             "min_inliers",
             "max_points",
@@ -112,6 +125,11 @@ class LocalizerParams:
             except ValueError as err:
                 raise ValueError(f"parameter {name}: {text!r} is not a {kind.__name__}") from err
         return cls(**typed).validate()
+
+    @classmethod
+    def runtime(cls) -> tuple:
+        """Parameters ``ros2 param set`` may change on a running node; the others are read-only."""
+        return RUNTIME_PARAMETERS
 
     @classmethod
     def defaults(cls) -> dict:

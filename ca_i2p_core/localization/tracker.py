@@ -135,6 +135,15 @@ class LocalizerCore:
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
             self.failures = 0
 
+    def input_stopped(self) -> bool:
+        """No input for too long: tracking becomes lost (the prior is kept for when frames come back).
+        Returns whether the state changed."""
+        with self._lock:
+            if self.state != TRACKING:
+                return False
+            self.state = LOST
+            return True
+
     def reset(self) -> None:
         with self._lock:
             self._generation += 1
