@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import threading
 import time
@@ -107,12 +108,15 @@ class _WorkQueue:
                     return kind, self._items.pop(kind)
             return None
 
-    def clear(self, kind: str | None = None) -> None:
+    def clear(self, kind: str | None = None) -> bool:
+        """Forget the pending item of ``kind`` (None: all); whether a frame was among them."""
         with self._cond:
+            had_frame = "frame" in self._items and kind in (None, "frame")
             if kind is None:
                 self._items.clear()
             else:
                 self._items.pop(kind, None)
+            return had_frame
 
     def close(self) -> None:
         with self._cond:
@@ -131,7 +135,17 @@ def _rgb_of(image_msg) -> np.ndarray:
     return mt_images.image_to_rgb(image_msg)
 
 
-STAT_KEYS = ("frames_received", "frames_localized", "frames_failed", "frames_dropped", "frames_bad_input")
+# frames_received = localized + failed + dropped + unsynced + reset_discarded once idle (bad_input is part
+# of failed); frames_reset_discarded: queued or being registered when ~/reset or a new /initialpose came
+STAT_KEYS = (
+    "frames_received",
+    "frames_localized",
+    "frames_failed",
+    "frames_dropped",
+    "frames_bad_input",
+    "frames_reset_discarded",
+)
+_NUMBER = re.compile(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?")
 
 
 class LocalizerLogic:
@@ -292,7 +306,8 @@ class LocalizerLogic:
             self.destroy_subscription(sub)
         self._subs = []
         self.sync.clear()
-        self._work_queue.clear()
+        if self._work_queue.clear():  # a frame that was waiting is never processed: dropped
+            self._count("frames_dropped")
 
     def _cleanup(self) -> None:
         self._stop_worker()
@@ -319,13 +334,10 @@ class LocalizerLogic:
         if topic == "image":
             self.last_image_time = time.monotonic()
             self._count("frames_received")
-            if stamp == 0:
+            refused = self._stamp_problem(stamp)
+            if refused:
                 self._count("frames_bad_input", "frames_failed")
-                self._warn(
-                    "stamp0",
-                    "image with stamp 0 ignored: poses carry the image's capture time, so the "
-                    "image header must have one",
-                )
+                self._warn(f"stamp:{refused[0]}", refused[1])
                 self._publish_status()  # one state per image handled, as for a processed frame
                 return
         with self._lock:
@@ -342,6 +354,22 @@ class LocalizerLogic:
                     f"{', '.join(self.resolve_topic_name(t) for t in missing)}: images are not "
                     "processed without them",
                 )
+
+    def _stamp_problem(self, stamp: int) -> tuple[str, str] | None:
+        """(kind, text) when an image stamp cannot be the capture time a pose is stamped with, else None."""
+        if stamp <= 0:
+            return "nonpositive", (
+                f"image with stamp {stamp / NS_PER_S:.3f} s ignored: poses carry the image's capture time, "
+                "so the image header must have a positive one"
+            )
+        now = self.get_clock().now().nanoseconds  # sim time with use_sim_time; 0 until /clock arrives
+        ahead = (stamp - now) / NS_PER_S
+        if now > 0 and ahead > self.p.max_future_stamp_s:
+            return "future", (
+                f"image stamped {ahead:.1f} s ahead of this node's clock ignored (max_future_stamp_s "
+                f"{self.p.max_future_stamp_s:g}): is the camera's clock or use_sim_time wrong?"
+            )
+        return None
 
     def _on_image(self, msg) -> None:
         self._add("image", msg)
@@ -411,7 +439,8 @@ class LocalizerLogic:
     def _on_reset(self, request, response):
         self.core.reset()
         self._work_queue.clear("initial_pose")  # a pose sent before the reset is forgotten with it
-        self._work_queue.clear("frame")
+        if self._work_queue.clear("frame"):
+            self._count("frames_reset_discarded")
         self._publish_status()
         response.success, response.message = True, "prior forgotten; state not_initialized"
         self.get_logger().info("reset: " + response.message)
@@ -460,12 +489,15 @@ class LocalizerLogic:
             frame, camera_frame = self._frame(synced)
             outcome = self.core.process(frame)
         except ValueError as err:  # MessageError, FrameError
-            outcome = Outcome(stamp, False, str(err), self.core.state, bad_input=True)
+            outcome = Outcome(stamp, False, str(err), self.core.state, bad_input=True, kind=type(err).__name__)
         except Exception as err:  # anything else from one frame: that frame fails, the node goes on
             self.get_logger().error(f"frame {stamp / NS_PER_S:.3f} s: {type(err).__name__}: {err}")
-            outcome = Outcome(stamp, False, f"internal error ({type(err).__name__}): {err}", self.core.state)
+            reason = f"internal error ({type(err).__name__}): {err}"
+            outcome = Outcome(stamp, False, reason, self.core.state, kind=type(err).__name__)
         if self.active:
             self._publish_outcome(outcome, camera_frame, synced)
+        else:  # deactivated while it was registered: never published
+            self._count("frames_dropped")
 
     def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
         latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S
@@ -478,13 +510,16 @@ class LocalizerLogic:
             if out.success:
                 self.stats["frames_localized"] += 1
                 self.last_success_time = time.monotonic()
+            elif out.discarded:
+                self.stats["frames_reset_discarded"] += 1
             else:
                 self.stats["frames_failed"] += 1
             self.last_outcome = out
         if not out.success:
-            # throttled per kind of reason: a stream of one bad input does not flood, a new problem shows
-            kind = "".join(c for c in out.reason[:48] if not c.isdigit())
-            self._warn(f"no_pose:{kind}", f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
+            # throttled per kind of reason (what failed, and the reason with its numbers taken out): a stream
+            # of one bad input does not flood, a different problem always shows
+            key = f"no_pose:{out.kind}:{_NUMBER.sub('#', out.reason)}"
+            self._warn(key, f"frame {out.stamp_ns / NS_PER_S:.3f} s: no pose: {out.reason}")
             self._publish_status()
             return
         frame_id = self.p.map_frame or out.cloud_frame or "map"

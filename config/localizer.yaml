@@ -53,5 +53,7 @@
     publish_debug_matches: false
     # period of /diagnostics
     diagnostics_period_s: 1.0
+    # images stamped further ahead of the node's clock (sim time with use_sim_time) are refused
+    max_future_stamp_s: 1.0
     # no image for this long (wall clock) while tracking: state lost, /diagnostics STALE; 0 = never
     input_timeout_s: 2.0

@@ -12,6 +12,9 @@ from msg_tools.typestore import float_array, float_sequence, header, make, msgty
 
 # distortion model -> number of coefficients (image_geometry's conventions)
 DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
+# real lenses stay far below this (fisheye and rational coefficients are O(1)-O(10)); beyond it the
+# undistorted image is garbage that would still be registered
+MAX_DISTORTION_COEFFICIENT = 1000.0
 
 
 @dataclass
@@ -34,10 +37,23 @@ class CameraModel:
 
 
 def _check_distortion(model: str, D: np.ndarray, what: str) -> None:
+    """A distortion the node can undo (OpenCV's models with their coefficient counts, finite, bounded).
+    An empty D means no distortion (common in simulators), and so does an all-zero D of any model name."""
     expected = DISTORTION_MODELS.get(model)
-    # an empty D means "no distortion" for any model (common in simulators)
     if D.size and expected is not None and D.size != expected:
         raise MessageError(f"{what}: distortion model {model!r} takes {expected} coefficients, got {D.size}")
+    if not D.size or not np.any(D):
+        return
+    if expected is None:
+        raise MessageError(
+            f"{what}: distortion model {model!r} with non-zero coefficients; expected one of "
+            f"{sorted(DISTORTION_MODELS)} (or an all-zero D)"
+        )
+    if not np.all(np.isfinite(D)) or np.max(np.abs(D)) > MAX_DISTORTION_COEFFICIENT:
+        raise MessageError(
+            f"{what}: distortion coefficients {D.tolist()}: expected finite values within "
+            f"+-{MAX_DISTORTION_COEFFICIENT:g}"
+        )
 
 
 def make_camera_info(cam: CameraModel, stamp_ns: int = 0, flavor: str = "rosbags"):

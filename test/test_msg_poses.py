@@ -102,3 +102,15 @@ def test_bad_camera_info():
         camera_info_to_model(msg)
     with pytest.raises(MessageError, match="width x height"):
         make_camera_info(CameraModel(geo.intrinsics(500, 500, 320, 240), 0, 480))
+    # distortions OpenCV cannot undo, or would undo into garbage (issue 13, item 3)
+    for model, d, message in [
+        ("foo", [0.1, 0.2], "distortion model 'foo' with non-zero coefficients"),
+        ("plumb_bob", [0.1, np.nan, 0, 0, 0], "expected finite values"),
+        ("equidistant", [1e6, 0, 0, 0], "within \\+-1000"),
+    ]:
+        msg = make_camera_info(CameraModel(geo.intrinsics(500, 500, 320, 240), 640, 480, frame_id="cam"))
+        msg.distortion_model, msg.d = model, np.array(d, dtype=np.float64)
+        with pytest.raises(MessageError, match=message):
+            camera_info_to_model(msg)
+    msg.distortion_model, msg.d = "foo", np.zeros(2)  # all-zero D: no distortion, whatever the name
+    assert not camera_info_to_model(msg).distorted

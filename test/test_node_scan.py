@@ -31,7 +31,9 @@ from _dds import (
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
 S = 1_000_000_000
-BASE_STAMP = 1_800_000_000 * S  # test frames get fresh stamps from here on
+# test frames get fresh stamps from here on: the wall clock at import (a stamp ahead of the node's clock by
+# more than max_future_stamp_s is refused, so fresh stamps must not run ahead of real time)
+BASE_STAMP = time.time_ns() // S * S
 COUNTERS = (
     "frames_received",
     "frames_localized",
@@ -281,7 +283,12 @@ BAD = {
         "unknown image encoding 'yuv422'",
         True,
     ),
-    "image stamp 0": (lambda env: _restamped(env["frames"][1], 0), "image with stamp 0 ignored", False),
+    "image stamp 0": (lambda env: _restamped(env["frames"][1], 0), "image with stamp 0.000 s ignored", False),
+    "image stamped a minute ahead": (
+        lambda env: _restamped(env["frames"][1], time.time_ns() // S * S + 60 * S),
+        "ahead of this node's clock ignored",
+        False,
+    ),
     "cloud of NaNs": (lambda env: _bad_cloud(env, np.full((5000, 3), np.nan)), "no finite points", True),
 }
 
@@ -400,6 +407,32 @@ def test_reset_returns_to_not_initialized(env):
     after = _diag(env)
     assert after["state"] == "not_initialized" and after["prior"] == "none", after
     assert _counts(after) == _counts(before), "a reset is not a frame"
+
+
+def test_resets_during_frames_keep_the_accounting_exact(env):
+    """Frames sent and reset at once (queued, being registered or done): every frame ends in one counter;
+    received = localized + failed + dropped + unsynced + reset_discarded (issue 13, item 5)."""
+    from std_srvs.srv import Trigger
+
+    peer = env["peer"]
+    client = peer.node.create_client(Trigger, f"{NODE}/reset")
+    wait_until(lambda: client.service_is_ready(), 30, "the ~/reset service", peer.spin)
+    keys = (*COUNTERS, "frames_reset_discarded")
+    before = _diag(env, what="diagnostics before the frames")
+    for k in range(3):
+        _publish(env, _restamped(env["frames"][k], _next_stamp(env)))
+        future = client.call_async(Trigger.Request())
+        wait_until(future.done, 30, "the ~/reset response", peer.spin)
+
+    def settled(d):
+        c = {k: int(d[k]) - int(before[k]) for k in keys}
+        return (
+            c["frames_received"] == 3
+            and sum(c[k] for k in keys if k not in ("frames_received", "frames_bad_input")) == 3
+        )
+
+    after = _diag(env, settled, "every frame counted once", timeout=60)
+    assert int(after["frames_bad_input"]) == int(before["frames_bad_input"]), after
 
 
 def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(env):

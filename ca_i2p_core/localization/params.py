@@ -75,6 +75,9 @@ class LocalizerParams:
     tf_cache_s: float = _p(10.0, "how much TF history is kept")
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
     diagnostics_period_s: float = _p(1.0, "period of /diagnostics")
+    max_future_stamp_s: float = _p(
+        1.0, "images stamped further ahead of the node's clock (sim time with use_sim_time) are refused"
+    )
     input_timeout_s: float = _p(
         2.0,
         "no image for this long (wall clock) while tracking: state lost, /diagnostics STALE; 0 = never",
@@ -85,7 +88,7 @@ class LocalizerParams:
             value, choices = getattr(self, f.name), f.metadata["choices"]
             if choices and value not in choices:
                 raise ValueError(f"parameter {f.name}: {value!r} is not one of {list(choices)}")
-        positive = ("sync_queue_size", "map_max_range_m", "tf_cache_s", "diagnostics_period_s")
+        positive = ("max_future_stamp_s", "sync_queue_size", "map_max_range_m", "tf_cache_s", "diagnostics_period_s")
         non_negative = (
             "input_timeout_s",
             "sync_slop_s",

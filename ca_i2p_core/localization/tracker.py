@@ -59,6 +59,8 @@ class Outcome:
     prior: str = "none"  # none | last_pose | initialpose
     points_used: int = 0
     bad_input: bool = False
+    kind: str = ""  # what failed, for throttling: the error's class, "registration", "gate", "discarded"
+    discarded: bool = False  # registered across a reset / new initial pose: the result belongs to the old state
     pixels: np.ndarray | None = None  # correspondences, for the debug image
     inlier_mask: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
@@ -189,6 +191,7 @@ class LocalizerCore:
                 str(err),
                 self.state,
                 bad_input=True,
+                kind=type(err).__name__,
                 timings={"total": time.perf_counter() - start},
             )
         out = Outcome(
@@ -209,15 +212,18 @@ class LocalizerCore:
             try:
                 T_cam_cloud = geo.validate_pose(result.transform, atol=1e-3, what="registered pose")
             except geo.GeometryError as err:
-                good, out.reason = False, str(err)
+                good, out.reason, out.kind = False, str(err), "gate"
         elif not result.success:
-            out.reason = str(result.reason or "registration failed")
+            out.reason, out.kind = str(result.reason or "registration failed"), "registration"
         else:
-            out.reason = f"{out.num_inliers} PnP inliers, fewer than min_inliers = {self.params.min_inliers}"
+            out.reason, out.kind = (
+                f"{out.num_inliers} PnP inliers, fewer than min_inliers = {self.params.min_inliers}",
+                "gate",
+            )
         with self._lock:
             if generation != self._generation:
                 out.reason = "reset or new initial pose while this frame was being registered; result discarded"
-                out.success, out.state = False, self.state
+                out.success, out.state, out.kind, out.discarded = False, self.state, "discarded", True
             elif good:
                 self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
