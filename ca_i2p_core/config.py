@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 class DataConfig:
     gray: bool = True  # 2D3D-MATR feeds grayscale minus its own mean; False = RGB
     max_points: int = 30000  # training cloud cap (random subsampling)
+    max_image_size: tuple = (640, 480)  # (width, height): larger images are downscaled for the model, K with them
     aug_rotation_deg: float = 10.0
     aug_translation_sigma: float = 0.06
     aug_jitter: float = 0.0025

@@ -18,6 +18,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import torch
 
@@ -173,17 +174,41 @@ class Registrar:
         timings["prepare"] = time.perf_counter() - start
         return K, points, dropped, notes, inputs
 
+    def _fit_image(self, image: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+        """An image larger than ``data.max_image_size`` is downscaled (area filter) with K, so the model sees
+        the scale it was trained at and a 12 MP frame costs what a VGA one does. Returns (image, K, the
+        (x, y) scale or None when the image is used as it is)."""
+        max_w, max_h = self.cfg.data.max_image_size
+        h, w = image.shape[:2]
+        scale = min(1.0, max_w / w, max_h / h)
+        if scale == 1.0:
+            return image, K, None
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        sx, sy = size[0] / w, size[1] / h
+        small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        K = np.array(K, dtype=np.float64)
+        # pixel centres: u' + 0.5 = (u + 0.5) * s
+        K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+        return small, K, (sx, sy)
+
     # ------------------------------------------------------------------------------------------ calls
     def register(
         self, image: np.ndarray, K: np.ndarray, points: np.ndarray, max_points: int | None = None
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
-        The matcher is global: it needs no prior pose. ``max_points`` lowers the point budget.
+        The matcher is global: it needs no prior pose. ``max_points`` lowers the point budget. Images larger
+        than ``data.max_image_size`` are registered downscaled; ``pixels`` are in the given image's pixels.
         """
         start = time.perf_counter()
         timings: dict = {}
-        K, points, dropped, notes, inputs = self._prepare(image, K, points, timings, max_points)
+        check_image(image, self.cfg)
+        try:
+            image, K_model, scale = self._fit_image(image, validate_intrinsics(K))
+        except GeometryError as err:
+            raise RegistrationInputError(f"K: {err}") from err
+        K, points, dropped, notes, inputs = self._prepare(image, K_model, points, timings, max_points)
         if inputs is None:
             timings["total"] = time.perf_counter() - start
             what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
@@ -212,13 +237,14 @@ class Registrar:
         pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
         timings["pnp"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
+        pixels = matches.pixels if scale is None else (matches.pixels + 0.5) / np.array(scale) - 0.5
         return RegistrationResult(
             pnp.transform,
             pnp.success,
             pnp.reason,
             len(matches),
             pnp.num_inliers,
-            matches.pixels,
+            pixels,
             matches.points,
             pnp.inliers,
             matches.scores,

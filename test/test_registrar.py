@@ -193,3 +193,25 @@ def test_a_known_good_pair_registers_without_a_verdict(shipped, solver):
     assert res.success and res.reason == "", res.reason
     assert res.num_inliers >= shipped.cfg.pnp.min_inliers
     assert registration_rmse(pair.points, pair.cloud_to_image, res.transform) < shipped.cfg.metric.rr_rmse
+
+
+@pytest.mark.parametrize("factor", [2.0, 6.25])  # 1280x960, and 4000x3000 (12 MP)
+def test_a_larger_image_of_the_same_view_gives_the_same_pose(shipped, factor):
+    """The same frame upscaled with K to match: registered downscaled to data.max_image_size, the pose within
+    5 cm / 1 degree of the 640x480 one (issue 13, items 3 and 10), the matches in the large image's pixels."""
+    import cv2
+
+    from ca_i2p_core.metrics.registration import rotation_translation_errors
+
+    pair = _bench_pair("redkitchen", "redkitchen/seq-01/000600/000625-025f")
+    small = shipped.register(pair.image, pair.K, pair.points)
+    h, w = pair.image.shape[:2]
+    big = cv2.resize(pair.image, (round(w * factor), round(h * factor)), interpolation=cv2.INTER_CUBIC)
+    K = pair.K.copy()
+    K[0, 0], K[1, 1] = K[0, 0] * factor, K[1, 1] * factor
+    K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * factor - 0.5, (K[1, 2] + 0.5) * factor - 0.5
+    res = shipped.register(big, K, pair.points)
+    assert small.success and res.success, res.reason
+    rre, rte = rotation_translation_errors(small.transform, res.transform)
+    assert rte < 0.05 and rre < 1.0, (rte, rre)
+    assert res.pixels[:, 0].max() > w and res.pixels[:, 1].max() > h  # reported in the given image's pixels
