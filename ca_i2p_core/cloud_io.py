@@ -118,6 +118,8 @@ def _xyz_columns(names: list[str], path: Path) -> list[int]:
 def _ply_vertices(body: bytes, fmt: str, count: int, props: list, path: Path) -> np.ndarray:
     names = [p[0] for p in props]
     cols = _xyz_columns(names, path)
+    if count == 0:
+        raise CloudFormatError(f"point cloud {path}: the PLY has 0 vertices; expected at least one point")
     if any(isinstance(p[1], tuple) for p in props):
         raise CloudFormatError(f"point cloud {path}: list properties in the vertex element are not supported")
     if fmt == "ascii":

@@ -201,6 +201,10 @@ class BagReader:
         self.path = Path(path)
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag (expected a rosbag2 directory or an .mcap file)")
+        if self.path.is_dir() and not (self.path / "metadata.yaml").is_file() and not any(self.path.glob("*.mcap")):
+            raise BagError(
+                f"{self.path}: a folder with neither metadata.yaml nor an .mcap file; expected a rosbag2 bag directory"
+            )
         self.truncated = False
         self.truncation: str | None = None  # the BagTruncatedError text of a truncated bag
         self._reader: Reader | None = None  # None only for a truncated MCAP file (read by scan_mcap)

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
+from pathlib import Path
 
 SUBCOMMANDS = {
     "build-pairs": ("ca_i2p_core.cli.build_pairs", "build image / point-cloud pairs from a dataset"),
@@ -20,6 +22,17 @@ SUBCOMMANDS = {
     "bag": ("msg_tools.cli", "convert datasets to rosbag2 MCAP bags and inspect bags"),
     "replay": ("ca_i2p_ros.replay", "replay a bag through the localization node and score it"),
 }
+
+
+def write_json(path: str, data: dict, command: str) -> bool:
+    """Write ``data`` as JSON; on failure print why (the caller exits 2) instead of a traceback."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=2))
+    except OSError as err:
+        print(f"ca-i2p {command}: --json {path}: cannot write: {err.strerror or err}", file=sys.stderr)
+        return False
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:

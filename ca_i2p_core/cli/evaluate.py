@@ -12,7 +12,6 @@ coarse image and point features with their MMD (Fig. 4) for the first pair.
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 from pathlib import Path
@@ -93,6 +92,7 @@ def run(args) -> int:
     import torch
 
     from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT
+    from ca_i2p_core.cli import write_json
     from ca_i2p_core.config import apply_overrides
     from ca_i2p_core.data import read_metadata
     from ca_i2p_core.metrics import format_table
@@ -103,14 +103,20 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     try:
         records = spread_subset(read_metadata(args.metadata), args.max_pairs)
+        if not records:
+            raise ValueError(f"{args.metadata} holds no pairs; expected a metadata file written by build-pairs")
+        if not Path(args.data_root).is_dir():
+            raise ValueError(f"--data-root {args.data_root}: not a folder; expected the data/ folder of the pairs")
         # metrics of random weights would be misleading: unlike Registrar, eval has no untrained fallback
         registrar = Registrar.from_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, device=args.device)
         apply_overrides(registrar.cfg, args.set)  # the model reads the same config object
-    except ValueError as err:
+        cfg = registrar.cfg
+        report, outcomes = evaluate_records(
+            registrar, args.data_root, records, cfg.metric, progress=not args.no_progress
+        )
+    except ValueError as err:  # DataError of a record (missing cloud, bad field), CheckpointError, --set
         print(f"ca-i2p eval: {err}", file=sys.stderr)
         return 2
-    cfg = registrar.cfg
-    report, outcomes = evaluate_records(registrar, args.data_root, records, cfg.metric, progress=not args.no_progress)
     report["checkpoint"] = str(args.checkpoint or "shipped")
     report["metadata"] = str(args.metadata)
     report["overrides"] = list(args.set)
@@ -124,9 +130,8 @@ def run(args) -> int:
             report["mmd"] = write_tsne(registrar, outcomes[0].pair, folder)
             print(f"MMD of coarse image vs point features ({outcomes[0].pair.pair_id}): {report['mmd']:.4f}")
         print(f"figures: {len(paths)} overlays and a t-SNE in {folder}")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2))
+    if args.json and not write_json(args.json, report, "eval"):
+        return 2
     if args.export:
         from ca_i2p_core.checkpoint import export_checkpoint
         from ca_i2p_core.training.trainer import describe_data

@@ -7,7 +7,6 @@ Exit status: 0 registered, 1 registration failed (the reason is printed), 2 bad 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -93,6 +92,8 @@ def run(args) -> int:
     d = result_to_dict(res)
     print_result(d)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(d, indent=2))
+        from ca_i2p_core.cli import write_json
+
+        if not write_json(args.json, d, "register"):
+            return 2
     return 0 if res.success else 1

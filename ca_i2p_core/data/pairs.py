@@ -52,6 +52,10 @@ def check_record(record, where: str) -> dict:
     missing = [k for k in REQUIRED_KEYS if k not in record]
     if missing:
         raise DataError(f"{where}: missing keys {missing}; expected {list(REQUIRED_KEYS)}")
+    try:
+        float(record["overlap"])
+    except (TypeError, ValueError):
+        raise DataError(f"{where}: overlap {record['overlap']!r} is not a number; expected 0..1") from None
     T = np.asarray(record["cloud_to_image"], dtype=np.float64)
     if T.shape != (4, 4):
         raise DataError(f"{where}: cloud_to_image has shape {T.shape}, expected 4x4")
