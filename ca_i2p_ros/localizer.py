@@ -161,7 +161,8 @@ class LocalizerLogic:
         self.active = False
         self._subs: list = []
         self._pubs: dict = {}
-        self._reset_srv = self._diag_timer = None
+        self._reset_srv = self._diag_timer = self._tf_timer = None
+        self._map_odom: tuple | None = None  # (T_map_odom, map frame, odom frame) to republish (map_odom)
         self._work_queue = _WorkQueue()
         self._worker: threading.Thread | None = None
         self._lock = threading.Lock()  # the members below: both threads touch them
@@ -256,6 +257,8 @@ class LocalizerLogic:
         elif p.tf_mode != "none":
             self._pubs["tf"] = self.create_publisher(TFMessage, "/tf", qos.TF)
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
+        if "tf" in self._pubs and p.tf_mode in ("map_odom", "auto"):
+            self._tf_timer = self.create_timer(1.0 / p.tf_publish_rate, self._republish_map_odom)
         # wall-clock timer: with use_sim_time a paused bag must not stop the diagnostics
         self._diag_timer = self.create_timer(
             p.diagnostics_period_s, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME)
@@ -287,7 +290,7 @@ class LocalizerLogic:
         self._subs.append(
             self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, qos.INITIAL_POSE)
         )
-        if p.tf_mode in ("map_base", "map_odom"):
+        if p.tf_mode in ("map_base", "map_odom", "auto"):
             if TFMessage is None:
                 self._warn(
                     "tf2_msgs_in",
@@ -316,6 +319,11 @@ class LocalizerLogic:
         self._pubs = {}
         self.destroy_service(self._reset_srv)
         self.destroy_timer(self._diag_timer)
+        if self._tf_timer is not None:
+            self.destroy_timer(self._tf_timer)
+            self._tf_timer = None
+        with self._lock:
+            self._map_odom = None
         self.core = None
 
     def shutdown(self) -> None:
@@ -408,7 +416,7 @@ class LocalizerLogic:
             expected = self.p.map_frame or self.core.map_frame
             if expected and frame and frame != expected:
                 raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")
-            if self.p.tf_mode in ("map_base", "map_odom"):  # /initialpose is the robot's pose
+            if self._tf_mode() in ("map_base", "map_odom"):  # /initialpose is the robot's pose
                 T = T @ self.tf.lookup(self.p.base_frame, self._camera_frame(""), 0)
             self.core.set_initial_pose(T, frame)
         except (ValueError, TransformError) as err:
@@ -545,25 +553,52 @@ class LocalizerLogic:
                     raise
                 time.sleep(0.005)
 
+    def _tf_mode(self) -> str:
+        """tf_mode, with auto resolved: map_odom once odom -> base is known, else map_camera (REP-105 for a
+        robot with odometry, a plain map -> camera for a bare camera)."""
+        p = self.p
+        if p.tf_mode != "auto":
+            return p.tf_mode
+        try:
+            self.tf.lookup(p.odom_frame, p.base_frame, 0)
+        except TransformError:
+            return "map_camera"
+        return "map_odom"
+
     def _publish_tf(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
         if "tf" not in self._pubs:
             return
-        p, T_map_cam = self.p, out.T_cloud_cam
+        p, T_map_cam, mode = self.p, out.T_cloud_cam, self._tf_mode()
         try:
-            if p.tf_mode == "map_camera":
+            if mode == "map_camera":
                 T, child = T_map_cam, camera_frame
             else:
                 T_base_cam = self._lookup_waiting(p.base_frame, camera_frame, out.stamp_ns)
                 T, child = T_map_cam @ geo.invert(T_base_cam), p.base_frame
-                if p.tf_mode == "map_odom":
+                if mode == "map_odom":
                     T_odom_base = self._lookup_waiting(p.odom_frame, p.base_frame, out.stamp_ns)
                     T, child = T @ geo.invert(T_odom_base), p.odom_frame
         except TransformError as err:
-            self._warn(
-                "tf_out", f"tf_mode {p.tf_mode}: no /tf published for frame {out.stamp_ns / NS_PER_S:.3f} s: {err}"
-            )
+            self._warn("tf_out", f"tf_mode {mode}: no /tf published for frame {out.stamp_ns / NS_PER_S:.3f} s: {err}")
+            return
+        if mode == "map_odom":  # piecewise constant: republished by the timer, future-dated, until the next fix
+            with self._lock:
+                self._map_odom = (T, map_frame, child)
+            self._republish_map_odom()
             return
         msg = TFMessage(transforms=[mt_poses.transform_stamped(T, map_frame, child, out.stamp_ns, flavor="rclpy")])
+        self._pubs["tf"].publish(msg)
+
+    def _republish_map_odom(self) -> None:
+        """The last map -> odom, stamped now + transform_tolerance_s: a consumer looking up the map at the
+        time of its own data never has to extrapolate past the last fix (amcl's scheme, REP-105)."""
+        with self._lock:
+            latest = self._map_odom
+        if latest is None or "tf" not in self._pubs:
+            return
+        T, parent, child = latest
+        stamp = self.get_clock().now().nanoseconds + int(self.p.transform_tolerance_s * NS_PER_S)
+        msg = TFMessage(transforms=[mt_poses.transform_stamped(T, parent, child, stamp, flavor="rclpy")])
         self._pubs["tf"].publish(msg)
 
     def _publish_debug(self, out: Outcome, synced: dict, camera_frame: str) -> None:

@@ -34,16 +34,21 @@
     covariance_floor_position_m2: 0.0001
     # smallest published variance of roll, pitch, yaw (rad^2)
     covariance_floor_rotation_rad2: 0.0001
-    # what goes on /tf: map_camera (map -> camera), map_base (map -> base; needs base -> camera), map_odom
-    # (REP-105 map -> odom; needs odom -> base at the image stamp), none
-    tf_mode: map_camera
+    # what goes on /tf: auto (map_odom once odom -> base is on /tf, else map_camera), map_camera (map ->
+    # camera, for a bare camera), map_base (map -> base; needs base -> camera), map_odom (REP-105 map -> odom,
+    # republished at tf_publish_rate; needs odom -> base at the image stamp), none
+    tf_mode: auto
+    # map_odom: map -> odom is republished at this rate (Hz), as amcl does
+    tf_publish_rate: 10.0
+    # map_odom: the republished map -> odom is stamped this far in the future (amcl's transform_tolerance)
+    transform_tolerance_s: 1.0
     # frame of published poses and TF; empty = the point cloud's frame_id
     map_frame: ''
     # camera optical frame; empty = the image's frame_id
     camera_frame: ''
-    # robot base frame (tf_mode map_base and map_odom)
+    # robot base frame (tf_mode map_base, map_odom and auto)
     base_frame: base_link
-    # odometry frame (tf_mode map_odom)
+    # odometry frame (tf_mode map_odom and auto)
     odom_frame: odom
     # how long to wait for a TF lookup at the image stamp
     tf_timeout_s: 0.2

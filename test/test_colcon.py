@@ -91,7 +91,7 @@ def test_installed_executable_starts_and_serves_its_parameters(install):
         get = peer.node.create_client(GetParameters, "/ca_i2p_localizer/get_parameters")
         values = _call(peer, node, get, GetParameters.Request(names=["cloud_mode", "min_inliers", "tf_mode"])).values
         assert [values[0].string_value, values[1].integer_value] == ["map", 55]
-        assert values[2].string_value == "map_camera"  # a default from the installed params module
+        assert values[2].string_value == "auto"  # a default from the installed params module
         set_ = peer.node.create_client(SetParameters, "/ca_i2p_localizer/set_parameters")
 
         def set_one(name, value):

@@ -509,3 +509,57 @@ def test_input_timeout_makes_tracking_lost_and_diagnostics_stale(fresh):
     wait_until(lambda: env["got"]["status"][-1] == "lost", 10, "~/status lost", env["peer"].spin, env["node"].proc)
     _, again = _good_frame(env)
     assert again["state"] == "tracking" and float(again["input_age_s"]) < 2.0, again
+
+
+def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
+    """tf_mode auto (the default) on a robot with odometry: REP-105 map -> odom, republished at
+    tf_publish_rate (10 Hz) with stamps transform_tolerance_s (1 s) ahead, composing to the camera pose."""
+    shipped_checkpoint()
+    from scipy.spatial.transform import Rotation
+
+    from ca_i2p_core import geometry as geo
+    from ca_i2p_ros import qos
+    from ca_i2p_ros.localizer import TFMessage
+    from msg_tools.poses import pose_to_matrix, transform_stamped
+
+    env = _start(tmp_path, tf_mode="auto") | {"frames": bag_frames("redkitchen_pairs")[:1]}
+    try:
+        n, peer = env["peer"].node, env["peer"]
+        tfs: list = []
+        n.create_subscription(TFMessage, "/tf", lambda m: tfs.append((time.time_ns(), m)), qos.TF)
+        static = n.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC)
+        dynamic = n.create_publisher(TFMessage, "/tf", qos.TF)
+        camera = env["frames"][0][IMAGE].header.frame_id
+        T_base_cam = geo.make_pose(Rotation.from_euler("xyz", [-90, 0, -90], degrees=True).as_matrix(), [0.1, 0, 0.5])
+        T_odom_base = geo.make_pose(Rotation.from_euler("z", 30, degrees=True).as_matrix(), [1.0, -2.0, 0.0])
+        wait_until(
+            lambda: static.get_subscription_count() > 0 and dynamic.get_subscription_count() > 0,
+            30,
+            "the node's /tf subscriptions",
+            peer.spin,
+            env["node"].proc,
+        )
+        static.publish(TFMessage(transforms=[transform_stamped(T_base_cam, "base_link", camera, 0, "rclpy")]))
+        stamp = _next_stamp(env)
+        dynamic.publish(
+            TFMessage(
+                transforms=[
+                    transform_stamped(T_odom_base, "odom", "base_link", s, "rclpy") for s in (stamp - S, stamp + S)
+                ]
+            )
+        )
+        msgs = _restamped(env["frames"][0], stamp)
+        _publish(env, msgs)
+        pose = _pose(env, stamp, timeout=60)
+        first = len(tfs)
+        wait_until(lambda: len(tfs) >= first + 15, 10, "republished map -> odom", peer.spin, env["node"].proc)
+        got = [(t, m.transforms[0]) for t, m in tfs[first:] if m.transforms[0].child_frame_id == "odom"]
+        assert len(got) >= 15 and all(tf.header.frame_id == pose.header.frame_id for _, tf in got)
+        span = (got[-1][0] - got[0][0]) / S
+        assert 5 <= (len(got) - 1) / span <= 15, f"{len(got)} map -> odom in {span:.2f} s"  # ~10 Hz
+        ahead = [(stamp_ns(tf) - t) / S for t, tf in got]
+        assert all(0.7 < a < 1.1 for a in ahead), ahead  # future-dated by ~1 s (less the delivery delay)
+        T_map_odom = pose_to_matrix(got[-1][1])
+        np.testing.assert_allclose(T_map_odom @ T_odom_base @ T_base_cam, pose_to_matrix(pose), atol=1e-4)
+    finally:
+        _stop(env)

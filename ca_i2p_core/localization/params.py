@@ -20,7 +20,7 @@ RUNTIME_PARAMETERS = (
     "input_timeout_s",
 )
 IMAGE_TRANSPORTS = ("raw", "compressed")
-TF_MODES = ("map_camera", "map_base", "map_odom", "none")
+TF_MODES = ("auto", "map_camera", "map_base", "map_odom", "none")
 
 
 def _p(default, doc: str, choices: tuple = ()):
@@ -61,16 +61,20 @@ class LocalizerParams:
     covariance_floor_position_m2: float = _p(1.0e-4, "smallest published variance of x, y, z (m^2)")
     covariance_floor_rotation_rad2: float = _p(1.0e-4, "smallest published variance of roll, pitch, yaw (rad^2)")
     tf_mode: str = _p(
-        "map_camera",
-        "what goes on /tf: map_camera (map -> camera), map_base (map -> base; needs "
-        "base -> camera), map_odom (REP-105 map -> odom; needs odom -> base at the image stamp), "
-        "none",
+        "auto",
+        "what goes on /tf: auto (map_odom once odom -> base is on /tf, else map_camera), map_camera "
+        "(map -> camera, for a bare camera), map_base (map -> base; needs base -> camera), map_odom "
+        "(REP-105 map -> odom, republished at tf_publish_rate; needs odom -> base at the image stamp), none",
         TF_MODES,
+    )
+    tf_publish_rate: float = _p(10.0, "map_odom: map -> odom is republished at this rate (Hz), as amcl does")
+    transform_tolerance_s: float = _p(
+        1.0, "map_odom: the republished map -> odom is stamped this far in the future (amcl's transform_tolerance)"
     )
     map_frame: str = _p("", "frame of published poses and TF; empty = the point cloud's frame_id")
     camera_frame: str = _p("", "camera optical frame; empty = the image's frame_id")
-    base_frame: str = _p("base_link", "robot base frame (tf_mode map_base and map_odom)")
-    odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom)")
+    base_frame: str = _p("base_link", "robot base frame (tf_mode map_base, map_odom and auto)")
+    odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom and auto)")
     tf_timeout_s: float = _p(0.2, "how long to wait for a TF lookup at the image stamp")
     tf_cache_s: float = _p(10.0, "how much TF history is kept")
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
@@ -88,8 +92,16 @@ class LocalizerParams:
             value, choices = getattr(self, f.name), f.metadata["choices"]
             if choices and value not in choices:
                 raise ValueError(f"parameter {f.name}: {value!r} is not one of {list(choices)}")
-        positive = ("max_future_stamp_s", "sync_queue_size", "map_max_range_m", "tf_cache_s", "diagnostics_period_s")
+        positive = (
+            "tf_publish_rate",
+            "max_future_stamp_s",
+            "sync_queue_size",
+            "map_max_range_m",
+            "tf_cache_s",
+            "diagnostics_period_s",
+        )
         non_negative = (
+            "transform_tolerance_s",
             "input_timeout_s",
             "sync_slop_s",
             "min_inliers",
