@@ -344,7 +344,9 @@ class Trainer:
     # ----------------------------------------------------------------------------------------- loop
     def train(self) -> dict:
         """Train until ``epochs`` or ``max_steps``; returns a summary. Interrupts save last.pt first."""
-        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        # SIGINT too: a process started in the background (`cmd &`, nohup) inherits SIGINT ignored, and
+        # Python then installs no KeyboardInterrupt for it: `kill -INT` would not stop training
+        previous = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
             while self.epoch < self.epochs and not self._done():
                 self._train_epoch()
@@ -363,7 +365,8 @@ class Trainer:
                 )
             raise
         finally:
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             distributed.teardown(self.dist)
         return {
             "step": self.step,
