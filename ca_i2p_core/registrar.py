@@ -32,6 +32,18 @@ from ca_i2p_core.ops.timing import StageTimer
 from ca_i2p_core.pose.pnp import solve_pnp
 
 SUBSAMPLE_SEED = 0
+# RegistrationResult.timings keys of a registration that reached PnP, in pipeline order (seconds)
+STAGES = (
+    "prepare",
+    "image_backbone",
+    "point_backbone",
+    "transformer",
+    "caa",
+    "coarse_matching",
+    "fine_matching",
+    "pnp",
+    "total",
+)
 
 
 class RegistrationInputError(ValueError):

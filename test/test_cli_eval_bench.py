@@ -13,8 +13,9 @@ from ca_i2p_core.cli import main as cli
 from ca_i2p_core.config import get_config
 from ca_i2p_core.figures import mmd
 from ca_i2p_core.model import CAI2P
+from ca_i2p_core.registrar import STAGES
 
-ISSUE_STAGES = ("image_backbone", "point_backbone", "transformer", "caa", "coarse_matching", "fine_matching", "pnp")
+ISSUE_STAGES = STAGES[1:-1]  # the model's and PnP's stages (prepare and total are not per-stage rows)
 
 
 @pytest.fixture(scope="module")

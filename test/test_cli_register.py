@@ -14,6 +14,7 @@ from ca_i2p_core.cli import main as cli
 from ca_i2p_core.config import get_config
 from ca_i2p_core.data import load_pair, read_metadata
 from ca_i2p_core.model import CAI2P
+from ca_i2p_core.registrar import STAGES
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +61,7 @@ def test_register_writes_pose_and_quality(case, capsys):
     assert rc == (0 if d["success"] else 1)
     assert np.asarray(d["transform"]).shape == (4, 4)
     assert d["num_correspondences"] >= d["num_inliers"] >= 0
-    for stage in ("image_backbone", "point_backbone", "transformer", "caa", "coarse_matching", "fine_matching", "pnp"):
+    for stage in STAGES:
         assert d["timings_s"][stage] >= 0.0
     assert ("T_cam_cloud" in printed) == d["success"] and "timings (s)" in printed
     # the same cloud as .npy gives the same registration (deterministic subsampling and matching)

@@ -28,6 +28,8 @@ from _dds import (
     watch_diagnostics,
 )
 
+from ca_i2p_core.registrar import STAGES
+
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
 S = 1_000_000_000
@@ -41,17 +43,6 @@ COUNTERS = (
     "frames_dropped",
     "frames_unsynced",
     "frames_bad_input",
-)
-STAGES = (
-    "prepare",
-    "image_backbone",
-    "point_backbone",
-    "transformer",
-    "caa",
-    "coarse_matching",
-    "fine_matching",
-    "pnp",
-    "total",
 )
 
 

@@ -14,19 +14,7 @@ from ca_i2p_core.data import load_pair, read_metadata
 from ca_i2p_core.metrics.registration import registration_rmse
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
-from ca_i2p_core.registrar import Registrar, RegistrationInputError
-
-STAGES = {
-    "prepare",
-    "image_backbone",
-    "point_backbone",
-    "transformer",
-    "caa",
-    "coarse_matching",
-    "fine_matching",
-    "pnp",
-    "total",
-}
+from ca_i2p_core.registrar import STAGES, Registrar, RegistrationInputError
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +32,7 @@ def pair(tmp_path_factory, sevenscenes_root):
 def test_result_fields_of_an_untrained_model(registrar, pair):
     res = registrar.register(pair.image, pair.K, pair.points)
     assert res.transform.shape == (4, 4) and res.covariance.shape == (6, 6)
-    assert set(res.timings) == STAGES and all(v >= 0 for v in res.timings.values())
+    assert set(res.timings) == set(STAGES) and all(v >= 0 for v in res.timings.values())
     m = res.num_correspondences
     assert res.pixels.shape == (m, 2) and res.points.shape == (m, 3) and res.inliers.shape == (m,)
     assert res.scores.shape == (m,) and res.num_inliers == int(res.inliers.sum())
