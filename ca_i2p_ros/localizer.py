@@ -35,6 +35,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
@@ -59,6 +60,7 @@ try:
 except ImportError:  # no ROS install and `make venv` could not generate it
     TFMessage = None
 
+RCLError = rclpy_implementation.RCLError
 NODE_NAME = "ca_i2p_localizer"
 RATE_WINDOW_S = 5.0  # input and processing rates are averaged over this window
 LATENCY_WINDOW = 100  # frames the latency and stage-time statistics are taken over
@@ -666,8 +668,11 @@ class LocalizerLogic:
         values["input_age_s"] = "never" if age is None else f"{age:.2f}"
         level = DiagnosticStatus.OK if self.core.state == "tracking" else DiagnosticStatus.WARN
         message = self.core.state + (f" ({values['search']})" if "search" in values else "")
+        values["active"] = str(self.active).lower()
         if stale:
             level, message = DiagnosticStatus.STALE, f"{message}; no image for {age:.1f} s"
+        if not self.active:  # a deactivated lifecycle node: configured, subscribed to nothing
+            level, message = DiagnosticStatus.WARN, f"inactive (lifecycle): no input is processed; {message}"
         if self._worker is not None and not self._worker.is_alive():
             level, message = DiagnosticStatus.ERROR, "the registration worker thread has stopped: no frame is processed"
         status = DiagnosticStatus(
@@ -697,6 +702,27 @@ class LocalizerNode(LocalizerLogic, Node):
 
 class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
     """Managed node: configure loads the model, activate subscribes, deactivate unsubscribes."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._guard_change_state()
+
+    def _guard_change_state(self) -> None:
+        """An invalid transition requested by id makes rclpy's ~/change_state raise out of the executor and
+        end the process (ros2/rclpy#1209, in the pinned 7.1.6); by label it answers false. Answer false
+        by id too: the transition is refused before any callback runs, so the state is unchanged."""
+        service = self._service_change_state
+        handle = service.callback
+
+        def guarded(request, response):
+            try:
+                return handle(request, response)
+            except RCLError as err:
+                self._warn("change_state", f"~/change_state: transition id {request.transition.id} refused: {err}")
+                response.success = False
+                return response
+
+        service.callback = guarded
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         return TransitionCallbackReturn.SUCCESS if self._configure() else TransitionCallbackReturn.FAILURE

@@ -231,6 +231,26 @@ def test_unconfigured_then_configure_advertises_but_does_not_subscribe(unconfigu
     assert "configured: cloud_mode map" in log and "active: subscribed" not in log, log
 
 
+def test_an_invalid_transition_is_refused_and_the_node_lives_on(unconfigured):
+    """Activate from unconfigured, by id (rclpy 7.1.6 raises out of its executor for this: ros2/rclpy#1209)
+    and by label: both answered false, the state unchanged, and a valid transition still works (issue 13,
+    item 2)."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    env = unconfigured
+    mark = env["node"].mark()
+    by_id, by_label = ChangeState.Request(), ChangeState.Request()
+    by_id.transition.id = Transition.TRANSITION_ACTIVATE
+    by_label.transition.label = "activate"
+    assert not _call(env, env["change"], by_id).success
+    assert not _call(env, env["change"], by_label).success
+    assert env["node"].proc.poll() is None and _state(env) == "unconfigured"
+    assert "transition id 3 refused" in env["node"].log_since(mark)
+    _configure(env)
+    assert _state(env) == "inactive"
+
+
 def test_activate_subscribes_and_takes_the_latched_map(inactive):
     env = inactive
     assert _diag(env)["map_points"] == "0", "inactive: the latched map must not be taken before activation"
@@ -299,7 +319,8 @@ def test_deactivate_unsubscribes_and_cleanup_unconfigures(active):
         env["node"].proc,
     )
     assert _advertised(env, f"{NODE}/pose") == 1, "inactive keeps its outputs advertised"
-    assert _diag(env)["state"] == "not_initialized", "inactive still publishes diagnostics"
+    diag = _diag(env, lambda d: d["active"] == "false", "diagnostics of the inactive node")
+    assert diag["state"] == "not_initialized" and diag["_message"].startswith("inactive (lifecycle)"), diag
     _transition(env, "cleanup", "unconfigured")
     wait_until(
         lambda: _advertised(env, f"{NODE}/pose") == 0 and _advertised(env, f"{NODE}/pose_with_covariance") == 0,
