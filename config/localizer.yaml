@@ -30,6 +30,15 @@
     # map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is
     # searched
     map_global_after_failures: 3
+    # tracking: a pose farther from the last one than this speed allows (+ jump_margin_m) is not published,
+    # state lost; 0 = no check
+    max_speed_m_s: 3.0
+    # tracking: the same for the rotation (+ jump_margin_deg); 0 = no check
+    max_turn_rate_deg_s: 180.0
+    # distance a pose may move beyond max_speed_m_s (registration noise)
+    jump_margin_m: 0.15
+    # rotation beyond max_turn_rate_deg_s allowed for registration noise
+    jump_margin_deg: 10.0
     # smallest published variance of x, y, z (m^2)
     covariance_floor_position_m2: 0.0001
     # smallest published variance of roll, pitch, yaw (rad^2)

@@ -104,3 +104,27 @@ def test_initial_pose_replaces_the_prior(registrar, samples):
     np.testing.assert_allclose(core.prior, geo.invert(s.T_cloud_cam), atol=1e-9)
     out = core.process(_frame(s))
     assert out.prior == "initialpose" and out.success
+
+
+def test_a_pose_no_camera_could_reach_is_not_published(registrar, samples):
+    """Two real views of the map a few tens of cm apart, the second stamped 1 ms after the first: the
+    registration is right, but no camera moves that fast, so it is refused and the state is lost
+    (issue 13, the plausibility gate); with the true time between them it is published."""
+    core = _core(registrar, samples)
+    first, _ = _first_good(core, samples)
+    later = next(s for s in samples if np.linalg.norm(s.T_cloud_cam[:3, 3] - first.T_cloud_cam[:3, 3]) > 0.3)
+    hurried = Frame(
+        first.stamp_ns + 1_000_000,
+        later.image,
+        later.K,
+        later.camera.width,
+        later.camera.height,
+        None,
+        later.cloud_frame,
+    )
+    out = core.process(hurried)
+    assert not out.success and out.kind == "gate" and "pose jumped" in out.reason, out.reason
+    assert core.state == LOST and out.T_cloud_cam is None
+    core.reset()
+    _first_good(core, [first])
+    assert core.process(_frame(later)).success  # its own stamp: plausible

@@ -14,6 +14,10 @@ CLOUD_MODES = ("scan", "map")
 # read every frame, so a change takes effect at the next one; everything else is read once at configure
 RUNTIME_PARAMETERS = (
     "min_inliers",
+    "max_speed_m_s",
+    "max_turn_rate_deg_s",
+    "jump_margin_m",
+    "jump_margin_deg",
     "map_global_after_failures",
     "covariance_floor_position_m2",
     "covariance_floor_rotation_rad2",
@@ -58,6 +62,14 @@ class LocalizerParams:
     map_global_after_failures: int = _p(
         3, "map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is searched"
     )
+    max_speed_m_s: float = _p(
+        3.0,
+        "tracking: a pose farther from the last one than this speed allows (+ jump_margin_m) is not "
+        "published, state lost; 0 = no check",
+    )
+    max_turn_rate_deg_s: float = _p(180.0, "tracking: the same for the rotation (+ jump_margin_deg); 0 = no check")
+    jump_margin_m: float = _p(0.15, "distance a pose may move beyond max_speed_m_s (registration noise)")
+    jump_margin_deg: float = _p(10.0, "rotation beyond max_turn_rate_deg_s allowed for registration noise")
     covariance_floor_position_m2: float = _p(1.0e-4, "smallest published variance of x, y, z (m^2)")
     covariance_floor_rotation_rad2: float = _p(1.0e-4, "smallest published variance of roll, pitch, yaw (rad^2)")
     tf_mode: str = _p(
@@ -101,6 +113,10 @@ class LocalizerParams:
             "diagnostics_period_s",
         )
         non_negative = (
+            "max_speed_m_s",
+            "max_turn_rate_deg_s",
+            "jump_margin_m",
+            "jump_margin_deg",
             "transform_tolerance_s",
             "input_timeout_s",
             "sync_slop_s",

@@ -116,6 +116,7 @@ class LocalizerCore:
         self.prior: np.ndarray | None = None  # T_cam_cloud of the last good pose or /initialpose
         self.prior_source = "none"
         self.prior_frame = ""
+        self.prior_stamp_ns = 0  # stamp of the frame the last_pose prior came from
         self.failures = 0
         self.map_points: np.ndarray | None = None
         self.map_frame = ""
@@ -136,6 +137,32 @@ class LocalizerCore:
             self._generation += 1
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
             self.failures = 0
+
+    def _jump(self, T_cam_cloud: np.ndarray, stamp_ns: int, cloud_frame: str) -> str:
+        """Why the pose is implausible after the last one while tracking (called under the lock), or ""."""
+        p = self.params
+        last = self.prior
+        if (
+            self.state != TRACKING
+            or self.prior_source != "last_pose"
+            or last is None
+            or self.prior_frame != cloud_frame
+        ):
+            return ""
+        dt = abs(stamp_ns - self.prior_stamp_ns) / 1e9
+        moved = float(np.linalg.norm(geo.invert(T_cam_cloud)[:3, 3] - geo.invert(last)[:3, 3]))
+        turned = geo.rotation_angle_deg(T_cam_cloud[:3, :3] @ last[:3, :3].T)
+        if p.max_speed_m_s > 0 and moved > p.max_speed_m_s * dt + p.jump_margin_m:
+            return (
+                f"pose jumped {moved:.2f} m in {dt:.3f} s from the last one, more than max_speed_m_s "
+                f"{p.max_speed_m_s:g} allows (+ jump_margin_m {p.jump_margin_m:g})"
+            )
+        if p.max_turn_rate_deg_s > 0 and turned > p.max_turn_rate_deg_s * dt + p.jump_margin_deg:
+            return (
+                f"pose turned {turned:.1f} deg in {dt:.3f} s from the last one, more than max_turn_rate_deg_s "
+                f"{p.max_turn_rate_deg_s:g} allows (+ jump_margin_deg {p.jump_margin_deg:g})"
+            )
+        return ""
 
     def input_stopped(self) -> bool:
         """No input for too long: tracking becomes lost (the prior is kept for when frames come back).
@@ -221,12 +248,17 @@ class LocalizerCore:
                 "gate",
             )
         with self._lock:
+            jump = self._jump(T_cam_cloud, frame.stamp_ns, cloud_frame) if good else ""
             if generation != self._generation:
                 out.reason = "reset or new initial pose while this frame was being registered; result discarded"
                 out.success, out.state, out.kind, out.discarded = False, self.state, "discarded", True
+            elif jump:  # a pose no camera could have reached from the last one: not published
+                out.reason, out.kind = jump, "gate"
+                self.state, self.failures, out.state = LOST, self.failures + 1, LOST
             elif good:
                 self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
+                self.prior_stamp_ns = frame.stamp_ns
                 out.success, out.state = True, TRACKING
                 out.T_cloud_cam = geo.invert(T_cam_cloud)
                 out.covariance = camera_pose_covariance(
