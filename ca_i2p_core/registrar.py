@@ -116,6 +116,18 @@ def check_points(points) -> np.ndarray:
     return arr
 
 
+def torch_device(device) -> torch.device:
+    """``device`` as a torch.device this torch can use; a ValueError naming it otherwise (a CPU-only torch
+    asked for cuda, a typo), instead of an assertion deep inside torch at the first tensor."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as err:
+        raise ValueError(f"device {device!r}: {err}; expected cpu, cuda or cuda:N") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: this torch ({torch.__version__}) has no usable CUDA; expected cpu")
+    return dev
+
+
 @torch.no_grad()
 def match_features(out: dict, inputs: dict, cfg: Config, timings: dict) -> Matches:
     """Coarse pairs (GOS or mutual top-k, ``gos.enabled``), then fine matches inside them, from the
@@ -131,7 +143,7 @@ def match_features(out: dict, inputs: dict, cfg: Config, timings: dict) -> Match
 
 class Registrar:
     def __init__(self, model: CAI2P, cfg: Config, device="cpu", warning: str = ""):
-        self.cfg, self.device = cfg, torch.device(device)
+        self.cfg, self.device = cfg, torch_device(device)
         self.model = model.to(self.device).eval()
         self.warning = warning
 
@@ -140,6 +152,8 @@ class Registrar:
         """Load a checkpoint (None = the shipped one). With no path and no shipped checkpoint yet, an
         untrained compact model is built (seeded) and every result carries that warning."""
         from ca_i2p_core.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, load_into_model
+
+        torch_device(device)  # before loading anything
 
         if path is None and not DEFAULT_CHECKPOINT.exists():
             cfg = get_config("compact")

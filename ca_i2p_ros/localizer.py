@@ -176,6 +176,7 @@ class LocalizerLogic:
         self.last_success_time: float | None = None
         self._warned: dict[str, float] = {}
         self.last_image_time: float | None = None  # monotonic, for input_timeout_s
+        self.last_image_stamp: int | None = None  # header stamp of the last image, for time jumps
         docs, runtime = LocalizerParams.docs(), LocalizerParams.runtime()
         for name, default in LocalizerParams.defaults().items():
             descriptor = ParameterDescriptor(description=docs[name], read_only=name not in runtime)
@@ -221,12 +222,12 @@ class LocalizerLogic:
             from ca_i2p_core.registrar import Registrar
 
             registrar = Registrar.from_checkpoint(p.checkpoint or None, device=p.device)
-        except (ValueError, FileNotFoundError, OSError) as err:
-            self.get_logger().error(f"configure failed: {err}")
+        except Exception as err:  # ValueError (parameters, checkpoint, device) or anything from loading a model
+            self.get_logger().error(f"configure failed: {type(err).__name__}: {err}")
             return False
         self.core = LocalizerCore(registrar, p)
         self.tf = TransformBuffer(p.tf_cache_s)
-        self.last_image_time = None  # a new configuration has had no input yet
+        self.last_image_time = self.last_image_stamp = None  # a new configuration has had no input yet
         with self._lock:  # a new configuration starts its counts afresh
             self.stats = dict.fromkeys(STAT_KEYS, 0)
             self.latencies.clear()
@@ -345,6 +346,8 @@ class LocalizerLogic:
             self.last_image_time = time.monotonic()
             self._count("frames_received")
             refused = self._stamp_problem(stamp)
+            if not refused:
+                self._check_time_jump(stamp)
             if refused:
                 self._count("frames_bad_input", "frames_failed")
                 self._warn(f"stamp:{refused[0]}", refused[1])
@@ -364,6 +367,20 @@ class LocalizerLogic:
                     f"{', '.join(self.resolve_topic_name(t) for t in missing)}: images are not "
                     "processed without them",
                 )
+
+    def _check_time_jump(self, stamp: int) -> None:
+        """Stamps going back (a bag played again, a clock reset): what is buffered belongs to another time."""
+        last, self.last_image_stamp = self.last_image_stamp, stamp
+        if last is None or stamp >= last - int(self.p.time_jump_back_s * NS_PER_S):
+            return
+        self.tf.clear()
+        self.core.reset()
+        with self._lock:
+            self._map_odom = None
+        self.get_logger().warning(
+            f"time jumped back {(last - stamp) / NS_PER_S:.1f} s (image stamps): TF buffer and tracking state cleared"
+        )
+        self._publish_status()
 
     def _stamp_problem(self, stamp: int) -> tuple[str, str] | None:
         """(kind, text) when an image stamp cannot be the capture time a pose is stamped with, else None."""
@@ -414,7 +431,7 @@ class LocalizerLogic:
     def _set_initial_pose(self, msg) -> None:
         try:
             T = mt_poses.pose_to_matrix(msg)
-            frame = str(msg.header.frame_id)
+            frame = str(msg.header.frame_id).lstrip("/")  # RViz and ROS 1 habits: "/map" is "map"
             expected = self.p.map_frame or self.core.map_frame
             if expected and frame and frame != expected:
                 raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")

@@ -69,5 +69,8 @@
     diagnostics_period_s: 1.0
     # images stamped further ahead of the node's clock (sim time with use_sim_time) are refused
     max_future_stamp_s: 1.0
+    # an image stamped this much before the previous one (a bag looped, a clock reset) clears the TF buffer
+    # and the tracking state, as tf2 does on a time jump
+    time_jump_back_s: 1.0
     # no image for this long (wall clock) while tracking: state lost, /diagnostics STALE; 0 = never
     input_timeout_s: 2.0

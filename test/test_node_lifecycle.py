@@ -330,3 +330,17 @@ def test_deactivate_unsubscribes_and_cleanup_unconfigures(active):
         env["node"].proc,
     )
     assert "handling a" not in env["node"].log_since(mark), "the worker reported an error"
+
+
+def test_configure_fails_cleanly_without_the_device(tmp_path):
+    """device:=cuda on a CPU-only torch: configure fails with the reason, the plain node exits with code 1,
+    no traceback (issue 12, lifecycle)."""
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    node = NodeProcess(new_domain(), {"device": "cuda"}, log_dir=tmp_path)
+    assert node.proc.wait(timeout=120) == 1, node.log()[-2000:]
+    log = node.log()
+    assert "configure failed: ValueError: device 'cuda'" in log and "no usable CUDA" in log, log[-2000:]
+    assert "Traceback" not in log, log[-2000:]

@@ -554,3 +554,20 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
         np.testing.assert_allclose(T_map_odom @ T_odom_base @ T_base_cam, pose_to_matrix(pose), atol=1e-4)
     finally:
         _stop(env)
+
+
+def test_stamps_going_back_clear_the_tracking_state(fresh):
+    """A bag played again (stamps 5 s back): the TF buffer and the tracker are cleared with a warning, as
+    tf2 does on a time jump, and the frame is processed from not_initialized (issue 12, time)."""
+    shipped_checkpoint()
+    env = fresh
+    stamp, diag = _good_frame(env)
+    assert diag["state"] == "tracking", diag
+    mark, statuses = env["node"].mark(), len(env["got"]["status"])
+    back = stamp - 5 * S
+    _publish(env, _restamped(env["frames"][0], back))
+    again = _processed(env, back)
+    log = env["node"].log_since(mark)
+    assert "time jumped back 5.0 s (image stamps): TF buffer and tracking state cleared" in log, log
+    assert env["got"]["status"][statuses:][:1] == ["not_initialized"], env["got"]["status"][statuses:]
+    assert again["state"] == "tracking", again  # registered anew, without the old state
