@@ -43,6 +43,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.covariance import offset_pose_covariance
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
@@ -243,6 +244,10 @@ class LocalizerLogic:
             "pose": self.create_publisher(PoseStamped, "~/pose", qos.POSE),
             "pose_cov": self.create_publisher(
                 PoseWithCovarianceStamped, "~/pose_with_covariance", qos.POSE_WITH_COVARIANCE
+            ),
+            # the robot's pose, as amcl_pose (needs base -> camera on /tf_static or /tf)
+            "base_pose_cov": self.create_publisher(
+                PoseWithCovarianceStamped, "~/base_pose_with_covariance", qos.POSE_WITH_COVARIANCE
             ),
             "status": self.create_publisher(String, "~/status", qos.STATUS),
             "diagnostics": self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS),
@@ -556,10 +561,28 @@ class LocalizerLogic:
                 out.T_cloud_cam, out.covariance, frame_id, out.stamp_ns, flavor="rclpy"
             )
         )
+        self._publish_base_pose(out, frame_id, camera_frame)
         self._publish_tf(out, frame_id, camera_frame)
         if "debug" in self._pubs:
             self._publish_debug(out, synced, camera_frame)
         self._publish_status()
+
+    def _publish_base_pose(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
+        """base_frame's pose in the map with its covariance, once base -> camera is known (quietly not
+        published for a bare camera, where there is no base)."""
+        if self.p.base_frame not in self.tf.frames():
+            return
+        try:
+            T_base_cam = self._lookup_waiting(self.p.base_frame, camera_frame, out.stamp_ns)
+        except TransformError as err:
+            self._warn("base_pose", f"no ~/base_pose_with_covariance for frame {out.stamp_ns / NS_PER_S:.3f} s: {err}")
+            return
+        T_cam_base = geo.invert(T_base_cam)
+        T_map_base = out.T_cloud_cam @ T_cam_base
+        cov = offset_pose_covariance(out.covariance, out.T_cloud_cam[:3, :3], T_cam_base[:3, 3])
+        self._pubs["base_pose_cov"].publish(
+            mt_poses.pose_with_covariance_stamped(T_map_base, cov, map_frame, out.stamp_ns, flavor="rclpy")
+        )
 
     def _lookup_waiting(self, target: str, source: str, stamp_ns: int) -> np.ndarray:
         """TF at the image stamp, waiting up to tf_timeout_s for it to arrive."""

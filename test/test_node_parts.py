@@ -9,7 +9,7 @@ from conftest import REPO
 from scipy.spatial.transform import Rotation
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.localization.covariance import camera_pose_covariance
+from ca_i2p_core.localization.covariance import camera_pose_covariance, offset_pose_covariance
 from ca_i2p_core.localization.map_crop import crop_map, frustum_mask
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
@@ -159,6 +159,23 @@ def test_covariance_of_inverse_matches_sampling():
         samples.append(np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3] @ T_ref[:3, :3].T).as_rotvec()]))
     empirical = np.cov(np.array(samples).T)
     np.testing.assert_allclose(out, empirical, atol=3e-5)
+
+
+def test_base_pose_covariance_matches_sampling():
+    """A body 0.6 m from the camera: rotation uncertainty of the camera becomes position uncertainty."""
+    rng = np.random.default_rng(2)
+    T_cloud_cam = _pose([0.1, 0.5, -0.2], [1.0, 2.0, 0.5])
+    t_cam_body = np.array([0.0, 0.2, -0.55])
+    A = rng.normal(size=(6, 6)) * 0.01
+    cov = A @ A.T
+    out = offset_pose_covariance(cov, T_cloud_cam[:3, :3], t_cam_body)
+    samples = []
+    for d in rng.multivariate_normal(np.zeros(6), cov, size=20000):  # left perturbation in the cloud frame
+        R = Rotation.from_rotvec(d[3:]).as_matrix() @ T_cloud_cam[:3, :3]
+        p = T_cloud_cam[:3, 3] + d[:3]
+        samples.append(np.concatenate([p + R @ t_cam_body, d[3:]]))
+    np.testing.assert_allclose(out, np.cov(np.array(samples).T), atol=3e-5)
+    assert out[0, 0] > cov[0, 0] or out[1, 1] > cov[1, 1]  # the lever arm adds position variance
 
 
 def test_covariance_floors_never_zero_never_nan():

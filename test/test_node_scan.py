@@ -516,8 +516,14 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
     env = _start(tmp_path, tf_mode="auto") | {"frames": bag_frames("redkitchen_pairs")[:1]}
     try:
         n, peer = env["peer"].node, env["peer"]
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+
         tfs: list = []
         n.create_subscription(TFMessage, "/tf", lambda m: tfs.append((time.time_ns(), m)), qos.TF)
+        base_poses: list = []
+        n.create_subscription(
+            PoseWithCovarianceStamped, f"{NODE}/base_pose_with_covariance", base_poses.append, qos.POSE_WITH_COVARIANCE
+        )
         static = n.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC)
         dynamic = n.create_publisher(TFMessage, "/tf", qos.TF)
         camera = env["frames"][0][IMAGE].header.frame_id
@@ -552,6 +558,13 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
         assert all(0.7 < a < 1.1 for a in ahead), ahead  # future-dated by ~1 s (less the delivery delay)
         T_map_odom = pose_to_matrix(got[-1][1])
         np.testing.assert_allclose(T_map_odom @ T_odom_base @ T_base_cam, pose_to_matrix(pose), atol=1e-4)
+        # the robot's pose, as amcl_pose: the camera pose moved by the static base -> camera
+        wait_until(lambda: base_poses, 10, "~/base_pose_with_covariance", peer.spin, env["node"].proc)
+        base = base_poses[-1]
+        assert stamp_ns(base) == stamp and base.header.frame_id == pose.header.frame_id
+        np.testing.assert_allclose(pose_to_matrix(base) @ T_base_cam, pose_to_matrix(pose), atol=1e-4)
+        cov = np.asarray(base.pose.covariance).reshape(6, 6)
+        assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0), cov
     finally:
         _stop(env)
 

@@ -50,3 +50,15 @@ def camera_pose_covariance(
     idx = np.arange(6)
     out[idx, idx] = np.maximum(out[idx, idx], floors)
     return out
+
+
+def offset_pose_covariance(cov: np.ndarray, R_cloud_cam: np.ndarray, t_cam_body: np.ndarray) -> np.ndarray:
+    """Covariance of a body rigidly attached to the camera (e.g. base_link), from the camera pose's 6x6
+    covariance in the cloud frame (x y z rx ry rz, left rotation perturbation). The body sits at
+    p_cam + R t: a rotation error d moves it by d x (R t), so J = [[I, -[R t]x], [0, I]]."""
+    lever = np.asarray(R_cloud_cam, dtype=np.float64) @ np.asarray(t_cam_body, dtype=np.float64)
+    skew = np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]], [-lever[1], lever[0], 0.0]])
+    J = np.eye(6)
+    J[:3, 3:] = -skew
+    out = J @ np.asarray(cov, dtype=np.float64) @ J.T
+    return 0.5 * (out + out.T)
