@@ -32,6 +32,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -165,6 +166,7 @@ class LocalizerLogic:
         self._subs: list = []
         self._pubs: dict = {}
         self._reset_srv = self._diag_timer = self._tf_timer = None
+        self._path: deque = deque()  # ~/path's poses (bounded by path_max_poses at configure)
         self._map_odom: tuple | None = None  # (T_map_odom, map frame, odom frame) to republish (map_odom)
         self._work_queue = _WorkQueue()
         self._worker: threading.Thread | None = None
@@ -252,6 +254,11 @@ class LocalizerLogic:
             "status": self.create_publisher(String, "~/status", qos.STATUS),
             "diagnostics": self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS),
         }
+        if p.publish_odometry:
+            self._pubs["odometry"] = self.create_publisher(Odometry, "~/odometry", qos.POSE)
+        if p.publish_path:
+            self._pubs["path"] = self.create_publisher(Path, "~/path", qos.POSE_WITH_COVARIANCE)
+        self._path: deque = deque(maxlen=p.path_max_poses)
         if p.publish_debug_matches:
             self._pubs["debug"] = self.create_publisher(Image, "~/debug/matches", qos.DEBUG_IMAGE)
         if TFMessage is None:
@@ -562,10 +569,21 @@ class LocalizerLogic:
             )
         )
         self._publish_base_pose(out, frame_id, camera_frame)
+        self._publish_track(out, frame_id, camera_frame)
         self._publish_tf(out, frame_id, camera_frame)
         if "debug" in self._pubs:
             self._publish_debug(out, synced, camera_frame)
         self._publish_status()
+
+    def _publish_track(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
+        """~/odometry and ~/path (publish_odometry, publish_path), for consumers that expect those types."""
+        if "odometry" in self._pubs:
+            self._pubs["odometry"].publish(
+                mt_poses.odometry(out.T_cloud_cam, out.covariance, map_frame, camera_frame, out.stamp_ns, "rclpy")
+            )
+        if "path" in self._pubs:
+            self._path.append(mt_poses.pose_stamped(out.T_cloud_cam, map_frame, out.stamp_ns, flavor="rclpy"))
+            self._pubs["path"].publish(Path(header=self._path[-1].header, poses=list(self._path)))
 
     def _publish_base_pose(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
         """base_frame's pose in the map with its covariance, once base -> camera is known (quietly not

@@ -65,6 +65,12 @@
     tf_cache_s: 10.0
     # publish ~/debug/matches, the image with its correspondences drawn
     publish_debug_matches: false
+    # publish ~/odometry (nav_msgs/Odometry of the camera, twist unknown)
+    publish_odometry: false
+    # publish ~/path (nav_msgs/Path of the localized camera poses, for RViz)
+    publish_path: false
+    # ~/path keeps the newest this many poses
+    path_max_poses: 1000
     # period of /diagnostics
     diagnostics_period_s: 1.0
     # images stamped further ahead of the node's clock (sim time with use_sim_time) are refused

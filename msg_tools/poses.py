@@ -102,6 +102,23 @@ def pose_with_covariance_stamped(T, covariance, frame_id: str, stamp_ns: int, fl
     )
 
 
+def odometry(T, covariance, frame_id: str, child_frame_id: str, stamp_ns: int, flavor: str = "rosbags"):
+    """nav_msgs/Odometry of a pose with its covariance; the twist is unknown (covariance[0] = -1, REP 145's
+    convention for "not measured")."""
+    inner = pose_with_covariance_stamped(T, covariance, frame_id, stamp_ns, flavor).pose
+    twist_cov = np.zeros(36)
+    twist_cov[0] = -1.0
+    twist = make("geometry_msgs/msg/TwistWithCovariance", flavor, covariance=float_array(twist_cov, 36))
+    return make(
+        "nav_msgs/msg/Odometry",
+        flavor,
+        header=header(frame_id, stamp_ns, flavor),
+        child_frame_id=str(child_frame_id),
+        pose=inner,
+        twist=twist,
+    )
+
+
 def transform_stamped(T, frame_id: str, child_frame_id: str, stamp_ns: int, flavor: str = "rosbags"):
     """T = T_frame_child: the child frame's pose in ``frame_id`` (tf's convention)."""
     return make(

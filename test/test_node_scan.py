@@ -513,13 +513,20 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
     from ca_i2p_ros.localizer import TFMessage
     from msg_tools.poses import pose_to_matrix, transform_stamped
 
-    env = _start(tmp_path, tf_mode="auto") | {"frames": bag_frames("redkitchen_pairs")[:1]}
+    env = _start(tmp_path, tf_mode="auto", publish_odometry="true", publish_path="true") | {
+        "frames": bag_frames("redkitchen_pairs")[:1]
+    }
     try:
         n, peer = env["peer"].node, env["peer"]
         from geometry_msgs.msg import PoseWithCovarianceStamped
 
         tfs: list = []
         n.create_subscription(TFMessage, "/tf", lambda m: tfs.append((time.time_ns(), m)), qos.TF)
+        from nav_msgs.msg import Odometry, Path
+
+        track: dict = {"odometry": [], "path": []}
+        n.create_subscription(Odometry, f"{NODE}/odometry", track["odometry"].append, qos.POSE)
+        n.create_subscription(Path, f"{NODE}/path", track["path"].append, qos.POSE_WITH_COVARIANCE)
         base_poses: list = []
         n.create_subscription(
             PoseWithCovarianceStamped, f"{NODE}/base_pose_with_covariance", base_poses.append, qos.POSE_WITH_COVARIANCE
@@ -565,6 +572,12 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
         np.testing.assert_allclose(pose_to_matrix(base) @ T_base_cam, pose_to_matrix(pose), atol=1e-4)
         cov = np.asarray(base.pose.covariance).reshape(6, 6)
         assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0), cov
+        # publish_odometry / publish_path: the same pose as nav_msgs types, the twist marked unknown
+        wait_until(lambda: track["odometry"] and track["path"], 10, "~/odometry and ~/path", peer.spin)
+        odom, path = track["odometry"][-1], track["path"][-1]
+        assert stamp_ns(odom) == stamp and odom.child_frame_id == camera and odom.twist.covariance[0] == -1.0
+        np.testing.assert_allclose(pose_to_matrix(odom.pose), pose_to_matrix(pose), atol=1e-6)
+        assert len(path.poses) == 1 and stamp_ns(path.poses[0]) == stamp
     finally:
         _stop(env)
 

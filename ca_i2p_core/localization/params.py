@@ -90,6 +90,9 @@ class LocalizerParams:
     tf_timeout_s: float = _p(0.2, "how long to wait for a TF lookup at the image stamp")
     tf_cache_s: float = _p(10.0, "how much TF history is kept")
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
+    publish_odometry: bool = _p(False, "publish ~/odometry (nav_msgs/Odometry of the camera, twist unknown)")
+    publish_path: bool = _p(False, "publish ~/path (nav_msgs/Path of the localized camera poses, for RViz)")
+    path_max_poses: int = _p(1000, "~/path keeps the newest this many poses")
     diagnostics_period_s: float = _p(1.0, "period of /diagnostics")
     max_future_stamp_s: float = _p(
         1.0, "images stamped further ahead of the node's clock (sim time with use_sim_time) are refused"
