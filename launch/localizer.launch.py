@@ -18,7 +18,17 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 
 SHARE = get_package_share_directory("ca_i2p_ros")
-OVERRIDES = ("cloud_mode", "tf_mode", "checkpoint", "device", "image_transport", "input_qos", "map_frame")
+OVERRIDES = (
+    "cloud_mode",
+    "tf_mode",
+    "checkpoint",
+    "device",
+    "image_transport",
+    "input_qos",
+    "map_frame",
+    "base_frame",
+    "odom_frame",
+)
 
 
 def _node(context):
