@@ -183,12 +183,17 @@ class Registrar:
             points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
         return points.astype(np.float32), int((~finite).sum())
 
-    def _prepare(self, image, K, points, timings, max_points=None):
+    def _prepare(self, image, K, points, timings, max_points=None, fit: bool = False):
+        """Checked arguments and the network's inputs; ``fit``: a large image (and K) downscaled first, its
+        (x, y) scale returned (None when the image is used as it is)."""
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
         except GeometryError as err:
             raise RegistrationInputError(f"K: {err}") from err
+        scale = None
+        if fit:
+            image, K, scale = self._fit_image(image, K)
         points, dropped = self._clean_points(check_points(points), max_points)
         notes = [self.warning] if self.warning else []
         if dropped:
@@ -198,7 +203,7 @@ class Registrar:
         if len(points) >= self.cfg.pnp.min_correspondences:
             inputs = inputs_to(prepare_inputs(image, K, points, self.cfg), self.device)
         timings["prepare"] = time.perf_counter() - start
-        return K, points, dropped, notes, inputs
+        return K, points, dropped, notes, inputs, scale
 
     def _fit_image(self, image: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple | None]:
         """An image larger than ``data.max_image_size`` is downscaled (area filter) with K, so the model sees
@@ -229,12 +234,7 @@ class Registrar:
         """
         start = time.perf_counter()
         timings: dict = {}
-        check_image(image, self.cfg)
-        try:
-            image, K_model, scale = self._fit_image(image, validate_intrinsics(K))
-        except GeometryError as err:
-            raise RegistrationInputError(f"K: {err}") from err
-        K, points, dropped, notes, inputs = self._prepare(image, K_model, points, timings, max_points)
+        K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
         if inputs is None:
             timings["total"] = time.perf_counter() - start
             what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
@@ -284,7 +284,7 @@ class Registrar:
 
     def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
         """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
-        _, points, _, _, inputs = self._prepare(image, K, points, {})
+        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
         if inputs is None:
             raise RegistrationInputError("points: no finite points to compute features of")
         with torch.inference_mode():
@@ -298,7 +298,7 @@ class Registrar:
         from ca_i2p_core.data.ground_truth import correspondences
         from ca_i2p_core.ops.patches import patch_overlaps, pyramid_grids
 
-        _, points, _, _, inputs = self._prepare(image, K, points, {})
+        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
         if inputs is None:
             t = self.cfg.transformer
             return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))

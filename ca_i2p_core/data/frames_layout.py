@@ -25,9 +25,14 @@ INTRINSICS_FILE = "camera-intrinsics.txt"
 
 
 class FrameFolder:
-    """The frame files of one ``<scene>/<seq>`` folder; subclasses say what the camera model is."""
+    """The frame files of one ``<scene>/<seq>`` folder; subclasses say what the camera model is (``K``,
+    ``K_depth``, ``depth_to_color``, ``calibration``) and how ``pose`` and ``depth`` are read."""
 
     dataset = "frames"
+    K: np.ndarray
+    K_depth: np.ndarray
+    depth_to_color: np.ndarray
+    calibration: str
 
     def __init__(self, root, scene: str, sequence: str, cfg: DataConfig | None = None):
         self.cfg = cfg or DataConfig()
@@ -52,6 +57,33 @@ class FrameFolder:
             return png if png.is_file() else Path(f"{stem}.color.jpg")
         return Path(f"{stem}.depth.png") if kind == "depth" else Path(f"{stem}.pose.txt")
 
+    def pose(self, index: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def depth(self, index: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def frame(self, index: int, color: bool = True) -> RGBDFrame:
+        """The frame; ``color=False`` skips decoding the image (fragment fusion needs only depth)."""
+        depth = self.depth(index)
+        color_path = self.path(index, "color")
+        img = read_color(color_path, depth.shape) if color else np.zeros(depth.shape + (3,), np.uint8)
+        return RGBDFrame(
+            color=img,
+            depth=depth,
+            pose=self.pose(index),
+            K=self.K,
+            K_depth=self.K_depth,
+            depth_to_color=self.depth_to_color,
+            dataset=self.dataset,
+            scene=self.scene,
+            sequence=self.sequence,
+            index=index,
+            color_path=str(color_path),
+            depth_path=str(self.path(index, "depth")),
+            calibration=self.calibration,
+        )
+
 
 class FramesSequence(FrameFolder):
     """One sequence of a scene in the frames layout (depth registered to colour, one K for both)."""
@@ -70,6 +102,7 @@ class FramesSequence(FrameFolder):
         if self.depth_scale <= 0:
             raise DataError(f"depth scale {self.depth_scale}: expected units a metre > 0 (1000 for millimetres)")
         self.K = read_intrinsics_txt(self.root / scene / INTRINSICS_FILE) if K is None else np.asarray(K, float)
+        self.K_depth, self.depth_to_color = self.K, np.eye(4)  # depth registered to the colour camera
         self.calibration = "registered"
         self._shape: tuple[int, int] | None = None
 
@@ -77,28 +110,9 @@ class FramesSequence(FrameFolder):
         return read_pose_matrix(self.path(index, "pose"))
 
     def depth(self, index: int) -> np.ndarray:
-        return read_depth(self.path(index, "depth"), self.depth_scale, self.cfg.max_depth, (0,), self._shape)
-
-    def frame(self, index: int, color: bool = True) -> RGBDFrame:
-        """The frame; ``color=False`` skips decoding the image (fragment fusion needs only depth)."""
-        depth = self.depth(index)
+        depth = read_depth(self.path(index, "depth"), self.depth_scale, self.cfg.max_depth, (0,), self._shape)
         self._shape = self._shape or depth.shape  # every frame of a sequence has the first one's size
-        color_path = self.path(index, "color")
-        img = read_color(color_path, depth.shape) if color else np.zeros(depth.shape + (3,), np.uint8)
-        return RGBDFrame(
-            color=img,
-            depth=depth,
-            pose=self.pose(index),
-            K=self.K,
-            K_depth=self.K,
-            dataset=self.dataset,
-            scene=self.scene,
-            sequence=self.sequence,
-            index=index,
-            color_path=str(color_path),
-            depth_path=str(self.path(index, "depth")),
-            calibration=self.calibration,
-        )
+        return depth
 
 
 def scene_sequences(root, scenes: list[str] | None = None) -> list[tuple[str, str]]:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
-from ca_i2p_core.data.frames import DataError, RGBDFrame, read_color, read_depth, read_pose_matrix
+from ca_i2p_core.data.frames import DataError, read_depth, read_pose_matrix
 from ca_i2p_core.data.frames_layout import FrameFolder
 
 SCENES = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
@@ -89,24 +89,4 @@ class SevenScenes(FrameFolder):
     def depth(self, index: int) -> np.ndarray:
         return read_depth(
             self.path(index, "depth"), self.cfg.sevenscenes_depth_scale, self.cfg.max_depth, (0, 65535), SHAPE
-        )
-
-    def frame(self, index: int, color: bool = True) -> RGBDFrame:
-        """The frame; ``color=False`` skips decoding the image (fragment fusion needs only depth)."""
-        color_path = self.path(index, "color")
-        img = read_color(color_path, SHAPE) if color else np.zeros(SHAPE + (3,), np.uint8)
-        return RGBDFrame(
-            color=img,
-            depth=self.depth(index),
-            pose=self.pose(index),
-            K=self.K,
-            K_depth=self.K_depth,
-            depth_to_color=self.depth_to_color,
-            dataset=self.dataset,
-            scene=self.scene,
-            sequence=self.sequence,
-            index=index,
-            color_path=str(color_path),
-            depth_path=str(self.path(index, "depth")),
-            calibration=self.calibration,
         )
