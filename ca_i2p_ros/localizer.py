@@ -21,7 +21,6 @@ Counters, rates, latencies and the last outcome are shared by both threads under
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import re
 import sys
 import threading
@@ -45,10 +44,11 @@ from std_srvs.srv import Trigger
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.covariance import offset_pose_covariance
+from ca_i2p_core.localization.initial_pose import T_BODY_OPTICAL, camera_prior, planar_covariance, planar_pose
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
-from ca_i2p_core.localization.tracker import Frame, FrameError, LocalizerCore, Outcome, undistort
+from ca_i2p_core.localization.tracker import Frame, FrameError, LocalizerCore, Outcome, camera_image
 from ca_i2p_core.metrics.report import median_p90
 from ca_i2p_ros import qos
 from msg_tools import camera_info as mt_camera
@@ -132,6 +132,21 @@ class _WorkQueue:
         return self._closed
 
 
+PARAMETERS = "the initial_pose.* parameters"
+
+
+def initial_pose_message(p: LocalizerParams) -> PoseWithCovarianceStamped:
+    """The initial_pose.* parameters as the /initialpose an operator would send (stamp 0: latest TF)."""
+    T = planar_pose(p.initial_pose_x, p.initial_pose_y, p.initial_pose_z, p.initial_pose_yaw)
+    cov = planar_covariance(
+        p.initial_pose_position_sigma_m,
+        p.initial_pose_yaw_sigma_rad,
+        p.covariance_floor_position_m2,
+        p.covariance_floor_rotation_rad2,
+    )
+    return mt_poses.pose_with_covariance_stamped(T, cov, p.map_frame, 0, flavor="rclpy")
+
+
 def _rgb_of(image_msg) -> np.ndarray:
     if isinstance(image_msg, CompressedImage):
         array, encoding = mt_images.compressed_to_numpy(image_msg)
@@ -170,6 +185,8 @@ class LocalizerLogic:
         self._map_odom: tuple | None = None  # (T_map_odom, map frame, odom frame) to republish (map_odom)
         self._work_queue = _WorkQueue()
         self._worker: threading.Thread | None = None
+        self._image_frame = ""  # worker: frame_id of the last image (the camera frame for TF lookups)
+        self._pending_initial_pose = None  # worker: an initial pose waiting for the first image's frame
         self._lock = threading.Lock()  # the members below: both threads touch them
         self.stats = dict.fromkeys(STAT_KEYS, 0)
         self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
@@ -180,9 +197,11 @@ class LocalizerLogic:
         self._warned: dict[str, float] = {}
         self.last_image_time: float | None = None  # monotonic, for input_timeout_s
         self.last_image_stamp: int | None = None  # header stamp of the last image, for time jumps
-        docs, runtime = LocalizerParams.docs(), LocalizerParams.runtime()
+        docs, runtime, limits = LocalizerParams.docs(), LocalizerParams.runtime(), LocalizerParams.constraints()
         for name, default in LocalizerParams.defaults().items():
-            descriptor = ParameterDescriptor(description=docs[name], read_only=name not in runtime)
+            descriptor = ParameterDescriptor(
+                description=docs[name], read_only=name not in runtime, additional_constraints=limits.get(name, "")
+            )
             self.declare_parameter(name, default, descriptor)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -192,7 +211,7 @@ class LocalizerLogic:
         if self.p is None:
             return SetParametersResult(successful=True)
         try:
-            new = dataclasses.replace(self.p, **{c.name: c.value for c in changes}).validate()
+            new = self.p.replace_ros({c.name: c.value for c in changes})
         except (TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         self.p = new
@@ -201,8 +220,7 @@ class LocalizerLogic:
         return SetParametersResult(successful=True)
 
     def _read_parameters(self) -> LocalizerParams:
-        values = {name: self.get_parameter(name).value for name in LocalizerParams.defaults()}
-        return LocalizerParams(**values).validate()
+        return LocalizerParams.from_ros({name: self.get_parameter(name).value for name in LocalizerParams.defaults()})
 
     def _count(self, *keys: str) -> None:
         with self._lock:
@@ -242,25 +260,23 @@ class LocalizerLogic:
             int(p.sync_slop_s * NS_PER_S),
             p.sync_queue_size,
         )
+        output = self._output_publisher
         self._pubs = {
-            "pose": self.create_publisher(PoseStamped, "~/pose", qos.POSE),
-            "pose_cov": self.create_publisher(
-                PoseWithCovarianceStamped, "~/pose_with_covariance", qos.POSE_WITH_COVARIANCE
-            ),
+            "pose": output(PoseStamped, "~/pose", qos.POSE),
+            "pose_cov": output(PoseWithCovarianceStamped, "~/pose_with_covariance", qos.POSE_WITH_COVARIANCE),
             # the robot's pose, as amcl_pose (needs base -> camera on /tf_static or /tf)
-            "base_pose_cov": self.create_publisher(
-                PoseWithCovarianceStamped, "~/base_pose_with_covariance", qos.POSE_WITH_COVARIANCE
-            ),
+            "base_pose_cov": output(PoseWithCovarianceStamped, "~/base_pose_with_covariance", qos.POSE_WITH_COVARIANCE),
+            # plain publishers: an inactive lifecycle node still reports its state
             "status": self.create_publisher(String, "~/status", qos.STATUS),
             "diagnostics": self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS),
         }
         if p.publish_odometry:
-            self._pubs["odometry"] = self.create_publisher(Odometry, "~/odometry", qos.POSE)
+            self._pubs["odometry"] = output(Odometry, "~/odometry", qos.POSE)
         if p.publish_path:
-            self._pubs["path"] = self.create_publisher(Path, "~/path", qos.POSE_WITH_COVARIANCE)
+            self._pubs["path"] = output(Path, "~/path", qos.POSE_WITH_COVARIANCE)
         self._path: deque = deque(maxlen=p.path_max_poses)
         if p.publish_debug_matches:
-            self._pubs["debug"] = self.create_publisher(Image, "~/debug/matches", qos.DEBUG_IMAGE)
+            self._pubs["debug"] = output(Image, "~/debug/matches", qos.DEBUG_IMAGE)
         if TFMessage is None:
             if p.tf_mode != "none":
                 self._warn(
@@ -270,7 +286,7 @@ class LocalizerLogic:
                     once=True,
                 )
         elif p.tf_mode != "none":
-            self._pubs["tf"] = self.create_publisher(TFMessage, "/tf", qos.TF)
+            self._pubs["tf"] = output(TFMessage, "/tf", qos.TF)
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
         if "tf" in self._pubs and p.tf_mode in ("map_odom", "auto"):
             self._tf_timer = self.create_timer(1.0 / p.tf_publish_rate, self._republish_map_odom)
@@ -289,6 +305,10 @@ class LocalizerLogic:
         )
         return True
 
+    def _output_publisher(self, msg_type, topic: str, profile):
+        """A publisher of results (poses, TF, debug); the lifecycle node makes it a managed one."""
+        return self.create_publisher(msg_type, topic, profile)
+
     def _activate(self) -> None:
         p = self.p
         sensor = qos.input_qos(p.input_qos)
@@ -305,6 +325,12 @@ class LocalizerLogic:
         self._subs.append(
             self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, qos.INITIAL_POSE)
         )
+        # robot_localization's set_pose topic: the same as /initialpose, under the node's name
+        self._subs.append(
+            self.create_subscription(PoseWithCovarianceStamped, "~/set_pose", self._on_set_pose, qos.INITIAL_POSE)
+        )
+        if p.set_initial_pose:  # amcl's parameters: applied once per activation, on the worker
+            self._work_queue.put("initial_pose", (initial_pose_message(p), PARAMETERS))
         if p.tf_mode in ("map_base", "map_odom", "auto"):
             if TFMessage is None:
                 self._warn(
@@ -328,18 +354,28 @@ class LocalizerLogic:
             self._count("frames_dropped")
 
     def _cleanup(self) -> None:
+        self.active = False
         self._stop_worker()
+        for sub in self._subs:  # after an error in activation some may be left
+            self.destroy_subscription(sub)
+        self._subs = []
         for pub in self._pubs.values():
-            self.destroy_publisher(pub)
+            self._destroy_publisher(pub)
         self._pubs = {}
-        self.destroy_service(self._reset_srv)
-        self.destroy_timer(self._diag_timer)
+        if self._reset_srv is not None:
+            self.destroy_service(self._reset_srv)
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+        self._reset_srv = self._diag_timer = None
         if self._tf_timer is not None:
             self.destroy_timer(self._tf_timer)
             self._tf_timer = None
         with self._lock:
             self._map_odom = None
         self.core = None
+
+    def _destroy_publisher(self, pub) -> None:
+        self.destroy_publisher(pub)
 
     def shutdown(self) -> None:
         self.active = False
@@ -425,7 +461,10 @@ class LocalizerLogic:
         self._work_queue.put("map", msg)  # converted on the worker: a map can be millions of points
 
     def _on_initial_pose(self, msg) -> None:
-        self._work_queue.put("initial_pose", msg)  # its TF lookup runs on the worker
+        self._work_queue.put("initial_pose", (msg, "/initialpose"))  # its TF lookup runs on the worker
+
+    def _on_set_pose(self, msg) -> None:
+        self._work_queue.put("initial_pose", (msg, "~/set_pose"))
 
     # --- map and initial pose (worker thread) ---------------------------------------------------------
     def _set_map(self, msg) -> None:
@@ -440,21 +479,41 @@ class LocalizerLogic:
             + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else "")
         )
 
-    def _set_initial_pose(self, msg) -> None:
+    def _set_initial_pose(self, item: tuple) -> None:
+        """An initial pose: (message, where it came from). /initialpose and ~/set_pose carry the robot's pose
+        (base_frame) in the TF modes with a base, the camera's optical frame in tf_mode map_camera; the
+        initial_pose.* parameters are always base_frame's (amcl's), on a bare camera its REP-103 body frame.
+        The camera frame comes from the image header: before the first image the pose waits for it."""
+        msg, source = item
+        from_parameters = source == PARAMETERS
         try:
-            T = mt_poses.pose_to_matrix(msg)
-            frame = str(msg.header.frame_id).lstrip("/")  # RViz and ROS 1 habits: "/map" is "map"
+            T, cov = mt_poses.pose_to_matrix(msg), mt_poses.covariance_of(msg)
+            frame = str(msg.header.frame_id).lstrip("/") or self.core.map_frame  # "/map" (RViz, ROS 1) is "map"
             expected = self.p.map_frame or self.core.map_frame
             if expected and frame and frame != expected:
                 raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")
-            if self._tf_mode() in ("map_base", "map_odom"):  # /initialpose is the robot's pose
-                T = T @ self.tf.lookup(self.p.base_frame, self._camera_frame(""), 0)
-            self.core.set_initial_pose(T, frame)
+            if from_parameters or self._tf_mode() != "map_camera":
+                if not (self.p.camera_frame or self._image_frame):
+                    self._pending_initial_pose = item  # applied with the first frame, once its frame is known
+                    return
+                T, cov = camera_prior(T, cov, self._base_to_camera(bare_ok=from_parameters))
+            self.core.set_initial_pose(T, frame, cov)
         except (ValueError, TransformError) as err:
-            self._warn("initialpose", f"/initialpose ignored: {err}")
+            self._warn("initialpose", f"{source} ignored: {err}")
             return
-        self.get_logger().info(f"initial pose set: camera at {np.round(T[:3, 3], 3).tolist()} in {frame!r}")
+        spread = f" (position sigma {np.sqrt(np.max(np.diag(cov)[:3])):.3f} m)" if np.any(cov) else ""
+        self.get_logger().info(f"initial pose set: camera at {np.round(T[:3, 3], 3).tolist()} in {frame!r}{spread}")
         self._publish_status()
+
+    def _base_to_camera(self, bare_ok: bool) -> np.ndarray:
+        """T_base_cam from TF (latest); with ``bare_ok`` and tf_mode map_camera, a bare camera without a
+        base: base_frame is the camera's body frame."""
+        try:
+            return self.tf.lookup(self.p.base_frame, self._camera_frame(self._image_frame), 0)
+        except TransformError:
+            if bare_ok and self._tf_mode() == "map_camera":
+                return T_BODY_OPTICAL
+            raise
 
     def _on_tf_message(self, msg, static: bool) -> None:
         for t in msg.transforms:
@@ -497,10 +556,9 @@ class LocalizerLogic:
                 raise FrameError(f"point cloud has {n} points, more than max_cloud_points = {self.p.max_cloud_points}")
             cloud = mt_cloud.cloud_to_numpy(cloud_msg)
             points, cloud_frame = cloud.points, str(cloud_msg.header.frame_id)
-        image = undistort(_rgb_of(image_msg), cam)
-        frame = Frame(
-            synced["stamp_ns"], image, cam.K, cam.width, cam.height, points, cloud_frame, str(image_msg.header.frame_id)
-        )
+        image, K = camera_image(_rgb_of(image_msg), cam, self.p.rectified)
+        self._image_frame = str(image_msg.header.frame_id)
+        frame = Frame(synced["stamp_ns"], image, K, cam.width, cam.height, points, cloud_frame, self._image_frame)
         return frame, self._camera_frame(frame.camera_frame)
 
     def _camera_frame(self, image_frame: str) -> str:
@@ -526,6 +584,9 @@ class LocalizerLogic:
         camera_frame, stamp = "", synced["stamp_ns"]
         try:
             frame, camera_frame = self._frame(synced)
+            if self._pending_initial_pose is not None:  # it waited for the camera frame of an image
+                pending, self._pending_initial_pose = self._pending_initial_pose, None
+                self._set_initial_pose(pending)
             outcome = self.core.process(frame)
         except ValueError as err:  # MessageError, FrameError
             outcome = Outcome(stamp, False, str(err), self.core.state, bad_input=True, kind=type(err).__name__)
@@ -654,7 +715,7 @@ class LocalizerLogic:
         time of its own data never has to extrapolate past the last fix (amcl's scheme, REP-105)."""
         with self._lock:
             latest = self._map_odom
-        if latest is None or "tf" not in self._pubs:
+        if latest is None or "tf" not in self._pubs or not self.active:
             return
         T, parent, child = latest
         stamp = self.get_clock().now().nanoseconds + int(self.p.transform_tolerance_s * NS_PER_S)
@@ -705,6 +766,8 @@ class LocalizerLogic:
             times = median_p90([t[stage] for t in stage_times if stage in t])
             values[f"time_{stage}_median_s"] = f"{times['median']:.4f}"
             values[f"time_{stage}_p90_s"] = f"{times['p90']:.4f}"
+        if core.prior_covariance is not None:  # how well the prior is known (largest position spread)
+            values["prior_position_sigma_m"] = f"{np.sqrt(np.max(np.diag(core.prior_covariance)[:3])):.3f}"
         if self.p.cloud_mode == "map":
             values["map_points"] = str(0 if core.map_points is None else len(core.map_points))
             if core.prior is None:
@@ -782,6 +845,12 @@ class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
 
         service.callback = guarded
 
+    def _output_publisher(self, msg_type, topic: str, profile):
+        return self.create_lifecycle_publisher(msg_type, topic, profile)  # publishes only while active
+
+    def _destroy_publisher(self, pub) -> None:
+        self.destroy_lifecycle_publisher(pub)
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         return TransitionCallbackReturn.SUCCESS if self._configure() else TransitionCallbackReturn.FAILURE
 
@@ -799,6 +868,17 @@ class LifecycleLocalizerNode(LocalizerLogic, LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.shutdown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition callback raised: release everything and go back to unconfigured, from where a
+        new configure can start afresh (returning FAILURE would finalize the node)."""
+        self.get_logger().error(f"lifecycle error during a transition from {state.label!r}: cleaning up")
+        try:
+            self._cleanup()
+        except Exception as err:  # a half-configured node: whatever is left is released with the process
+            self.get_logger().error(f"cleanup after the error failed: {type(err).__name__}: {err}")
+            return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
 

@@ -59,6 +59,17 @@
     base_frame: base_link
     # odometry frame (tf_mode map_odom and auto)
     odom_frame: odom
+    # the image is already rectified (image_rect): use camera_info's P as the intrinsics, no undistortion
+    rectified: false
+    # at activation, take initial_pose.* as the pose of base_frame in the map (amcl's set_initial_pose)
+    set_initial_pose: false
+    initial_pose:
+      x: 0.0  # m, in the map frame
+      y: 0.0
+      z: 0.0
+      yaw: 0.0  # rad, about the map's z axis
+      sigma_xy: 0.5  # standard deviation of x and y (m), amcl's initial_cov_xx 0.25
+      sigma_yaw: 0.2618  # standard deviation of yaw (rad), amcl's pi/12
     # how long to wait for a TF lookup at the image stamp
     tf_timeout_s: 0.2
     # how much TF history is kept

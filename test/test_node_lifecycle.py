@@ -68,6 +68,7 @@ def env(tmp_path_factory):
             INFO: n.create_publisher(CameraInfo, INFO, qos_profile_sensor_data),
             MAP: n.create_publisher(PointCloud2, MAP, qos.MAP),
             "initialpose": n.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE),
+            "set_pose": n.create_publisher(PoseWithCovarianceStamped, f"{NODE}/set_pose", qos.INITIAL_POSE),
         },
     }
     env["pubs"][MAP].publish(frames[0][MAP])  # latched: no subscriber yet, every activation takes it
@@ -184,15 +185,17 @@ def active(inactive):
     return inactive
 
 
-def _initial_pose(env, frame: dict) -> dict:
-    """Publish the frame's ground-truth pose on /initialpose; returns the diagnostics that report it."""
+def _initial_pose(env, frame: dict, topic: str = "initialpose", sigma_m: float = 0.0) -> dict:
+    """Publish the frame's ground-truth pose on /initialpose (or ~/set_pose) with a position spread
+    ``sigma_m``; returns the diagnostics that report it."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
     msg = PoseWithCovarianceStamped()
     msg.header = frame[GT].header
     msg.pose.pose = frame[GT].pose
-    env["pubs"]["initialpose"].publish(msg)
-    return _diag(env, lambda d: d["prior"] == "initialpose", "the prior from /initialpose")
+    msg.pose.covariance[0] = msg.pose.covariance[7] = msg.pose.covariance[14] = sigma_m**2
+    env["pubs"][topic].publish(msg)
+    return _diag(env, lambda d: d["prior"] == "initialpose", f"the prior from {topic}")
 
 
 def _send(env, frame: dict) -> int:
@@ -279,6 +282,15 @@ def test_initial_pose_sets_the_prior(active):
     assert f"initial pose set: camera at {position} in 'map'" in env["node"].log_since(mark)
 
 
+def test_set_pose_sets_the_prior_with_its_covariance(active):
+    """~/set_pose (robot_localization's topic) replaces the prior like /initialpose, and the covariance it
+    carries is the prior's (issue 12)."""
+    env = active
+    diag = _initial_pose(env, env["frames"][1], topic="set_pose", sigma_m=0.3)
+    assert diag["prior_position_sigma_m"] == "0.300", diag
+    assert "search" not in diag, diag
+
+
 def test_map_mode_poses_are_within_10cm(active):
     shipped_checkpoint()
     env = active
@@ -344,3 +356,31 @@ def test_configure_fails_cleanly_without_the_device(tmp_path):
     log = node.log()
     assert "configure failed: ValueError: device 'cuda'" in log and "no usable CUDA" in log, log[-2000:]
     assert "Traceback" not in log, log[-2000:]
+
+
+def test_an_error_in_a_transition_goes_back_to_unconfigured(tmp_path, monkeypatch):
+    """A transition callback that raises ends in on_error, which releases everything and returns to
+    unconfigured, from where the node configures again (issue 12, lifecycle). In this process: the
+    failure is injected into activation."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from ca_i2p_ros.localizer import LifecycleLocalizerNode
+
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path))
+    context = Context()
+    rclpy.init(context=context, domain_id=new_domain())
+    node = LifecycleLocalizerNode(context=context)
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        monkeypatch.setattr(node, "_activate", lambda: (_ for _ in ()).throw(RuntimeError("injected")))
+        assert node.trigger_activate() == TransitionCallbackReturn.ERROR
+        assert node._state_machine.current_state[1] == "unconfigured"
+        assert node.core is None and node._worker is None and not node._pubs, "on_error released the node"
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node._worker.is_alive()
+    finally:
+        node.shutdown()
+        node.destroy_node()
+        context.try_shutdown()

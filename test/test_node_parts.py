@@ -204,7 +204,10 @@ def test_validate_frame_names_the_problem():
 
 def test_yaml_lists_every_parameter_with_its_default():
     doc = yaml.safe_load((REPO / "config" / "localizer.yaml").read_text())
-    assert doc["/**"]["ros__parameters"] == LocalizerParams.defaults()
+    params = doc["/**"]["ros__parameters"]
+    nested = params.pop("initial_pose")  # a ROS params file nests initial_pose.x as initial_pose: {x: }
+    params.update({f"initial_pose.{k}": v for k, v in nested.items()})
+    assert params == LocalizerParams.defaults()
 
 
 def test_bad_parameter_values_are_named():
@@ -214,3 +217,52 @@ def test_bad_parameter_values_are_named():
         LocalizerParams(sync_queue_size=0).validate()
     with pytest.raises(ValueError, match="covariance_floor"):
         LocalizerParams(covariance_floor_position_m2=0.0).validate()
+
+
+# --- initial pose, rectified images, parameter names -------------------------------------------------
+def test_planar_initial_pose_of_a_bare_camera_looks_along_the_base_x_axis():
+    from ca_i2p_core.localization.initial_pose import T_BODY_OPTICAL, camera_prior, planar_covariance, planar_pose
+
+    T_map_base = planar_pose(1.0, 2.0, 0.5, np.pi / 2)  # facing the map's +y
+    cov = planar_covariance(0.5, 0.2, 1e-4, 1e-4)
+    T_map_cam, cov_cam = camera_prior(T_map_base, cov, T_BODY_OPTICAL)
+    np.testing.assert_allclose(T_map_cam[:3, 2], [0, 1, 0], atol=1e-12)  # optical axis along +y
+    np.testing.assert_allclose(T_map_cam[:3, 1], [0, 0, -1], atol=1e-12)  # image down is the map's down
+    np.testing.assert_allclose(cov_cam, cov, atol=1e-12)  # no lever arm: the spread is the base's
+
+
+def test_camera_prior_moves_the_spread_by_the_lever_arm():
+    from ca_i2p_core.localization.initial_pose import camera_prior, planar_covariance, planar_pose
+
+    T_base_cam = _pose([0, 0, 0], [1.0, 0.0, 0.0])  # camera 1 m ahead of the base
+    cov = planar_covariance(0.1, 0.3, 1e-6, 1e-6)
+    _, cov_cam = camera_prior(planar_pose(0, 0, 0, 0), cov, T_base_cam)
+    # a yaw error of 0.3 rad swings the camera sideways (y) by 0.3 m at 1 m
+    np.testing.assert_allclose(cov_cam[1, 1], 0.1**2 + 0.3**2, rtol=1e-9)
+    np.testing.assert_allclose(cov_cam[0, 0], 0.1**2, rtol=1e-9)
+
+
+def test_rectified_images_use_p_and_are_not_undistorted():
+    from ca_i2p_core.localization.tracker import camera_image
+    from msg_tools.camera_info import CameraModel
+
+    K = geo.intrinsics(500, 500, 320, 240)
+    P = np.hstack([geo.intrinsics(480, 481, 318, 242), np.zeros((3, 1))])
+    cam = CameraModel(K, 640, 480, "plumb_bob", np.array([0.1, -0.05, 0.0, 0.0, 0.0]), P=P)
+    rgb = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    image, K_used = camera_image(rgb, cam, rectified=True)
+    assert image is rgb and np.array_equal(K_used, P[:, :3])
+    undistorted, K_raw = camera_image(rgb, cam, rectified=False)
+    assert np.array_equal(K_raw, K) and not np.array_equal(undistorted, rgb)
+
+
+def test_parameters_use_their_ros_names():
+    p = LocalizerParams.from_strings({"initial_pose.x": "1.5", "set_initial_pose": "true"})
+    assert p.initial_pose_x == 1.5 and p.set_initial_pose
+    assert p.replace_ros({"initial_pose.yaw": 0.25}).initial_pose_yaw == 0.25
+    with pytest.raises(ValueError, match="unknown parameters \\['initial_pose_x'\\]"):
+        LocalizerParams.from_ros({"initial_pose_x": 1.0})
+    with pytest.raises(ValueError, match="initial_pose.sigma_xy: must be >= 0"):
+        LocalizerParams.from_ros({"initial_pose.sigma_xy": -1.0})
+    limits = LocalizerParams.constraints()
+    assert limits["tf_mode"].startswith("one of ['auto'") and limits["sync_queue_size"] == "> 0"

@@ -597,3 +597,27 @@ def test_stamps_going_back_clear_the_tracking_state(fresh):
     assert "time jumped back 5.0 s (image stamps): TF buffer and tracking state cleared" in log, log
     assert env["got"]["status"][statuses:][:1] == ["not_initialized"], env["got"]["status"][statuses:]
     assert again["state"] == "tracking", again  # registered anew, without the old state
+
+
+def test_initial_pose_parameters_set_the_prior_at_activation(tmp_path):
+    """set_initial_pose with initial_pose.* (amcl's parameters): the pose of base_frame, here a bare camera
+    (tf_mode map_camera, no base -> camera), so base_frame is the camera's REP-103 body frame; applied
+    once the first image names the camera frame, with the parameters' spread (issue 12, inputs)."""
+    env = _start(
+        tmp_path,
+        input_timeout_s=0.0,
+        set_initial_pose=True,
+        **{"initial_pose.x": 0.5, "initial_pose.y": -0.25, "initial_pose.z": 1.25, "initial_pose.yaw": 0.3},
+        **{"initial_pose.sigma_xy": 0.2},
+    )
+    try:
+        assert _diag(env)["prior"] == "none", "before the first image the camera frame is unknown"
+        env["frames"] = bag_frames("redkitchen_pairs")
+        mark = env["node"].mark()
+        stamp = _next_stamp(env)
+        _publish(env, _restamped(env["frames"][0], stamp))
+        _processed(env, stamp)
+        log = env["node"].log_since(mark)
+        assert "initial pose set: camera at [0.5, -0.25, 1.25] in '' (position sigma 0.200 m)" in log, log
+    finally:
+        _stop(env)

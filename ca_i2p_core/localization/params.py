@@ -23,12 +23,42 @@ RUNTIME_PARAMETERS = (
     "covariance_floor_rotation_rad2",
     "input_timeout_s",
 )
+POSITIVE = (
+    "tf_publish_rate",
+    "max_future_stamp_s",
+    "sync_queue_size",
+    "map_max_range_m",
+    "map_voxel_m",
+    "map_global_voxel_m",
+    "tf_cache_s",
+    "diagnostics_period_s",
+)
+NON_NEGATIVE = (
+    "max_speed_m_s",
+    "max_turn_rate_deg_s",
+    "jump_margin_m",
+    "jump_margin_deg",
+    "transform_tolerance_s",
+    "input_timeout_s",
+    "sync_slop_s",
+    "min_inliers",
+    "max_points",
+    "max_cloud_points",
+    "map_frustum_margin",
+    "map_global_after_failures",
+    "covariance_floor_position_m2",
+    "covariance_floor_rotation_rad2",
+    "tf_timeout_s",
+    "initial_pose_position_sigma_m",
+    "initial_pose_yaw_sigma_rad",
+)
 IMAGE_TRANSPORTS = ("raw", "compressed")
 TF_MODES = ("auto", "map_camera", "map_base", "map_odom", "none")
 
 
-def _p(default, doc: str, choices: tuple = ()):
-    return field(default=default, metadata={"doc": doc, "choices": choices})
+def _p(default, doc: str, choices: tuple = (), name: str = ""):
+    """A parameter field; ``name`` is its ROS name where that is not the field's (``initial_pose.x``)."""
+    return field(default=default, metadata={"doc": doc, "choices": choices, "name": name})
 
 
 @dataclass
@@ -62,6 +92,19 @@ class LocalizerParams:
     map_global_after_failures: int = _p(
         3, "map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is searched"
     )
+    map_path: str = _p(
+        "",
+        "map mode: a map file (.pcd ascii / binary, .ply, .npy) loaded at configure, in frame map_frame "
+        "(empty: 'map'); a map on 'points' replaces it; empty = wait for the map on 'points'",
+    )
+    map_voxel_m: float = _p(
+        0.5, "map mode: cell size of the map's spatial index (a frame's crop tests only the cells it can see)"
+    )
+    map_global_voxel_m: float = _p(
+        0.025,
+        "map mode: finest grid of the map's downsample searched without a prior; coarsened in sqrt(2) steps "
+        "while it keeps at least the point budget",
+    )
     max_speed_m_s: float = _p(
         3.0,
         "tracking: a pose farther from the last one than this speed allows (+ jump_margin_m) is not "
@@ -87,6 +130,22 @@ class LocalizerParams:
     camera_frame: str = _p("", "camera optical frame; empty = the image's frame_id")
     base_frame: str = _p("base_link", "robot base frame (tf_mode map_base, map_odom and auto)")
     odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom and auto)")
+    rectified: bool = _p(
+        False,
+        "the image is already rectified (image_rect): use camera_info's P as the intrinsics, no undistortion",
+    )
+    # amcl's names and default spread: the robot's pose in the map, applied when the node activates
+    set_initial_pose: bool = _p(False, "at activation, take initial_pose.* as the pose of base_frame in the map")
+    initial_pose_x: float = _p(0.0, "initial pose: x of base_frame in the map frame (m)", name="initial_pose.x")
+    initial_pose_y: float = _p(0.0, "initial pose: y (m)", name="initial_pose.y")
+    initial_pose_z: float = _p(0.0, "initial pose: z (m)", name="initial_pose.z")
+    initial_pose_yaw: float = _p(0.0, "initial pose: yaw about the map's z axis (rad)", name="initial_pose.yaw")
+    initial_pose_position_sigma_m: float = _p(
+        0.5, "initial pose: standard deviation of x and y (m), amcl's initial_cov_xx 0.25", name="initial_pose.sigma_xy"
+    )
+    initial_pose_yaw_sigma_rad: float = _p(
+        0.2618, "initial pose: standard deviation of yaw (rad), amcl's pi/12", name="initial_pose.sigma_yaw"
+    )
     tf_timeout_s: float = _p(0.2, "how long to wait for a TF lookup at the image stamp")
     tf_cache_s: float = _p(10.0, "how much TF history is kept")
     publish_debug_matches: bool = _p(False, "publish ~/debug/matches, the image with its correspondences drawn")
@@ -108,44 +167,36 @@ class LocalizerParams:
     )
 
     def validate(self) -> LocalizerParams:
-        for f in dataclasses.fields(self):
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        for f in fields.values():
             value, choices = getattr(self, f.name), f.metadata["choices"]
             if choices and value not in choices:
-                raise ValueError(f"parameter {f.name}: {value!r} is not one of {list(choices)}")
-        positive = (
-            "tf_publish_rate",
-            "max_future_stamp_s",
-            "sync_queue_size",
-            "map_max_range_m",
-            "tf_cache_s",
-            "diagnostics_period_s",
-        )
-        non_negative = (
-            "max_speed_m_s",
-            "max_turn_rate_deg_s",
-            "jump_margin_m",
-            "jump_margin_deg",
-            "transform_tolerance_s",
-            "input_timeout_s",
-            "sync_slop_s",
-            "min_inliers",
-            "max_points",
-            "max_cloud_points",
-            "map_frustum_margin",
-            "map_global_after_failures",
-            "covariance_floor_position_m2",
-            "covariance_floor_rotation_rad2",
-            "tf_timeout_s",
-        )
-        for name in positive:
+                raise ValueError(f"parameter {_ros_name(f)}: {value!r} is not one of {list(choices)}")
+        for name in POSITIVE:
             if not getattr(self, name) > 0:
-                raise ValueError(f"parameter {name}: must be > 0, got {getattr(self, name)}")
-        for name in non_negative:
+                raise ValueError(f"parameter {_ros_name(fields[name])}: must be > 0, got {getattr(self, name)}")
+        for name in NON_NEGATIVE:
             if not getattr(self, name) >= 0:
-                raise ValueError(f"parameter {name}: must be >= 0, got {getattr(self, name)}")
+                raise ValueError(f"parameter {_ros_name(fields[name])}: must be >= 0, got {getattr(self, name)}")
         if self.covariance_floor_position_m2 <= 0 or self.covariance_floor_rotation_rad2 <= 0:
             raise ValueError("parameters covariance_floor_*: must be > 0 so that no covariance is all zero")
         return self
+
+    @classmethod
+    def from_ros(cls, values: dict) -> LocalizerParams:
+        """Validated parameters from ROS names (``initial_pose.x``) -> typed values."""
+        fields = {_ros_name(f): f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - set(fields))
+        if unknown:
+            raise ValueError(f"unknown parameters {unknown}; expected names of {list(fields)}")
+        return cls(**{fields[name]: value for name, value in values.items()}).validate()
+
+    def replace_ros(self, values: dict) -> LocalizerParams:
+        """A validated copy with some parameters (ROS names) changed."""
+        return LocalizerParams.from_ros({**self.as_ros(), **values})
+
+    def as_ros(self) -> dict:
+        return {_ros_name(f): getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_strings(cls, values: dict) -> LocalizerParams:
@@ -163,7 +214,7 @@ class LocalizerParams:
                 typed[name] = str(text).lower() == "true" if kind is bool else kind(text)
             except ValueError as err:
                 raise ValueError(f"parameter {name}: {text!r} is not a {kind.__name__}") from err
-        return cls(**typed).validate()
+        return cls.from_ros(typed)
 
     @classmethod
     def runtime(cls) -> tuple:
@@ -172,8 +223,24 @@ class LocalizerParams:
 
     @classmethod
     def defaults(cls) -> dict:
-        return {f.name: f.default for f in dataclasses.fields(cls)}
+        """ROS name -> default."""
+        return {_ros_name(f): f.default for f in dataclasses.fields(cls)}
 
     @classmethod
     def docs(cls) -> dict:
-        return {f.name: f.metadata["doc"] for f in dataclasses.fields(cls)}
+        return {_ros_name(f): f.metadata["doc"] for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def constraints(cls) -> dict:
+        """ROS name -> what ``validate`` requires of it, in words (for the parameter descriptors)."""
+        out = {}
+        for f in dataclasses.fields(cls):
+            if f.metadata["choices"]:
+                out[_ros_name(f)] = f"one of {list(f.metadata['choices'])}"
+            elif f.name in POSITIVE or f.name in NON_NEGATIVE:
+                out[_ros_name(f)] = "> 0" if f.name in POSITIVE else ">= 0"
+        return out
+
+
+def _ros_name(f: dataclasses.Field) -> str:
+    return f.metadata["name"] or f.name

@@ -77,6 +77,14 @@ def undistort(image: np.ndarray, cam) -> np.ndarray:
     return cv2.undistort(image, cam.K, cam.D)
 
 
+def camera_image(rgb: np.ndarray, cam, rectified: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(pinhole image, its K) from a camera image and its msg_tools CameraModel: a rectified image
+    (image_rect, ``rectified``) already is one, with P's left 3x3 as intrinsics; a raw one is undistorted."""
+    if rectified:
+        return rgb, cam.projection()[:, :3].copy()
+    return undistort(rgb, cam), cam.K
+
+
 def validate_frame(frame: Frame, params: LocalizerParams) -> None:
     """Raise FrameError naming what is wrong with a frame before it reaches the model."""
     img = frame.image
@@ -117,6 +125,7 @@ class LocalizerCore:
         self.prior_source = "none"
         self.prior_frame = ""
         self.prior_stamp_ns = 0  # stamp of the frame the last_pose prior came from
+        self.prior_covariance: np.ndarray | None = None  # 6x6 of the prior camera pose in its frame
         self.failures = 0
         self.map_points: np.ndarray | None = None
         self.map_frame = ""
@@ -128,14 +137,21 @@ class LocalizerCore:
         with self._lock:
             self.map_points = np.ascontiguousarray(points, dtype=np.float64)
             if frame_id != self.map_frame:  # a prior in another frame means nothing here
-                self.prior, self.prior_source = None, "none"
+                self.prior, self.prior_source, self.prior_covariance = None, "none", None
             self.map_frame = frame_id
 
-    def set_initial_pose(self, T_cloud_cam: np.ndarray, frame_id: str) -> None:
+    def set_initial_pose(self, T_cloud_cam: np.ndarray, frame_id: str, covariance: np.ndarray | None = None) -> None:
+        """A new prior from an operator: the camera pose in ``frame_id`` and its 6x6 covariance there (x y z
+        rx ry rz, as PoseWithCovariance; None = unknown)."""
         T = geo.validate_pose(T_cloud_cam, atol=1e-3, what="initial pose")
+        if covariance is not None:
+            covariance = np.asarray(covariance, dtype=np.float64)
+            if covariance.shape != (6, 6) or not np.all(np.isfinite(covariance)):
+                raise FrameError(f"initial pose covariance: expected a finite 6x6 matrix, got shape {covariance.shape}")
         with self._lock:
             self._generation += 1
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
+            self.prior_covariance = covariance
             self.failures = 0
 
     def _jump(self, T_cam_cloud: np.ndarray, stamp_ns: int, cloud_frame: str) -> str:
@@ -177,6 +193,7 @@ class LocalizerCore:
         with self._lock:
             self._generation += 1
             self.state, self.prior, self.prior_source, self.prior_frame = NOT_INITIALIZED, None, "none", ""
+            self.prior_covariance = None
             self.failures = 0
 
     # --- one frame (worker thread) ------------------------------------------------------------------
@@ -267,6 +284,7 @@ class LocalizerCore:
                     self.params.covariance_floor_position_m2,
                     self.params.covariance_floor_rotation_rad2,
                 )
+                self.prior_covariance = out.covariance
             else:
                 self.state, self.failures = LOST, self.failures + 1
                 out.state = LOST
