@@ -1,6 +1,7 @@
 """``ca-i2p replay``: play a bag to a real localizer process over DDS and score what it publishes.
 
     ca-i2p replay BAG_DIR [--checkpoint CKPT] [--json OUT] [--record OUT_BAG] [--rate R | --fast] [--direct]
+                  [--skip-damaged]
 
 The node runs as a subprocess on a private ROS_DOMAIN_ID with loopback-only discovery and
 use_sim_time (the player publishes ``/clock``). Poses are matched to ``/ground_truth/pose`` by stamp
@@ -26,7 +27,8 @@ from ca_i2p_core.config import MetricConfig
 from ca_i2p_core.figures import trajectory_figure
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.scoring import Result, format_summary, score
-from msg_tools.replay import NODE, bag_layout, ground_truth, run_direct, write_record
+from msg_tools.errors import BagDamagedError
+from msg_tools.replay import NODE, bag_layout, ground_truth, loss_lines, replay_source, run_direct, write_record
 from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC
 
 # the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/
@@ -56,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--direct",
         action="store_true",
         help="no DDS: call the node's processing function on each frame (deterministic)",
+    )
+    parser.add_argument(
+        "--skip-damaged",
+        action="store_true",
+        help="step over the bag's damaged MCAP chunks (CRC mismatch) and score the intact messages; "
+        "the summary says how many chunks and messages were lost (without it a damaged bag stops the replay)",
     )
     parser.add_argument(
         "--timeout", type=float, default=120.0, help="seconds to wait for the node to start, and for one frame's result"
@@ -248,28 +256,34 @@ def run(args) -> int:
     try:
         if args.record and Path(args.record).exists():
             raise ReplayError(f"--record {args.record}: exists already; remove it or choose another path")
-        layout = bag_layout(bag_path)
+        source = replay_source(bag_path, args.skip_damaged)  # the bag, or a copy of its intact messages
+        layout = bag_layout(source.path)
         node_params = _params_from_args(args, layout)
         params = LocalizerParams.from_strings(node_params)  # what the node runs with, --param included
-        truth = ground_truth(bag_path, layout, params)
+        truth = ground_truth(source.path, layout, params)
         if args.direct:
-            results, played, failed, outcomes = run_direct(bag_path, layout, params)
+            results, played, failed, outcomes = run_direct(source.path, layout, params)
             recorded, how, diag = [], "direct (no DDS)", {}
         else:
-            results, played, failed, recorded, diag = run_dds(bag_path, layout, node_params, args)
+            results, played, failed, recorded, diag = run_dds(source.path, layout, node_params, args)
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
+    except BagDamagedError as err:  # exit 2: the bag's bytes are not what was recorded
+        print(f"ca-i2p replay: error: {err}", file=sys.stderr)
+        return 2
     except (ReplayError, ValueError, OSError) as err:
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)
         return 1
     summary = score(results, truth, played, failed, MetricConfig(), [o.timings for o in outcomes if o.success])
     if diag:
         summary["stages_s"] = stage_times_of(diag)
+    if source.loss:
+        summary["bag_loss"] = source.loss
     title = f"ca-i2p replay {bag_path.name} ({layout['cloud_mode']} mode, {how})"
-    print(format_summary(summary, title))
+    print("\n".join([format_summary(summary, title), *loss_lines(source.loss)]))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
     if args.record:
-        write_record(args.record, bag_path, recorded, outcomes)
+        write_record(args.record, source.path, recorded, outcomes)
         print(f"recorded the node's outputs and the ground truth into {args.record}")
     plot = args.plot or (
         str(Path(args.record) / "trajectories.png")

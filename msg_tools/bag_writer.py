@@ -4,12 +4,15 @@ Type hashes (RIHS01) and message definitions come from rosbags' Jazzy type store
 (Jazzy), Foxglove and rosbags open the bags. ``compression="zstd"`` compresses the MCAP chunks (the
 storage-level compression ``ros2 bag record`` uses with MCAP; ``metadata.yaml`` then names no
 file/message compression), ``"none"`` writes them plain. Each topic is offered with the QoS given to
-``add_topic`` (``ros2 bag play`` republishes with it).
+``add_topic`` (``ros2 bag play`` republishes with it). rosbags' Writer leaves the MCAP CRCs 0 ("not
+computed"); ``fill_crcs`` records them once the file is closed, so a damaged bag is noticed by any reader.
 """
 
 from __future__ import annotations
 
 import shutil
+import struct
+import zlib
 from pathlib import Path
 from typing import Literal
 
@@ -17,6 +20,18 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
+from msg_tools.bag_reader import (
+    CHUNK_CRC_AT,
+    FOOTER_CRC_AT,
+    MCAP_MAGIC,
+    OP_CHUNK,
+    OP_DATA_END,
+    OP_FOOTER,
+    chunk_records,
+    mcap_file,
+    read_records,
+    record_head,
+)
 from msg_tools.errors import BagError
 from msg_tools.typestore import TYPESTORE, msgtype_of, serialize
 
@@ -83,6 +98,7 @@ class BagWriter:
     def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is None:
             self._writer.close()
+            fill_crcs(mcap_file(self.path))
         else:
             self._writer.abort()
             shutil.rmtree(self.path, ignore_errors=True)
@@ -108,3 +124,36 @@ class BagWriter:
             data = serialize(msg)
         self._writer.write(conn, int(stamp_ns), data)
         self.counts[topic] += 1
+
+
+def fill_crcs(path: Path) -> None:
+    """Write an .mcap's chunk, data-section and summary CRC32s in place (MCAP spec: a chunk's uncompressed_crc
+    over its uncompressed records; DataEnd's data_section_crc over every byte before the DataEnd record; the
+    footer's summary_crc from the summary's start through the footer's summary_offset_start). The fields are
+    fixed width, so no size or offset changes."""
+    with open(path, "r+b") as f:
+        crc = zlib.crc32(f.read(len(MCAP_MAGIC)))
+        for pos, op, body in read_records(f, str(path)):
+            if op == OP_DATA_END:
+                _patch(f, pos + 9, crc)
+                break
+            if op == OP_CHUNK:
+                chunk_crc = struct.pack("<I", zlib.crc32(chunk_records(body, str(path))))
+                body = body[:CHUNK_CRC_AT] + chunk_crc + body[CHUNK_CRC_AT + 4 :]
+                _patch(f, pos + 9 + CHUNK_CRC_AT, chunk_crc)
+            crc = zlib.crc32(body, zlib.crc32(record_head(op, body), crc))
+        footer = f.seek(-len(MCAP_MAGIC) - FOOTER_CRC_AT - 4, 2)
+        op, _, summary_start = struct.unpack("<BQQ", f.read(17))
+        if op != OP_FOOTER:
+            raise BagError(f"{path}: no MCAP footer where rosbags' Writer puts it (record 0x{op:02x} at byte {footer})")
+        summary_start = summary_start or footer
+        f.seek(summary_start)
+        _patch(f, footer + FOOTER_CRC_AT, zlib.crc32(f.read(footer + FOOTER_CRC_AT - summary_start)))
+
+
+def _patch(f, at: int, value: int | bytes) -> None:
+    """Overwrite 4 bytes at ``at``, keeping the file position."""
+    here = f.tell()
+    f.seek(at)
+    f.write(struct.pack("<I", value) if isinstance(value, int) else value)
+    f.seek(here)

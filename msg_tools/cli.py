@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--calibration", default="none", choices=("none", "community"), help="7scenes colour model")
     c.add_argument("--force", action="store_true", help="replace an existing bag at --out")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
-    i = sub.add_parser("info", help="topics, types, counts, duration and size of a bag")
+    i = sub.add_parser("info", help="topics, types, counts, duration, size and checksums of a bag")
     i.add_argument("bag", help="bag directory or .mcap file")
 
 
@@ -66,17 +66,8 @@ def _size(n: float) -> str:
 
 
 def _chunk_compression(bag: BagReader) -> str:
-    if bag.truncated:
-        return "unknown, the file is truncated"
-    from mcap.reader import make_reader
-
-    files = [bag.path] if bag.path.is_file() else sorted(bag.path.glob("*.mcap"))
-    kinds = set()
-    for path in files:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-            kinds |= {c.compression or "none" for c in (summary.chunk_indexes if summary else [])}
-    return ", ".join(sorted(kinds)) or "none"
+    kinds = set().union(*(check.compressions for check in bag.integrity))
+    return ", ".join(sorted(kinds)) or ("unknown, the file is truncated" if bag.truncated else "none")
 
 
 def info_text(bag: BagReader) -> str:
@@ -102,6 +93,8 @@ def info_text(bag: BagReader) -> str:
             f"{'Topic information: ' if k == 0 else ' ' * 19}Topic: {t.name:<{width}} | Type: "
             f"{t.msgtype} | Count: {t.count}{qos_text}"
         )
+    lines += [f"Checksums:         {check.text()}" for check in bag.integrity]
+    lines += [f"DAMAGED:           {damage}" for damage in bag.damage]
     if bag.truncated:
         lines.append(f"TRUNCATED:         {bag.truncation}")
     return "\n".join(lines)

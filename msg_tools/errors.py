@@ -17,3 +17,7 @@ class MissingTopicError(BagError):
 
 class BagTruncatedError(BagError):
     """The .mcap file ends inside a record (an unfinished recording); earlier messages were read."""
+
+
+class BagDamagedError(BagError):
+    """The bag's bytes are not what was written (a CRC does not match); the text names the file and byte."""

@@ -1,9 +1,14 @@
-"""The bag side of ``ca-i2p replay``: what a bag holds, its ground truth, the node's processing run on its
-frames without DDS (``--direct``), and the record of a run. The DDS side is ``ca_i2p_ros.replay``."""
+"""The bag side of ``ca-i2p replay``: the bag a run reads (a damaged or truncated bag's intact messages),
+what a bag holds, its ground truth, the node's processing run on its frames without DDS (``--direct``), and
+the record of a run. The DDS side is ``ca_i2p_ros.replay``."""
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -11,8 +16,8 @@ from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.map_crop import frustum_mask
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.scoring import Result, Truth
-from msg_tools.bag_reader import BagReader
-from msg_tools.errors import MissingTopicError
+from msg_tools.bag_reader import BagReader, lost_text
+from msg_tools.errors import BagTruncatedError, MissingTopicError
 from msg_tools.sync import SampleSync
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
 
@@ -24,6 +29,54 @@ RECORD_TYPES = {
     "/tf": "tf2_msgs/msg/TFMessage",
     GT_TOPIC: "geometry_msgs/msg/PoseStamped",
 }
+
+
+@dataclass
+class ReplaySource:
+    """The bag a replay reads (``path``) and what of the recorded bag it lacks (``loss``: {} when intact)."""
+
+    path: Path
+    loss: dict
+    keep: tempfile.TemporaryDirectory | None = None  # holds the copy; removed when collected or at exit
+
+
+def replay_source(bag_path, skip_damaged: bool = False) -> ReplaySource:
+    """The bag itself when intact. A truncated bag, or a damaged one with ``skip_damaged``, is replayed from a
+    temporary copy of its intact messages, so the DDS player and ``--direct`` read the same messages. A
+    damaged bag without ``skip_damaged`` raises BagDamagedError (naming the file and the damaged byte)."""
+    with BagReader(bag_path, skip_damaged=skip_damaged) as bag:
+        bag.verify()
+        loss = bag.loss
+        if not loss:
+            return ReplaySource(Path(bag_path), {})
+        keep = tempfile.TemporaryDirectory(prefix="ca_i2p_replay_")
+        copy = Path(keep.name) / Path(bag_path).stem
+        _copy_messages(bag, copy)
+        return ReplaySource(copy, loss, keep)
+
+
+def _copy_messages(bag: BagReader, path: Path) -> None:
+    from msg_tools.bag_writer import BagWriter
+
+    topics = {t.name: t for t in bag.topics.values() if t.msgtype}  # a topic without its channel cannot be read
+    with BagWriter(path, "none") as out:
+        for t in topics.values():
+            out.add_topic(t.name, t.msgtype, t.offered_qos[0] if t.offered_qos else None)
+        with contextlib.suppress(BagTruncatedError):  # a truncated bag: every message before the cut
+            for m in bag.messages(list(topics), decode=False):
+                out.write(m.topic, m.log_time_ns, m.msg)
+
+
+def loss_lines(loss: dict) -> list[str]:
+    """The replay summary's lines on what of the bag could not be read."""
+    lines = []
+    if "chunks_skipped" in loss:
+        lost = lost_text(loss["messages_lost_by_topic"] if loss["messages_lost"] is not None else None)
+        lines.append(f"  bag      DAMAGED: skipped {loss['chunks_skipped']} chunk(s), lost {lost}")
+        lines += [f"           {d}" for d in loss["damage"]]
+    if loss.get("truncated"):
+        lines.append(f"  bag      TRUNCATED: read {loss['messages_read']} messages; {loss['truncation']}")
+    return lines
 
 
 def bag_layout(bag_path) -> dict:
