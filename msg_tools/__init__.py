@@ -8,7 +8,7 @@ docs/architecture.md ("msg_tools") for the API and the bag layout.
 from msg_tools.bag_reader import BagMessage, BagReader, TopicInfo
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, camera_info_to_model, make_camera_info
-from msg_tools.errors import BagError, BagTruncatedError, MessageError, MissingTopicError
+from msg_tools.errors import BagDamagedError, BagError, BagTruncatedError, MessageError, MissingTopicError
 from msg_tools.images import compressed_to_numpy, image_to_numpy, image_to_rgb, numpy_to_compressed, numpy_to_image
 from msg_tools.pointcloud import Cloud, cloud_to_numpy, cloud_to_points, numpy_to_cloud
 from msg_tools.poses import (
@@ -30,6 +30,7 @@ __all__ = [
     "CameraModel",
     "camera_info_to_model",
     "make_camera_info",
+    "BagDamagedError",
     "BagError",
     "BagTruncatedError",
     "MessageError",
