@@ -5,6 +5,8 @@ because neither Open3D nor PCL is available as a pinned dependency.
 
 from __future__ import annotations
 
+import io
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,8 +56,8 @@ def _read_npy(path: Path) -> np.ndarray:
         a = np.load(path, allow_pickle=False)
     except ValueError as err:
         raise CloudFormatError(f"point cloud {path}: not a plain .npy array ({err})") from err
-    if a.ndim != 2 or a.shape[1] < 3:
-        raise CloudFormatError(f"point cloud {path}: expected an (N, 3+) array, got shape {a.shape}")
+    if a.ndim != 2 or a.shape[1] < 3 or len(a) == 0:
+        raise CloudFormatError(f"point cloud {path}: expected an (N, 3+) array with N > 0, got shape {a.shape}")
     return np.asarray(a[:, :3], dtype=np.float64)
 
 
@@ -115,6 +117,20 @@ def _xyz_columns(names: list[str], path: Path) -> list[int]:
     return [names.index(c) for c in "xyz"]
 
 
+def _ascii_rows(body: bytes, count: int, columns: list[int], what: str, path: Path) -> np.ndarray:
+    """Columns ``columns`` of the first ``count`` non-blank rows of an ascii body, as float64. numpy's C
+    parser: a map of 10M points reads in seconds, where a list of strings a row took minutes and GBs."""
+    with warnings.catch_warnings():  # blank rows are skipped, not counted (what numpy warns about)
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            rows = np.loadtxt(io.BytesIO(body), dtype=np.float64, usecols=columns, max_rows=count, ndmin=2)
+        except ValueError as err:
+            raise CloudFormatError(f"point cloud {path}: unreadable ascii {what} ({err})") from None
+    if len(rows) < count:
+        raise CloudFormatError(f"point cloud {path}: header says {count} {what}, file has {len(rows)}")
+    return rows
+
+
 def _ply_vertices(body: bytes, fmt: str, count: int, props: list, path: Path) -> np.ndarray:
     names = [p[0] for p in props]
     cols = _xyz_columns(names, path)
@@ -123,10 +139,7 @@ def _ply_vertices(body: bytes, fmt: str, count: int, props: list, path: Path) ->
     if any(isinstance(p[1], tuple) for p in props):
         raise CloudFormatError(f"point cloud {path}: list properties in the vertex element are not supported")
     if fmt == "ascii":
-        rows = [r for r in body.decode("ascii", errors="replace").splitlines() if r.strip()][:count]
-        if len(rows) < count:
-            raise CloudFormatError(f"point cloud {path}: header says {count} vertices, file has {len(rows)}")
-        return np.array([r.split() for r in rows], dtype=np.float64).reshape(count, -1)[:, cols]
+        return _ascii_rows(body, count, cols, "vertices", path)
     order = "<" if fmt == "binary_little_endian" else ">"
     dtype = np.dtype([(n, order + t) for n, t in props])
     if len(body) < count * dtype.itemsize:
@@ -181,13 +194,11 @@ def _read_pcd(path: Path) -> np.ndarray:
         raise CloudFormatError(f"point cloud {path}: FIELDS / SIZE / TYPE / COUNT lengths differ")
     n, mode = int(fields["POINTS"][0]), fields["DATA"][0].lower()
     cols = _xyz_columns(names, path)
+    if n == 0:
+        raise CloudFormatError(f"point cloud {path}: the PCD has POINTS 0; expected at least one point")
     if mode == "ascii":
-        rows = [r for r in body.decode("ascii", errors="replace").splitlines() if r.strip()][:n]
-        if len(rows) < n:
-            raise CloudFormatError(f"point cloud {path}: header says {n} points, file has {len(rows)}")
-        data = np.array([r.split() for r in rows], dtype=np.float64).reshape(n, -1)
-        offsets = np.cumsum([0] + counts)
-        points = data[:, [offsets[c] for c in cols]]
+        offsets = np.cumsum([0] + counts)  # a field of COUNT c spans c columns
+        points = _ascii_rows(body, n, [int(offsets[c]) for c in cols], "points", path)
     elif mode == "binary":
         parts = []
         for name, size, typ, count in zip(names, sizes, types, counts, strict=True):

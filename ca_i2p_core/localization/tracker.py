@@ -17,16 +17,17 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.covariance import camera_pose_covariance
-from ca_i2p_core.localization.map_crop import crop_map
+from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
 from ca_i2p_core.localization.params import LocalizerParams
 
 NOT_INITIALIZED, TRACKING, LOST = "not_initialized", "tracking", "lost"
+MAP_FILE_FRAME = "map"  # frame of a map read from a file when map_frame is empty (a file names none)
 
 
 class FrameError(ValueError):
@@ -127,18 +128,41 @@ class LocalizerCore:
         self.prior_stamp_ns = 0  # stamp of the frame the last_pose prior came from
         self.prior_covariance: np.ndarray | None = None  # 6x6 of the prior camera pose in its frame
         self.failures = 0
-        self.map_points: np.ndarray | None = None
+        self.map_index: MapIndex | None = None
         self.map_frame = ""
 
+    @property
+    def map_points(self) -> np.ndarray | None:
+        """The map's points (in the index's order), None before a map arrived."""
+        index = self.map_index
+        return None if index is None else index.points
+
     # --- inputs that change the state (executor thread) -------------------------------------------
-    def set_map(self, points: np.ndarray, frame_id: str) -> None:
-        if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-            raise FrameError(f"map: expected (N, 3) finite points, got shape {points.shape}; the map was not replaced")
+    def set_map(self, points: np.ndarray, frame_id: str) -> MapStats:
+        """Index a new map and swap it in. Indexing takes seconds for 10M points and runs outside the
+        lock, so call this off the frame thread: frames keep the map they started with, the next frame
+        gets the new one. Raises FrameError and keeps the old map when the points are not a map."""
+        p = self.params
+        try:
+            index = MapIndex(points, p.map_voxel_m, p.map_global_voxel_m, self.point_budget)
+        except ValueError as err:
+            raise FrameError(f"{err}; the map was not replaced") from None
         with self._lock:
-            self.map_points = np.ascontiguousarray(points, dtype=np.float64)
+            self.map_index = index
             if frame_id != self.map_frame:  # a prior in another frame means nothing here
                 self.prior, self.prior_source, self.prior_covariance = None, "none", None
             self.map_frame = frame_id
+        return index.stats()
+
+    def load_map_file(self, path) -> MapStats:
+        """Read a map file (.pcd ascii / binary, .ply, .npy; non-finite points dropped) and set it as the
+        map in frame ``map_frame`` (MAP_FILE_FRAME when empty). Raises a ValueError naming the file and
+        what was expected; on error the old map is kept."""
+        start = time.perf_counter()
+        points, dropped = read_map(path)
+        load_s = time.perf_counter() - start
+        stats = self.set_map(points, self.params.map_frame or MAP_FILE_FRAME)
+        return replace(stats, source=str(path), dropped=dropped, load_s=load_s)
 
     def set_initial_pose(self, T_cloud_cam: np.ndarray, frame_id: str, covariance: np.ndarray | None = None) -> None:
         """A new prior from an operator: the camera pose in ``frame_id`` and its 6x6 covariance there (x y z
@@ -203,16 +227,16 @@ class LocalizerCore:
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
-            map_points, map_frame, failures = self.map_points, self.map_frame, self.failures
+            index, map_frame, failures = self.map_index, self.map_frame, self.failures
         if p.cloud_mode == "scan":
             return frame.points, frame.cloud_frame, "none"
-        if map_points is None:
+        if index is None:
             raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
         if prior is not None and (prior_frame not in ("", map_frame) or failures >= p.map_global_after_failures):
             prior, source = None, "none"
-        points = crop_map(
-            map_points, prior, frame.K, frame.width, frame.height, p.map_max_range_m, p.map_frustum_margin
-        )
+        if prior is None:
+            return index.global_points, map_frame, source
+        points = index.crop(prior, frame.K, frame.width, frame.height, p.map_max_range_m, p.map_frustum_margin)
         if len(points) == 0:
             raise FrameError(
                 f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
