@@ -208,6 +208,24 @@ class PnPConfig:
 
 
 @dataclass
+class PriorConfig:
+    """A prior pose in matching (``Registrar.register(prior=...)``, ca_i2p_core/pose/prior.py); measurements
+    behind these numbers: docs/prior_matching.md."""
+
+    base_px: float = 8.0  # gate radius floor, pixels, added to the node's projected extent: the 8 px of a
+    # ground-truth correspondence (data.gt_dist_2d); an exact prior keeps 99.97 % of the overlapping pairs (98.2 at 0)
+    sigmas: float = 3.0  # gate radius: this many standard deviations of the node's projection
+    min_depth: float = 0.1  # metres; nodes nearer than this (or behind) under the prior match nothing
+    min_gated_pairs: int = 100  # fewer (image patch, valid node) pairs inside the gate: a failure before the
+    # network runs (a right prior gates 23k-77k on the bench pairs; one that looks away from the cloud, none)
+    fine_gate: bool = True  # also drop fine matches whose pixel lies outside their node's gate
+    max_mahalanobis_quantile: float = 0.999  # chi-square (6 dof) quantile: a PnP pose farther from the
+    # prior (under prior + PnP covariance) is a failure
+    covariance_tolerance: float = 1e-9  # prior_covariance: asymmetry and negative eigenvalues allowed,
+    # relative to its largest entry
+
+
+@dataclass
 class LossConfig:
     l1_cmcf: float = 1.0
     l2_coarse: float = 1.0
@@ -266,6 +284,7 @@ class Config:
     gos: GOSConfig = field(default_factory=GOSConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     metric: MetricConfig = field(default_factory=MetricConfig)

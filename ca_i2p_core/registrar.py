@@ -1,7 +1,8 @@
 """One call for inference: image + intrinsics + cloud -> cloud-to-camera pose. No depth.
 
     reg = Registrar.from_checkpoint(path=None, device="cpu")
-    res = reg.register(image, K, points)
+    res = reg.register(image, K, points)                                   # global: no prior needed
+    res = reg.register(image, K, points, prior=T_cam_cloud, prior_covariance=cov)  # prior-guided
 
 Wrong argument types (an image that is not HxW / HxWx3 uint8, a K that is not an invertible 3x3
 intrinsics matrix, points that are not Nx3) raise ``RegistrationInputError`` (a ValueError) naming
@@ -10,6 +11,11 @@ matches, matches too weak for a reliable pose: the reason then starts with ``pos
 give ``success=False`` with a ``reason``. Non-finite points are dropped and counted; clouds
 above the point budget (``point_budget``: ``data.max_points``, or a caller's lower cap) are subsampled
 deterministically, here and nowhere else.
+
+With a prior pose (``prior`` T_cam_cloud, ``prior_covariance`` 6x6 in ``pose.prior``'s convention, the one
+``covariance`` reports) a node may only match image patches near its projection (``pose.prior``'s gate,
+numbers in ``prior``), and a PnP pose that disagrees with the prior is a failure whose reason starts with
+``PRIOR_REASON``, never a confident wrong pose. Without a prior the result is the global one.
 """
 
 from __future__ import annotations
@@ -23,13 +29,14 @@ import numpy as np
 import torch
 
 from ca_i2p_core.config import Config, get_config
-from ca_i2p_core.geometry import GeometryError, random_subset, validate_intrinsics
+from ca_i2p_core.geometry import GeometryError, project, random_subset, transform, validate_intrinsics, validate_pose
 from ca_i2p_core.matching.coarse import coarse_match
 from ca_i2p_core.matching.fine import Matches, fine_match
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model.inputs import inputs_to, prepare_inputs
 from ca_i2p_core.ops.timing import StageTimer
-from ca_i2p_core.pose.pnp import solve_pnp
+from ca_i2p_core.pose.pnp import PnPResult, solve_pnp
+from ca_i2p_core.pose.prior import Gate, mahalanobis, max_mahalanobis, prior_gate
 
 SUBSAMPLE_SEED = 0
 # RegistrationResult.timings keys of a registration that reached PnP, in pipeline order (seconds)
@@ -44,6 +51,8 @@ STAGES = (
     "pnp",
     "total",
 )
+PRIOR_STAGE = "prior_gate"  # one more timings key of a registration with a prior (before the network)
+PRIOR_REASON = "prior"  # reason prefix of a failure the prior caused (too few pairs in its gate, disagreement)
 
 
 class RegistrationInputError(ValueError):
@@ -67,9 +76,13 @@ class RegistrationResult:
     dropped_points: int = 0  # non-finite input points removed
     used_points: int = 0  # points that went into the network
     warnings: list = field(default_factory=list)
+    reprojection_error_px: float = float("nan")  # median over the PnP inliers (given image's pixels); NaN if failed
+    mode: str = "global"  # "prior" (register got a prior) or "global"
 
 
-def _failed(reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=()) -> RegistrationResult:
+def _failed(
+    reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=(), mode: str = "global"
+) -> RegistrationResult:
     return RegistrationResult(
         np.eye(4),
         False,
@@ -86,6 +99,7 @@ def _failed(reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=(
         dropped,
         used,
         list(notes),
+        mode=mode,
     )
 
 
@@ -116,6 +130,38 @@ def check_points(points) -> np.ndarray:
     return arr
 
 
+def _float_array(value, name: str, shape: str) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise RegistrationInputError(f"{name}: expected a {shape} float array: {err}") from err
+
+
+def check_prior(prior, prior_covariance, cfg_prior) -> tuple[np.ndarray, np.ndarray] | None:
+    """(prior, prior_covariance) as float64 arrays, or None without a prior; one without the other,
+    a prior that is not a finite rigid 4x4 transform or a covariance that is not a finite symmetric
+    positive semi-definite 6x6 matrix raise RegistrationInputError naming the argument."""
+    if prior is None and prior_covariance is None:
+        return None
+    if prior is None or prior_covariance is None:
+        given, missing = ("prior", "prior_covariance") if prior_covariance is None else ("prior_covariance", "prior")
+        raise RegistrationInputError(f"{missing}: required with {given} (a prior pose and its 6x6 covariance)")
+    T, cov = _float_array(prior, "prior", "4x4"), _float_array(prior_covariance, "prior_covariance", "6x6")
+    try:
+        validate_pose(T, what="prior")
+    except GeometryError as err:
+        raise RegistrationInputError(str(err)) from err
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+        raise RegistrationInputError(f"prior_covariance: expected a finite 6x6 matrix, got shape {cov.shape}")
+    tol = cfg_prior.covariance_tolerance * float(np.abs(cov).max())
+    if np.abs(cov - cov.T).max() > tol:
+        raise RegistrationInputError(f"prior_covariance: not symmetric (|C - C^T| = {np.abs(cov - cov.T).max():.3g})")
+    lowest = float(np.linalg.eigvalsh(cov).min())
+    if lowest < -tol:
+        raise RegistrationInputError(f"prior_covariance: not positive semi-definite (eigenvalue {lowest:.3g})")
+    return T, cov
+
+
 def torch_device(device) -> torch.device:
     """``device`` as a torch.device this torch can use; a ValueError naming it otherwise (a CPU-only torch
     asked for cuda, a typo), instead of an assertion deep inside torch at the first tensor."""
@@ -129,14 +175,20 @@ def torch_device(device) -> torch.device:
 
 
 @torch.no_grad()
-def match_features(out: dict, inputs: dict, cfg: Config, timings: dict) -> Matches:
+def match_features(out: dict, inputs: dict, cfg: Config, timings: dict, gate: Gate | None = None) -> Matches:
     """Coarse pairs (GOS or mutual top-k, ``gos.enabled``), then fine matches inside them, from the
-    network's features ``out`` of ``inputs``; stage times go to ``timings`` (coarse_matching, fine_matching)."""
+    network's features ``out`` of ``inputs``; stage times go to ``timings`` (coarse_matching, fine_matching).
+    A prior's ``gate`` restricts the coarse pairs to those it allows and, with ``prior.fine_gate``, the
+    fine matches to pixels inside their node's gate."""
     timer = StageTimer(timings)
+    allowed = None if gate is None else torch.from_numpy(gate.allowed).to(out["patch_feats"].device)
     with torch.autocast(out["patch_feats"].device.type, enabled=False):  # Sinkhorn and scores in float32
-        pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], inputs["node_valid"], cfg)
+        pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], inputs["node_valid"], cfg, allowed)
         timer.lap("coarse_matching")
         matches = fine_match(out["image_fine"], out["point_fine"], inputs, pairs, scores, cfg.matching)
+        if gate is not None and cfg.prior.fine_gate:
+            nodes = inputs["point_node"].cpu().numpy()[matches.point_indices]
+            matches = matches.subset(gate.keeps(matches.pixels, nodes))
     timer.lap("fine_matching")
     return matches
 
@@ -225,42 +277,60 @@ class Registrar:
 
     # ------------------------------------------------------------------------------------------ calls
     def register(
-        self, image: np.ndarray, K: np.ndarray, points: np.ndarray, max_points: int | None = None
+        self,
+        image: np.ndarray,
+        K: np.ndarray,
+        points: np.ndarray,
+        max_points: int | None = None,
+        prior: np.ndarray | None = None,
+        prior_covariance: np.ndarray | None = None,
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
-        The matcher is global: it needs no prior pose. ``max_points`` lowers the point budget. Images larger
-        than ``data.max_image_size`` are registered downscaled; ``pixels`` are in the given image's pixels.
+        Without ``prior`` the matcher is global (``mode`` "global"). With ``prior`` (4x4 T_cam_cloud, the
+        convention of ``transform``) and ``prior_covariance`` (6x6, the convention of ``covariance``: a left
+        perturbation in the camera frame, x y z rx ry rz, m / rad; see ``pose.prior``) the matches are
+        gated around the prior and the pose must agree with it (``mode`` "prior"). ``max_points`` lowers
+        the point budget. Images larger than ``data.max_image_size`` are registered downscaled; ``pixels``
+        are in the given image's pixels.
         """
         start = time.perf_counter()
         timings: dict = {}
+        checked = check_prior(prior, prior_covariance, self.cfg.prior)
+        mode = "global" if checked is None else "prior"
         K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
+
+        def failed(reason: str) -> RegistrationResult:
+            timings["total"] = time.perf_counter() - start
+            return _failed(reason, timings, dropped, len(points), notes, mode)
+
         if inputs is None:
-            timings["total"] = time.perf_counter() - start
             what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
-            return _failed(
-                f"point cloud is {what} after dropping {dropped} non-finite points",
-                timings,
-                dropped,
-                len(points),
-                notes,
-            )
+            return failed(f"point cloud is {what} after dropping {dropped} non-finite points")
         if not bool(inputs["node_valid"].any()):
-            timings["total"] = time.perf_counter() - start
-            return _failed(
+            return failed(
                 f"no point patch has more than {self.cfg.matching.patch_min_points} points: the "
-                f"{len(points)}-point cloud is too sparse",
-                timings,
-                dropped,
-                len(points),
-                notes,
+                f"{len(points)}-point cloud is too sparse"
             )
+        gate = None
+        if checked is not None:
+            t0 = time.perf_counter()
+            gate = prior_gate(inputs, *checked, self.cfg.prior)
+            timings[PRIOR_STAGE] = time.perf_counter() - t0
+            gated = int(gate.allowed[:, inputs["node_valid"].cpu().numpy()].sum())
+            if gated < self.cfg.prior.min_gated_pairs:
+                return failed(
+                    f"{PRIOR_REASON}: only {gated} coarse pairs inside the gate, fewer than "
+                    f"{self.cfg.prior.min_gated_pairs} (prior.min_gated_pairs): the prior does not see this cloud"
+                )
         with torch.inference_mode():
             out = self.model(inputs)
             timings.update(out["timings"])
-            matches = match_features(out, inputs, self.cfg, timings)
+            matches = match_features(out, inputs, self.cfg, timings, gate)
         t0 = time.perf_counter()
         pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
+        if checked is not None:
+            pnp = self._against_prior(pnp, *checked)
         timings["pnp"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
         pixels = matches.pixels if scale is None else (matches.pixels + 0.5) / np.array(scale) - 0.5
@@ -280,6 +350,28 @@ class Registrar:
             dropped,
             len(points),
             notes,
+            _median_error(matches, K, pnp, scale),
+            mode,
+        )
+
+    def _against_prior(self, pnp: PnPResult, prior: np.ndarray, prior_covariance: np.ndarray) -> PnPResult:
+        """``pnp`` as it is; a failure where its pose lies beyond ``prior.max_mahalanobis_quantile`` of the
+        prior (under the prior's and the pose's covariance); a failed one says the prior gated its matches
+        (a wrong prior, too, ends so)."""
+        if not pnp.success:
+            pnp.reason = f"{pnp.reason} (matches inside the {PRIOR_REASON}'s gate: is the prior right?)"
+            return pnp
+        distance = mahalanobis(pnp.transform, prior, prior_covariance, pnp.covariance)
+        limit = max_mahalanobis(self.cfg.prior)
+        if distance <= limit:
+            return pnp
+        return PnPResult(
+            False,
+            np.eye(4),
+            np.zeros_like(pnp.inliers),
+            np.full((6, 6), np.nan),
+            f"{PRIOR_REASON}: the PnP pose disagrees with the prior (Mahalanobis distance {distance:.1f} > "
+            f"{limit:.1f}, the chi-square {self.cfg.prior.max_mahalanobis_quantile:g} quantile of 6 dof)",
         )
 
     def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
@@ -314,3 +406,13 @@ class Registrar:
         )
         o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
         return torch.minimum(o2d, o3d).numpy()
+
+
+def _median_error(matches: Matches, K: np.ndarray, pnp: PnPResult, scale: tuple | None) -> float:
+    """Median reprojection error of the PnP inliers in the given image's pixels (``K`` and ``matches`` are
+    the model image's, ``scale`` its (x, y) scale); NaN without a pose."""
+    if not pnp.success or pnp.num_inliers == 0:
+        return float("nan")
+    uv = project(transform(pnp.transform, matches.points[pnp.inliers]), K)[0]
+    residual = uv - matches.pixels[pnp.inliers]
+    return float(np.median(np.linalg.norm(residual if scale is None else residual / np.array(scale), axis=1)))

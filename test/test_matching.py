@@ -131,6 +131,29 @@ def test_coarse_match_switch_and_invalid_nodes():
         coarse_match(image, points, valid, cfg)
 
 
+@pytest.mark.parametrize("readout", ["off", "mutual_topk", "mutual_argmax", "dustbin"])  # off: top-k, no GOS
+def test_an_allowed_mask_restricts_every_readout_to_its_pairs(readout):
+    """A prior's gate: no pair outside the mask; an all-true mask changes nothing; the planted pairs it allows
+    are still found."""
+    cfg = get_config("compact")
+    cfg.gos.enabled = readout != "off"
+    cfg.gos.readout = readout if readout != "off" else cfg.gos.readout
+    torch.manual_seed(0)
+    image = F.normalize(torch.randn(40, 16), dim=1)
+    points = image[[3, 7, 11, 20, 25]].clone()
+    valid = torch.tensor([True, True, False, True, True])
+    pairs, scores = coarse_match(image, points, valid, cfg)
+    same, same_scores = coarse_match(image, points, valid, cfg, torch.ones(40, 5, dtype=torch.bool))
+    assert torch.equal(pairs, same) and torch.equal(scores, same_scores)
+    allowed = torch.zeros(40, 5, dtype=torch.bool)
+    allowed[0:15, 0:3] = True  # patches 0-14 may match nodes 0-2 only (node 2 is invalid)
+    allowed[18:22, 3] = True
+    gated, _ = coarse_match(image, points, valid, cfg, allowed)
+    assert len(gated) > 0 and bool(allowed[gated[:, 0], gated[:, 1]].all())
+    assert 2 not in gated[:, 1].tolist()
+    assert {(3, 0), (7, 1), (20, 3)} <= {tuple(p) for p in gated.tolist()}
+
+
 def test_fine_match_recovers_planted_pairs():
     """Pixel features = point features for planted pairs; fine matching inside the coarse pair finds them."""
     cfg = get_config("compact")

@@ -36,7 +36,8 @@ def test_result_fields_of_an_untrained_model(registrar, pair):
     m = res.num_correspondences
     assert res.pixels.shape == (m, 2) and res.points.shape == (m, 3) and res.inliers.shape == (m,)
     assert res.scores.shape == (m,) and res.num_inliers == int(res.inliers.sum())
-    assert res.success == (res.reason == "")
+    assert res.success == (res.reason == "") and res.mode == "global"
+    assert np.isnan(res.reprojection_error_px) == (not res.success)
     if not res.success:
         assert np.array_equal(res.transform, np.eye(4))
     assert res.used_points == min(len(pair.points), registrar.cfg.data.max_points) and res.dropped_points == 0
@@ -203,3 +204,5 @@ def test_a_larger_image_of_the_same_view_gives_the_same_pose(shipped, factor):
     rre, rte = rotation_translation_errors(small.transform, res.transform)
     assert rte < 0.05 and rre < 1.0, (rte, rre)
     assert res.pixels[:, 0].max() > w and res.pixels[:, 1].max() > h  # reported in the given image's pixels
+    ratio = res.reprojection_error_px / small.reprojection_error_px  # the given image's pixels too
+    assert 0.7 * factor < ratio < 1.3 * factor, ratio

@@ -6,6 +6,11 @@ GOS solves min_T <T, 1 - S> - eps H(T) by log-domain Sinkhorn, then reads matche
 node), which is what ``gos.readout_threshold`` compares against. With uniform marginals every node must
 take mass, so patches and nodes outside the overlap are matched too; the ``dustbin`` readout adds an
 unmatched row and column (SuperGlue) with similarity ``gos.dustbin_score`` where that mass can go.
+
+An ``allowed`` mask (a prior pose's gate, pose/prior.py) restricts the readout to the pairs it allows:
+candidates are the mutual top-k among allowed pairs only. GOS's plan itself stays the global one: solving
+the transport over allowed pairs only forces the mass of patches outside the overlap onto their few
+allowed nodes, past ``gos.readout_threshold`` (PIR 93.6 vs 98.3 %, and 20 ms more: docs/prior_matching.md).
 """
 
 from __future__ import annotations
@@ -22,8 +27,11 @@ def similarity(image_feats: torch.Tensor, point_feats: torch.Tensor) -> torch.Te
     return torch.exp(-torch.clamp(2.0 - 2.0 * image_feats @ point_feats.t(), min=0.0))
 
 
-def mutual_topk_mask(scores: torch.Tensor, k: int) -> torch.Tensor:
-    """Entries among the k best of their row AND of their column."""
+def mutual_topk_mask(scores: torch.Tensor, k: int, allowed: torch.Tensor | None = None) -> torch.Tensor:
+    """Entries among the k best of their row AND of their column; with ``allowed`` (bool, like scores),
+    allowed entries among the allowed ones (scores must be >= 0: a disallowed entry at -1 never outranks)."""
+    if allowed is not None:
+        return mutual_topk_mask(scores.masked_fill(~allowed, -1.0), k) & allowed
     m, n = scores.shape
     row = torch.zeros_like(scores, dtype=torch.bool)
     row.scatter_(1, scores.topk(min(k, n), dim=1).indices, True)
@@ -45,10 +53,12 @@ def keep_above(candidates: torch.Tensor, values: torch.Tensor, threshold: float,
     return keep.nonzero()
 
 
-def mutual_topk(scores: torch.Tensor, k: int, threshold: float, fallback: int) -> tuple[torch.Tensor, torch.Tensor]:
+def mutual_topk(
+    scores: torch.Tensor, k: int, threshold: float, fallback: int, allowed: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(K, 2) [row, col] pairs that are mutual top-k with score > threshold (at least ``fallback``), and
-    their scores."""
-    pairs = keep_above(mutual_topk_mask(scores, k), scores, threshold, fallback)
+    their scores; with ``allowed``, among the allowed pairs only."""
+    pairs = keep_above(mutual_topk_mask(scores, k, allowed), scores, threshold, fallback)
     return pairs, scores[pairs[:, 0], pairs[:, 1]]
 
 
@@ -91,31 +101,39 @@ def dustbin_plan(scores: torch.Tensor, cfg_gos) -> torch.Tensor:
     return log_sinkhorn(cost, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations, log_a, log_b) * (m + n)
 
 
-def gos(scores: torch.Tensor, cfg_gos, cfg_matching) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """GOS selection: pairs (K, 2), their similarity scores, and the row-normalised plan (M, N)."""
+def gos(
+    scores: torch.Tensor, cfg_gos, cfg_matching, allowed: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """GOS selection: pairs (K, 2), their similarity scores, and the row-normalised plan (M, N); with
+    ``allowed`` (bool, like scores), pairs among the allowed ones only."""
     if cfg_gos.readout not in READOUTS:
         raise ValueError(f"gos.readout must be one of {READOUTS}, got {cfg_gos.readout!r}")
     if cfg_gos.readout == "dustbin":
         plan = dustbin_plan(scores, cfg_gos)
-        candidates = mutual_topk_mask(plan, 1)[:-1, :-1]  # a patch or node whose best is the bin drops out
+        bins_allowed = None if allowed is None else F.pad(allowed, (0, 1, 0, 1), value=True)
+        candidates = mutual_topk_mask(plan, 1, bins_allowed)[:-1, :-1]  # best is the bin: drops out
         plan = plan[:-1, :-1]
     else:
         plan = log_sinkhorn(1.0 - scores, cfg_gos.sinkhorn_epsilon, cfg_gos.sinkhorn_iterations) * scores.shape[0]
-        candidates = mutual_topk_mask(plan, 1 if cfg_gos.readout == "mutual_argmax" else cfg_matching.coarse_topk)
+        k = 1 if cfg_gos.readout == "mutual_argmax" else cfg_matching.coarse_topk
+        candidates = mutual_topk_mask(plan, k, allowed)
     pairs = keep_above(candidates, plan, cfg_gos.readout_threshold, cfg_gos.readout_fallback)
     return pairs, scores[pairs[:, 0], pairs[:, 1]], plan
 
 
-def coarse_match(image_feats, point_feats, point_valid, cfg) -> tuple[torch.Tensor, torch.Tensor]:
-    """Coarse pairs (K, 2) = [image patch, node] indices and their scores; invalid nodes never match."""
+def coarse_match(image_feats, point_feats, point_valid, cfg, allowed=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Coarse pairs (K, 2) = [image patch, node] indices and their scores; invalid nodes never match, nor
+    pairs outside ``allowed`` (P, Nn) bool when given (a prior's gate)."""
     valid_idx = point_valid.nonzero()[:, 0]
     if len(valid_idx) == 0 or len(image_feats) == 0:
         return torch.zeros((0, 2), dtype=torch.long, device=image_feats.device), image_feats.new_zeros(0)
     scores = similarity(image_feats.float(), point_feats[valid_idx].float())  # float32 also under AMP
+    if allowed is not None:
+        allowed = allowed[:, valid_idx]
     if cfg.gos.enabled:
-        pairs, pair_scores, _ = gos(scores, cfg.gos, cfg.matching)
+        pairs, pair_scores, _ = gos(scores, cfg.gos, cfg.matching, allowed)
     else:
         m = cfg.matching
-        pairs, pair_scores = mutual_topk(scores, m.coarse_topk, m.coarse_threshold, m.coarse_fallback)
+        pairs, pair_scores = mutual_topk(scores, m.coarse_topk, m.coarse_threshold, m.coarse_fallback, allowed)
     pairs = torch.stack([pairs[:, 0], valid_idx[pairs[:, 1]]], 1)
     return pairs, pair_scores

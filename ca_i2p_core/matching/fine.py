@@ -24,6 +24,17 @@ class Matches:
     def __len__(self) -> int:
         return len(self.pixels)
 
+    def subset(self, keep: np.ndarray) -> Matches:
+        """The matches where ``keep`` (M,) bool is True; the coarse pairs unchanged."""
+        return Matches(
+            self.pixels[keep],
+            self.points[keep],
+            self.point_indices[keep],
+            self.scores[keep],
+            self.patch_pairs,
+            self.patch_scores,
+        )
+
 
 def _mutual_topk_batched(sim: torch.Tensor, k: int) -> torch.Tensor:
     b, m, n = sim.shape
