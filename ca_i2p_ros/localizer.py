@@ -86,10 +86,11 @@ class _Rate:
 
 
 class _WorkQueue:
-    """What the worker does next: the newest pending map, then the newest /initialpose, then the newest
-    frame. Putting an item over an untaken one of its kind replaces it (``put`` says so)."""
+    """What the worker does next: the map file (map_path), the newest pending map, then the newest
+    initial pose, then the newest frame. Putting an item over an untaken one of its kind replaces it
+    (``put`` says so)."""
 
-    KINDS = ("map", "initial_pose", "frame")
+    KINDS = ("map_file", "map", "initial_pose", "frame")
 
     def __init__(self):
         self._cond = threading.Condition()
@@ -187,6 +188,7 @@ class LocalizerLogic:
         self._worker: threading.Thread | None = None
         self._image_frame = ""  # worker: frame_id of the last image (the camera frame for TF lookups)
         self._pending_initial_pose = None  # worker: an initial pose waiting for the first image's frame
+        self._map_stats = None  # the MapStats of the map in use, for diagnostics
         self._lock = threading.Lock()  # the members below: both threads touch them
         self.stats = dict.fromkeys(STAT_KEYS, 0)
         self.rates = {k: _Rate() for k in ("image", "camera_info", "points", "processed")}
@@ -247,6 +249,7 @@ class LocalizerLogic:
             self.get_logger().error(f"configure failed: {type(err).__name__}: {err}")
             return False
         self.core = LocalizerCore(registrar, p)
+        self._map_stats = None
         self.tf = TransformBuffer(p.tf_cache_s)
         self.last_image_time = self.last_image_stamp = None  # a new configuration has had no input yet
         with self._lock:  # a new configuration starts its counts afresh
@@ -295,6 +298,8 @@ class LocalizerLogic:
             p.diagnostics_period_s, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
         self._work_queue = _WorkQueue()
+        if p.cloud_mode == "map" and p.map_path:  # loaded and indexed on the worker, before any frame
+            self._work_queue.put("map_file", p.map_path)
         self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
         self._worker.start()
         self._publish_status()
@@ -470,14 +475,24 @@ class LocalizerLogic:
     def _set_map(self, msg) -> None:
         try:
             cloud = mt_cloud.cloud_to_numpy(msg)
-            self.core.set_map(cloud.points, str(msg.header.frame_id))
+            stats = self.core.set_map(cloud.points, str(msg.header.frame_id))
         except ValueError as err:
             self._warn("map", f"map on {self.resolve_topic_name('points')} rejected: {err}")
             return
+        self._map_stats = stats
         self.get_logger().info(
             f"map received: {len(cloud.points)} points in frame {msg.header.frame_id!r}"
             + (f" ({cloud.dropped} non-finite dropped)" if cloud.dropped else "")
+            + f"; {stats.summary()}"
         )
+
+    def _load_map_file(self, path: str) -> None:
+        try:
+            self._map_stats = stats = self.core.load_map_file(path)
+        except ValueError as err:  # the node keeps running and takes a map from 'points' instead
+            self.get_logger().error(f"map_path: {err}; waiting for a map on {self.resolve_topic_name('points')}")
+            return
+        self.get_logger().info(f"{stats.summary()}; frame {self.core.map_frame!r}")
 
     def _set_initial_pose(self, item: tuple) -> None:
         """An initial pose: (message, where it came from). /initialpose and ~/set_pose carry the robot's pose
@@ -571,7 +586,9 @@ class LocalizerLogic:
                 continue
             kind, msg = item
             try:
-                if kind == "map":
+                if kind == "map_file":
+                    self._load_map_file(msg)
+                elif kind == "map":
                     self._set_map(msg)
                 elif kind == "initial_pose":
                     self._set_initial_pose(msg)
@@ -770,8 +787,19 @@ class LocalizerLogic:
             values["prior_position_sigma_m"] = f"{np.sqrt(np.max(np.diag(core.prior_covariance)[:3])):.3f}"
         if self.p.cloud_mode == "map":
             values["map_points"] = str(0 if core.map_points is None else len(core.map_points))
+            stats = self._map_stats
+            if stats is not None:
+                values |= {
+                    "map_source": stats.source or "topic",
+                    "map_cells": str(stats.cells),
+                    "map_global_points": str(stats.global_points),
+                    "map_index_mib": f"{stats.nbytes / 2**20:.1f}",
+                    "map_load_s": f"{stats.load_s:.3f}",
+                    "map_build_s": f"{stats.build_s:.3f}",
+                }
             if core.prior is None:
-                values["search"] = "no prior: registering against a subsample of the whole map"
+                size = f"its {stats.global_points}-point downsample" if stats is not None else "a subsample"
+                values["search"] = f"no prior: registering against the whole map ({size})"
         return values
 
     def _input_age(self) -> float | None:

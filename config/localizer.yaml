@@ -30,6 +30,14 @@
     # map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is
     # searched
     map_global_after_failures: 3
+    # map mode: a map file (.pcd ascii / binary, .ply, .npy) loaded at configure, in frame map_frame (empty:
+    # 'map'); a map on 'points' replaces it; empty = wait for the map on 'points'
+    map_path: ''
+    # map mode: cell size of the map's spatial index (a frame's crop tests only the cells it can see)
+    map_voxel_m: 0.5
+    # map mode: finest grid of the map's downsample searched without a prior; coarsened in sqrt(2) steps
+    # while it keeps at least the point budget
+    map_global_voxel_m: 0.025
     # tracking: a pose farther from the last one than this speed allows (+ jump_margin_m) is not published,
     # state lost; 0 = no check
     max_speed_m_s: 3.0

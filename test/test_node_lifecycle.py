@@ -384,3 +384,33 @@ def test_an_error_in_a_transition_goes_back_to_unconfigured(tmp_path, monkeypatc
         node.shutdown()
         node.destroy_node()
         context.try_shutdown()
+
+
+def test_map_path_is_loaded_and_indexed_without_a_map_topic(tmp_path):
+    """map_path (issue 15): a map file is read and indexed on the worker at configure, its size and
+    timings in /diagnostics, with nothing on the map topic."""
+    import numpy as np
+
+    from msg_tools.pointcloud import cloud_to_numpy
+
+    path = tmp_path / "map.npy"
+    np.save(path, cloud_to_numpy(bag_frames("redkitchen_map")[0][MAP]).points)
+    domain = new_domain()
+    params = {"cloud_mode": "map", "map_path": str(path), "diagnostics_period_s": 0.2, "input_timeout_s": 0.0}
+    node = NodeProcess(domain, params, {"points": "/nobody/points"}, log_dir=tmp_path)
+    peer = Peer(domain)
+    try:
+        diag = watch_diagnostics(peer, NODE)
+        got = wait_until(
+            lambda: next((d for d in diag if d.get("map_source") == str(path)), None),
+            120,
+            "diagnostics of the map file",
+            peer.spin,
+            node.proc,
+        )
+        assert got["map_points"] == MAP_POINTS and int(got["map_cells"]) > 0, got
+        assert float(got["map_build_s"]) < 5 and "its " in got["search"], got
+        assert f"map from {path}: {MAP_POINTS} points" in node.log()
+    finally:
+        peer.close()
+        assert node.stop() == 0, node.log()[-3000:]

@@ -149,7 +149,7 @@ class LocalizerCore:
             raise FrameError(f"{err}; the map was not replaced") from None
         with self._lock:
             self.map_index = index
-            if frame_id != self.map_frame:  # a prior in another frame means nothing here
+            if self.prior_frame not in ("", frame_id):  # a prior in another frame means nothing here
                 self.prior, self.prior_source, self.prior_covariance = None, "none", None
             self.map_frame = frame_id
         return index.stats()
