@@ -765,6 +765,7 @@ class LocalizerLogic:
             "state": core.state,
             "cloud_mode": self.p.cloud_mode,
             "prior": core.prior_source,
+            "mode": out.mode if out else "none",  # how the last frame matched: prior (tracking) or global
             **{k: str(v) for k, v in stats.items()},
             "frames_unsynced": str(self.sync.unsynced),
             "rate_hz": f"{rates['processed']:.2f}",

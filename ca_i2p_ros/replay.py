@@ -28,7 +28,17 @@ from ca_i2p_core.figures import trajectory_figure
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.scoring import Result, format_summary, score
 from msg_tools.errors import BagDamagedError
-from msg_tools.replay import NODE, bag_layout, ground_truth, loss_lines, replay_source, run_direct, write_record
+from msg_tools.replay import (
+    NODE,
+    InitialPose,
+    bag_layout,
+    ground_truth,
+    initial_pose_from_truth,
+    loss_lines,
+    replay_source,
+    run_direct,
+    write_record,
+)
 from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC
 
 # the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/
@@ -64,6 +74,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="step over the bag's damaged MCAP chunks (CRC mismatch) and score the intact messages; "
         "the summary says how many chunks and messages were lost (without it a damaged bag stops the replay)",
+    )
+    parser.add_argument(
+        "--initial-pose",
+        choices=("none", "gt"),
+        default="none",
+        help="gt: send the first frame's ground-truth pose as /initialpose before playback, as an operator "
+        "would in RViz (default none: the node starts without a prior)",
+    )
+    parser.add_argument("--initial-sigma-m", type=float, default=0.1, help="--initial-pose: position spread (m)")
+    parser.add_argument("--initial-sigma-deg", type=float, default=5.0, help="--initial-pose: rotation spread (deg)")
+    parser.add_argument(
+        "--no-prior",
+        action="store_true",
+        help="register every frame globally (prior_matching:=false): the prior only crops the map; to "
+        "compare with tracking on the same bag",
     )
     parser.add_argument(
         "--timeout", type=float, default=120.0, help="seconds to wait for the node to start, and for one frame's result"
@@ -170,7 +195,22 @@ class _Collector:
             self.spin(0.05)
 
 
-def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int, int, list, dict]:
+def _send_initial_pose(col: _Collector, initial: InitialPose, timeout: float, proc) -> None:
+    """/initialpose as RViz sends it, and wait until the node's diagnostics say it is the prior."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from ca_i2p_ros import qos
+    from msg_tools.poses import pose_with_covariance_stamped
+
+    pub = col.node.create_publisher(PoseWithCovarianceStamped, "/initialpose", qos.INITIAL_POSE)
+    col.wait(lambda: pub.get_subscription_count() > 0, timeout, "the localizer to subscribe to /initialpose", proc)
+    pub.publish(pose_with_covariance_stamped(initial.T_cloud_cam, initial.covariance, initial.frame_id, 0, "rclpy"))
+    col.wait(lambda: col.diag.get("prior") == "initialpose", timeout, "the localizer to take the initial pose", proc)
+
+
+def run_dds(
+    bag_path, layout: dict, node_params: dict, args, initial: InitialPose | None = None
+) -> tuple[dict, int, int, list, dict]:
     env = dds_environment()
     os.environ.update(
         {
@@ -192,6 +232,8 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
             "the localizer to start, subscribe and publish its state",
             proc,
         )
+        if initial is not None:
+            _send_initial_pose(col, initial, args.timeout, proc)
 
         # --fast: the node publishes one state per processed frame, success or not, after its pose. Frame k's
         # result is the k-th state since startup; counting from the last wait instead would let frame k-1's
@@ -239,6 +281,8 @@ def run_dds(bag_path, layout: dict, node_params: dict, args) -> tuple[dict, int,
 
 def _params_from_args(args, layout: dict) -> dict:
     params = {"cloud_mode": layout["cloud_mode"], "input_qos": "reliable"}
+    if args.no_prior:
+        params["prior_matching"] = "false"
     if args.checkpoint:
         params["checkpoint"] = str(Path(args.checkpoint).resolve())
     for item in args.param:
@@ -261,11 +305,14 @@ def run(args) -> int:
         node_params = _params_from_args(args, layout)
         params = LocalizerParams.from_strings(node_params)  # what the node runs with, --param included
         truth = ground_truth(source.path, layout, params)
+        initial = None
+        if args.initial_pose == "gt":
+            initial = initial_pose_from_truth(truth, args.initial_sigma_m, args.initial_sigma_deg)
         if args.direct:
-            results, played, failed, outcomes = run_direct(source.path, layout, params)
+            results, played, failed, outcomes = run_direct(source.path, layout, params, initial)
             recorded, how, diag = [], "direct (no DDS)", {}
         else:
-            results, played, failed, recorded, diag = run_dds(source.path, layout, node_params, args)
+            results, played, failed, recorded, diag = run_dds(source.path, layout, node_params, args, initial)
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
     except BagDamagedError as err:  # exit 2: the bag's bytes are not what was recorded
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)
@@ -278,6 +325,9 @@ def run(args) -> int:
         summary["stages_s"] = stage_times_of(diag)
     if source.loss:
         summary["bag_loss"] = source.loss
+    how += "".join(
+        [", initial pose: ground truth" if initial is not None else "", ", --no-prior" if args.no_prior else ""]
+    )
     title = f"ca-i2p replay {bag_path.name} ({layout['cloud_mode']} mode, {how})"
     print("\n".join([format_summary(summary, title), *loss_lines(source.loss)]))
     if args.json:

@@ -27,9 +27,19 @@
     # map mode: the crop's frustum is widened by this fraction of the image size on every side, for the
     # prior's error
     map_frustum_margin: 0.25
-    # map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is
-    # searched
+    # after this many failures in a row the prior is dropped: matching runs without it and, in map mode,
+    # the whole map (its global downsample) is searched
     map_global_after_failures: 3
+    # use the prior pose (last pose, /initialpose) in matching: correspondences are gated around it and a pose
+    # that disagrees with it is refused; false = every frame is registered globally (the prior only crops the map)
+    prior_matching: true
+    # a last pose's position spread grows by this much per second until the next frame (m/s)
+    prior_growth_m_s: 0.5
+    # the same for its rotation (deg/s)
+    prior_growth_deg_s: 30.0
+    # a pose whose PnP inliers have a median reprojection error above this (pixels) is not published (the
+    # inlier threshold is 8 px; right poses on the sample bags: 4.6-5.3 px); 0 = no check
+    max_reprojection_error_px: 6.0
     # map mode: a map file (.pcd ascii / binary, .ply, .npy) loaded at configure, in frame map_frame (empty:
     # 'map'); a map on 'points' replaces it; empty = wait for the map on 'points'
     map_path: ''

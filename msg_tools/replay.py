@@ -111,10 +111,31 @@ def ground_truth(bag_path, layout: dict, params: LocalizerParams) -> dict[int, T
     return out
 
 
-def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, int, int, list]:
-    """The node's processing on every synchronized frame of the bag, in order, in this process.
-    Returns (results by stamp, frames played, frames failed, outcomes)."""
-    from ca_i2p_core.localization.tracker import Frame, LocalizerCore, undistort
+@dataclass
+class InitialPose:
+    """An operator's initial pose for a replay: the camera pose, its frame, its 6x6 covariance there."""
+
+    T_cloud_cam: np.ndarray
+    frame_id: str
+    covariance: np.ndarray
+
+
+def initial_pose_from_truth(truth: dict[int, Truth], sigma_m: float, sigma_deg: float) -> InitialPose:
+    """The first frame's ground truth as an initial pose with the given spread (``--initial-pose gt``: what
+    an operator clicking in RViz would give, more precisely)."""
+    if not truth:
+        raise ValueError("--initial-pose gt: the bag has no frame with a ground-truth pose")
+    first = truth[min(truth)]
+    spread = [sigma_m**2] * 3 + [np.deg2rad(sigma_deg) ** 2] * 3
+    return InitialPose(first.T_cloud_cam, first.cloud_frame, np.diag(spread))
+
+
+def run_direct(
+    bag_path, layout: dict, params: LocalizerParams, initial: InitialPose | None = None
+) -> tuple[dict, int, int, list]:
+    """The node's processing on every synchronized frame of the bag, in order, in this process, with
+    ``initial`` set before the first frame. Returns (results by stamp, frames played, frames failed, outcomes)."""
+    from ca_i2p_core.localization.tracker import Frame, LocalizerCore, camera_image
     from ca_i2p_core.registrar import Registrar
 
     core = LocalizerCore(Registrar.from_checkpoint(params.checkpoint or None, device=params.device), params)
@@ -124,10 +145,13 @@ def run_direct(bag_path, layout: dict, params: LocalizerParams) -> tuple[dict, i
         if s.from_map and s.points is not current_map:
             core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
             current_map = s.points
+        if initial is not None and played == 1:
+            core.set_initial_pose(initial.T_cloud_cam, initial.frame_id, initial.covariance)
+        image, K = camera_image(s.image, s.camera, params.rectified)
         frame = Frame(
             s.stamp_ns,
-            undistort(s.image, s.camera),
-            s.K,
+            image,
+            K,
             s.camera.width,
             s.camera.height,
             None if s.from_map else np.asarray(s.points, dtype=np.float64),

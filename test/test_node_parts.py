@@ -266,3 +266,14 @@ def test_parameters_use_their_ros_names():
         LocalizerParams.from_ros({"initial_pose.sigma_xy": -1.0})
     limits = LocalizerParams.constraints()
     assert limits["tf_mode"].startswith("one of ['auto'") and limits["sync_queue_size"] == "> 0"
+
+
+def test_registration_covariance_inverts_the_published_one():
+    from ca_i2p_core.localization.covariance import registration_covariance
+
+    T_cam_cloud = _pose([0.3, -0.5, 1.1], [0.4, -1.0, 2.0])
+    A = np.random.default_rng(3).normal(size=(6, 6))
+    cov_cam = A @ A.T * 1e-2 + np.eye(6) * 1e-2  # well above the floors
+    cov_cloud = camera_pose_covariance(T_cam_cloud, cov_cam, 1e-9, 1e-9)
+    back = registration_covariance(geo.invert(T_cam_cloud), cov_cloud)
+    np.testing.assert_allclose(back, cov_cam, rtol=1e-5, atol=1e-9)

@@ -109,8 +109,9 @@ def test_initial_pose_replaces_the_prior(registrar, samples):
 def test_a_pose_no_camera_could_reach_is_not_published(registrar, samples):
     """Two real views of the map a few tens of cm apart, the second stamped 1 ms after the first: the
     registration is right, but no camera moves that fast, so it is refused and the state is lost
-    (issue 13, the plausibility gate); with the true time between them it is published."""
-    core = _core(registrar, samples)
+    (issue 13, the plausibility gate); with the true time between them it is published. Global matching:
+    with the prior in matching, the gate around the last pose already refuses such a view."""
+    core = _core(registrar, samples, prior_matching=False)
     first, _ = _first_good(core, samples)
     later = next(s for s in samples if np.linalg.norm(s.T_cloud_cam[:3, 3] - first.T_cloud_cam[:3, 3]) > 0.3)
     hurried = Frame(
@@ -128,3 +129,36 @@ def test_a_pose_no_camera_could_reach_is_not_published(registrar, samples):
     core.reset()
     _first_good(core, [first])
     assert core.process(_frame(later)).success  # its own stamp: plausible
+
+
+# --- tracking: the prior in matching (issue 14) ---------------------------------------------------------
+def test_tracking_matches_with_the_prior_and_each_pose_is_right(registrar, samples):
+    core = _core(registrar, samples)
+    s, first = _first_good(core, samples)
+    assert first.mode == "global"  # nothing known yet
+    for t in samples[samples.index(s) + 1 :]:
+        out = core.process(_frame(t))
+        assert out.success and out.mode == "prior" and out.prior == "last_pose", out.reason
+        assert np.linalg.norm(out.T_cloud_cam[:3, 3] - t.T_cloud_cam[:3, 3]) < 0.25
+
+
+def test_a_prior_1m_off_fails_clearly_then_global_registration_recovers(registrar, samples):
+    """An initial pose 1 m off with a 5 cm spread gives a failure naming the prior, never a pose; after
+    map_global_after_failures failures the prior is dropped and the frame localizes globally."""
+    core = _core(registrar, samples, map_global_after_failures=2)
+    s = samples[0]
+    wrong = s.T_cloud_cam.copy()
+    wrong[:3, 3] += [1.0, 0.0, 0.0]
+    core.set_initial_pose(wrong, s.cloud_frame, np.diag([0.05**2] * 3 + [np.deg2rad(3) ** 2] * 3))
+    for _ in range(2):
+        out = core.process(_frame(s))
+        assert not out.success and out.mode == "prior" and "prior" in out.reason, out.reason
+    out = core.process(_frame(s))
+    assert out.mode == "global" and out.prior == "none"
+    assert out.success and np.linalg.norm(out.T_cloud_cam[:3, 3] - s.T_cloud_cam[:3, 3]) < 0.15, out.reason
+
+
+def test_without_prior_matching_every_frame_matches_globally(registrar, samples):
+    core = _core(registrar, samples, prior_matching=False)
+    modes = [core.process(_frame(t)).mode for t in samples]
+    assert modes == ["global"] * len(samples)

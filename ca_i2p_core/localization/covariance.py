@@ -62,3 +62,15 @@ def offset_pose_covariance(cov: np.ndarray, R_cloud_cam: np.ndarray, t_cam_body:
     J[:3, 3:] = -skew
     out = J @ np.asarray(cov, dtype=np.float64) @ J.T
     return 0.5 * (out + out.T)
+
+
+def registration_covariance(T_cloud_cam: np.ndarray, cov_cloud: np.ndarray) -> np.ndarray:
+    """The inverse of ``camera_pose_covariance``: a camera pose's 6x6 covariance in the cloud frame (position
+    and left rotation perturbation, as PoseWithCovariance) -> the registrar's covariance of T_cam_cloud (left
+    perturbation in the camera frame). To first order both blocks turn by R_cloud_cam^T (the signs of the
+    inverse cancel in the product)."""
+    R_t = np.asarray(T_cloud_cam, dtype=np.float64)[:3, :3].T
+    M = np.zeros((6, 6))
+    M[:3, :3] = M[3:, 3:] = R_t
+    out = M @ np.asarray(cov_cloud, dtype=np.float64) @ M.T
+    return 0.5 * (out + out.T)

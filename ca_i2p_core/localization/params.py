@@ -14,6 +14,9 @@ CLOUD_MODES = ("scan", "map")
 # read every frame, so a change takes effect at the next one; everything else is read once at configure
 RUNTIME_PARAMETERS = (
     "min_inliers",
+    "max_reprojection_error_px",
+    "prior_growth_m_s",
+    "prior_growth_deg_s",
     "max_speed_m_s",
     "max_turn_rate_deg_s",
     "jump_margin_m",
@@ -34,6 +37,9 @@ POSITIVE = (
     "diagnostics_period_s",
 )
 NON_NEGATIVE = (
+    "prior_growth_m_s",
+    "prior_growth_deg_s",
+    "max_reprojection_error_px",
     "max_speed_m_s",
     "max_turn_rate_deg_s",
     "jump_margin_m",
@@ -90,7 +96,24 @@ class LocalizerParams:
         "image size on every side, for the prior's error",
     )
     map_global_after_failures: int = _p(
-        3, "map mode: after this many failures in a row the prior is dropped and the whole map (subsampled) is searched"
+        3,
+        "after this many failures in a row the prior is dropped: matching runs without it and, in map mode, "
+        "the whole map (its global downsample) is searched",
+    )
+    prior_matching: bool = _p(
+        True,
+        "use the prior pose (last pose, /initialpose) in matching: correspondences are gated around it and a "
+        "pose that disagrees with it is refused; false = every frame is registered globally (the prior only "
+        "crops the map)",
+    )
+    prior_growth_m_s: float = _p(
+        0.5, "a last pose's position spread grows by this much per second until the next frame (m/s)"
+    )
+    prior_growth_deg_s: float = _p(30.0, "the same for its rotation (deg/s)")
+    max_reprojection_error_px: float = _p(
+        6.0,
+        "a pose whose PnP inliers have a median reprojection error above this (pixels) is not published "
+        "(the inlier threshold is 8 px; right poses on the sample bags: 4.6-5.3 px); 0 = no check",
     )
     map_path: str = _p(
         "",

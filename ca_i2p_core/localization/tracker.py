@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.localization.covariance import camera_pose_covariance
+from ca_i2p_core.localization.covariance import camera_pose_covariance, registration_covariance
 from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
 from ca_i2p_core.localization.params import LocalizerParams
 
@@ -58,6 +58,7 @@ class Outcome:
     num_inliers: int = 0
     num_correspondences: int = 0
     prior: str = "none"  # none | last_pose | initialpose
+    mode: str = "global"  # how the registration matched: "prior" (gated by the prior) or "global"
     points_used: int = 0
     bad_input: bool = False
     kind: str = ""  # what failed, for throttling: the error's class, "registration", "gate", "discarded"
@@ -221,37 +222,61 @@ class LocalizerCore:
             self.failures = 0
 
     # --- one frame (worker thread) ------------------------------------------------------------------
-    def _inputs(self, frame: Frame) -> tuple[np.ndarray | None, str, str]:
-        """The cloud to register against, its frame, and where the prior that cropped it came from (scan
-        mode: the frame's own points, None for a frame without any, which the registrar rejects)."""
+    def _prior(self, frame: Frame, cloud_frame: str) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """(T_cam_cloud prior, its covariance in the registrar's convention, source) for this frame, or
+        (None, None, "none"): no prior, one in another frame, or too many failures in a row (global search).
+        A last pose's covariance grows with the time since it (prior_growth_*): the camera has moved."""
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
-            index, map_frame, failures = self.map_index, self.map_frame, self.failures
+            cov, stamp, failures = self.prior_covariance, self.prior_stamp_ns, self.failures
+        if prior is None or prior_frame not in ("", cloud_frame) or failures >= p.map_global_after_failures:
+            return None, None, "none"
+        if cov is None or not np.any(cov):  # unknown (many tools send zeros): the initial pose's default spread
+            sigma_rad = p.initial_pose_yaw_sigma_rad
+            cov = np.diag([p.initial_pose_position_sigma_m**2] * 3 + [sigma_rad**2] * 3)
+        floors = [p.covariance_floor_position_m2] * 3 + [p.covariance_floor_rotation_rad2] * 3
+        cov = cov + np.diag(floors)  # never an exact prior
+        if source == "last_pose":
+            dt = abs(frame.stamp_ns - stamp) / 1e9
+            growth = [(p.prior_growth_m_s * dt) ** 2] * 3 + [np.deg2rad(p.prior_growth_deg_s * dt) ** 2] * 3
+            cov = cov + np.diag(growth)
+        return prior, registration_covariance(geo.invert(prior), cov), source
+
+    def _inputs(self, frame: Frame, prior: np.ndarray | None, source: str) -> tuple[np.ndarray | None, str]:
+        """The cloud to register against and its frame (scan mode: the frame's own points, None for a
+        frame without any, which the registrar rejects; map mode: the crop around the prior)."""
+        p = self.params
+        with self._lock:
+            index, map_frame = self.map_index, self.map_frame
         if p.cloud_mode == "scan":
-            return frame.points, frame.cloud_frame, "none"
+            return frame.points, frame.cloud_frame
         if index is None:
             raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
-        if prior is not None and (prior_frame not in ("", map_frame) or failures >= p.map_global_after_failures):
-            prior, source = None, "none"
         if prior is None:
-            return index.global_points, map_frame, source
+            return index.global_points, map_frame
         points = index.crop(prior, frame.K, frame.width, frame.height, p.map_max_range_m, p.map_frustum_margin)
         if len(points) == 0:
             raise FrameError(
                 f"map mode: no map point lies in the camera frustum within {p.map_max_range_m} m "
                 f"of the prior ({source}); is the prior in the map frame {map_frame!r}?"
             )
-        return points, map_frame, source
+        return points, map_frame
 
     def process(self, frame: Frame) -> Outcome:
-        start = time.perf_counter()
+        start, p = time.perf_counter(), self.params
         with self._lock:
             generation = self._generation
         try:
             validate_frame(frame, self.params)
-            points, cloud_frame, source = self._inputs(frame)
-            result = self.registrar.register(frame.image, frame.K, points, max_points=self.params.max_points)
+            cloud_frame = self.map_frame if p.cloud_mode == "map" else frame.cloud_frame
+            prior, prior_cov, source = self._prior(frame, cloud_frame)
+            points, cloud_frame = self._inputs(frame, prior, source)
+            if not p.prior_matching:  # the prior only crops the map; matching is global
+                prior = prior_cov = None
+            result = self.registrar.register(
+                frame.image, frame.K, points, max_points=p.max_points, prior=prior, prior_covariance=prior_cov
+            )
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
             return Outcome(
                 frame.stamp_ns,
@@ -268,6 +293,7 @@ class LocalizerCore:
             state=self.state,
             cloud_frame=cloud_frame,
             prior=source,
+            mode=str(getattr(result, "mode", "global")),
             points_used=int(result.used_points),
             num_inliers=int(result.num_inliers),
             num_correspondences=int(result.num_correspondences),
@@ -275,19 +301,23 @@ class LocalizerCore:
             inlier_mask=getattr(result, "inliers", None),
             timings=dict(getattr(result, "timings", {}) or {}),
         )
-        good = bool(result.success) and out.num_inliers >= self.params.min_inliers
+        good = bool(result.success) and out.num_inliers >= p.min_inliers
+        reprojection = float(getattr(result, "reprojection_error_px", 0.0))
+        if not result.success:
+            out.reason, out.kind = str(result.reason or "registration failed"), "registration"
+        elif not good:
+            out.reason, out.kind = f"{out.num_inliers} PnP inliers, fewer than min_inliers = {p.min_inliers}", "gate"
+        elif p.max_reprojection_error_px > 0 and reprojection > p.max_reprojection_error_px:
+            good, out.kind = False, "gate"
+            out.reason = (
+                f"median inlier reprojection error {reprojection:.1f} px, more than max_reprojection_error_px "
+                f"{p.max_reprojection_error_px:g}: the inliers barely fit this pose"
+            )
         if good:
             try:
                 T_cam_cloud = geo.validate_pose(result.transform, atol=1e-3, what="registered pose")
             except geo.GeometryError as err:
                 good, out.reason, out.kind = False, str(err), "gate"
-        elif not result.success:
-            out.reason, out.kind = str(result.reason or "registration failed"), "registration"
-        else:
-            out.reason, out.kind = (
-                f"{out.num_inliers} PnP inliers, fewer than min_inliers = {self.params.min_inliers}",
-                "gate",
-            )
         with self._lock:
             jump = self._jump(T_cam_cloud, frame.stamp_ns, cloud_frame) if good else ""
             if generation != self._generation:
