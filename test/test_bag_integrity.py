@@ -115,13 +115,17 @@ def test_our_bags_carry_crcs_that_the_mcap_package_validates(tmp_path, compressi
             list(StreamReader(f, validate_crcs=True).records)
 
 
-def test_bags_without_crcs_still_read(written):
-    with BagReader(SHIPPED) as reader:  # written before the writer recorded CRCs: every CRC 0
+def test_bags_without_crcs_still_read(tmp_path, monkeypatch):
+    from msg_tools import bag_writer
+
+    monkeypatch.setattr(bag_writer, "fill_crcs", lambda path: None)  # as rosbags' Writer alone: every CRC 0
+    old = real_bag(tmp_path / "old", frames=4)
+    with BagReader(old) as reader:
         [check] = reader.integrity
-        assert check.chunks == 0 and check.unchecked == len(chunks(mcap_of(SHIPPED))) == 5
+        assert check.chunks == 0 and check.unchecked == len(chunks(mcap_of(old))) > 0
         assert check.sections == {"data section": "not recorded", "summary": "not recorded"}
         assert not reader.damage and reader.loss == {}
-        assert sum(1 for _ in reader.messages(decode=False)) == reader.message_count == 20
+        assert sum(1 for _ in reader.messages(decode=False)) == reader.message_count > 0
 
 
 @pytest.mark.parametrize("compression", ["zstd", "none"])

@@ -113,7 +113,7 @@ class _Registrar:
     def point_budget(self, max_points=None):
         return BUDGET
 
-    def register(self, image, K, points, max_points=None):
+    def register(self, image, K, points, max_points=None, prior=None, prior_covariance=None):
         self.clouds.append(points)
         if self.during:
             self.during()

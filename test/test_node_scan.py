@@ -28,7 +28,7 @@ from _dds import (
     watch_diagnostics,
 )
 
-from ca_i2p_core.registrar import STAGES
+from ca_i2p_core.registrar import PRIOR_STAGE, STAGES
 
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
 NODE = "/ca_i2p_localizer"
@@ -478,7 +478,8 @@ def test_poses_carry_the_image_stamp_and_are_within_10cm_with_tf_and_covariance(
     times = {k: v for k, v in diag.items() if k.startswith("time_")}
     for stage in ("pnp", "point_backbone", "total"):
         assert f"time_{stage}_median_s" in times and f"time_{stage}_p90_s" in times, f"{stage}: {sorted(times)}"
-    assert set(times) <= {f"time_{s}_{q}_s" for s in STAGES for q in ("median", "p90")}, sorted(times)
+    known = (*STAGES, PRIOR_STAGE)  # the prior gate's time once the node tracks
+    assert set(times) <= {f"time_{s}_{q}_s" for s in known for q in ("median", "p90")}, sorted(times)
     for key in (k for k in times if k.endswith("_median_s")):
         median, p90 = float(times[key]), float(times[key.replace("_median_s", "_p90_s")])
         assert 0 <= median <= p90, f"{key}: {median}, p90 {p90}"
