@@ -12,10 +12,12 @@ Threads:
   stamp, counts them, and hands work to the worker: it converts nothing and looks nothing up, so a large
   map or a slow TF never delays an image callback; ``~/reset`` is answered at once (a frame being
   registered meanwhile is discarded by the core's generation check);
-- one worker thread takes, in this order, the newest pending map, the newest pending /initialpose and
-  the newest synchronized frame, converts and registers it, and publishes the outcome. A frame replaced
-  before the worker takes it is dropped and counted; frames never queue behind a slow registration.
-Counters, rates, latencies and the last outcome are shared by both threads under ``self._lock``.
+- the frame worker takes the newest pending initial pose, then the newest synchronized frame, converts
+  and registers it, and publishes the outcome. A frame replaced before the worker takes it is dropped and
+  counted; frames never queue behind a slow registration;
+- the map worker converts and indexes the map file (map_path) and then the newest map from 'points' (a
+  10M-point map takes seconds): frames go on with the old map meanwhile and the core swaps it atomically.
+Counters, rates, latencies and the last outcome are shared by the threads under ``self._lock``.
 """
 
 from __future__ import annotations
@@ -86,13 +88,11 @@ class _Rate:
 
 
 class _WorkQueue:
-    """What the worker does next: the map file (map_path), the newest pending map, then the newest
-    initial pose, then the newest frame. Putting an item over an untaken one of its kind replaces it
-    (``put`` says so)."""
+    """What a worker does next: the pending item of the first of its ``kinds`` that has one. Putting an
+    item over an untaken one of its kind replaces it (``put`` says so)."""
 
-    KINDS = ("map_file", "map", "initial_pose", "frame")
-
-    def __init__(self):
+    def __init__(self, kinds: tuple[str, ...]):
+        self.kinds = kinds
         self._cond = threading.Condition()
         self._items: dict = {}
         self._closed = False
@@ -108,7 +108,7 @@ class _WorkQueue:
         with self._cond:
             if not self._items and not self._closed:
                 self._cond.wait(timeout)
-            for kind in self.KINDS:
+            for kind in self.kinds:
                 if kind in self._items:
                     return kind, self._items.pop(kind)
             return None
@@ -134,6 +134,14 @@ class _WorkQueue:
 
 
 PARAMETERS = "the initial_pose.* parameters"
+
+
+FRAME_WORK = ("initial_pose", "frame")  # the frame worker's queue, in the order it takes them
+MAP_WORK = ("map_file", "map")  # the map worker's
+STOPPED = {  # worker thread name -> what /diagnostics says when it has died
+    "ca_i2p_registration": "the registration worker thread has stopped: no frame is processed",
+    "ca_i2p_map": "the map worker thread has stopped: no new map is taken",
+}
 
 
 def initial_pose_message(p: LocalizerParams) -> PoseWithCovarianceStamped:
@@ -184,8 +192,9 @@ class LocalizerLogic:
         self._reset_srv = self._diag_timer = self._tf_timer = None
         self._path: deque = deque()  # ~/path's poses (bounded by path_max_poses at configure)
         self._map_odom: tuple | None = None  # (T_map_odom, map frame, odom frame) to republish (map_odom)
-        self._work_queue = _WorkQueue()
-        self._worker: threading.Thread | None = None
+        self._work_queue = _WorkQueue(FRAME_WORK)
+        self._map_queue = _WorkQueue(MAP_WORK)
+        self._workers: list[threading.Thread] = []  # the frame worker and the map worker
         self._image_frame = ""  # worker: frame_id of the last image (the camera frame for TF lookups)
         self._pending_initial_pose = None  # worker: an initial pose waiting for the first image's frame
         self._map_stats = None  # the MapStats of the map in use, for diagnostics
@@ -297,11 +306,15 @@ class LocalizerLogic:
         self._diag_timer = self.create_timer(
             p.diagnostics_period_s, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
-        self._work_queue = _WorkQueue()
-        if p.cloud_mode == "map" and p.map_path:  # loaded and indexed on the worker, before any frame
-            self._work_queue.put("map_file", p.map_path)
-        self._worker = threading.Thread(target=self._work, name="ca_i2p_registration", daemon=True)
-        self._worker.start()
+        self._work_queue, self._map_queue = _WorkQueue(FRAME_WORK), _WorkQueue(MAP_WORK)
+        if p.cloud_mode == "map" and p.map_path:  # loaded and indexed on the map worker
+            self._map_queue.put("map_file", p.map_path)
+        self._workers = [
+            threading.Thread(target=self._work, args=(queue,), name=name, daemon=True)
+            for queue, name in ((self._work_queue, "ca_i2p_registration"), (self._map_queue, "ca_i2p_map"))
+        ]
+        for worker in self._workers:
+            worker.start()
         self._publish_status()
         self.get_logger().info(
             f"configured: cloud_mode {p.cloud_mode}, tf_mode {p.tf_mode}, input_qos "
@@ -387,10 +400,11 @@ class LocalizerLogic:
         self._stop_worker()
 
     def _stop_worker(self) -> None:
-        if self._worker is not None:
-            self._work_queue.close()
-            self._worker.join(timeout=30)
-            self._worker = None
+        self._work_queue.close()
+        self._map_queue.close()
+        for worker in self._workers:
+            worker.join(timeout=30)
+        self._workers = []
 
     # --- inputs (executor thread) ------------------------------------------------------------------
     def _add(self, topic: str, msg) -> None:
@@ -463,7 +477,7 @@ class LocalizerLogic:
     def _on_map(self, msg) -> None:
         with self._lock:
             self.rates["points"].tick()
-        self._work_queue.put("map", msg)  # converted on the worker: a map can be millions of points
+        self._map_queue.put("map", msg)  # converted on the map worker: a map can be millions of points
 
     def _on_initial_pose(self, msg) -> None:
         self._work_queue.put("initial_pose", (msg, "/initialpose"))  # its TF lookup runs on the worker
@@ -579,9 +593,9 @@ class LocalizerLogic:
     def _camera_frame(self, image_frame: str) -> str:
         return self.p.camera_frame or image_frame or "camera_optical_frame"
 
-    def _work(self) -> None:
-        while not self._work_queue.closed:
-            item = self._work_queue.take()
+    def _work(self, queue: _WorkQueue) -> None:
+        while not queue.closed:
+            item = queue.take()
             if item is None:
                 continue
             kind, msg = item
@@ -823,8 +837,9 @@ class LocalizerLogic:
             level, message = DiagnosticStatus.STALE, f"{message}; no image for {age:.1f} s"
         if not self.active:  # a deactivated lifecycle node: configured, subscribed to nothing
             level, message = DiagnosticStatus.WARN, f"inactive (lifecycle): no input is processed; {message}"
-        if self._worker is not None and not self._worker.is_alive():
-            level, message = DiagnosticStatus.ERROR, "the registration worker thread has stopped: no frame is processed"
+        stopped = [STOPPED[w.name] for w in self._workers if not w.is_alive()]
+        if stopped:
+            level, message = DiagnosticStatus.ERROR, "; ".join(stopped)
         status = DiagnosticStatus(
             level=level,
             name=f"{self.get_name()}: localization",

@@ -204,6 +204,6 @@ def test_case1_a_dead_worker_is_reported_as_error(inprocess, monkeypatch):
 
     monkeypatch.setattr(threading, "excepthook", lambda args: None)  # the thread's death is the point
     monkeypatch.setattr(node._work_queue, "take", dying)
-    wait_until(lambda: not node._worker.is_alive(), 10, "the worker to stop")
+    wait_until(lambda: not node._workers[0].is_alive(), 10, "the worker to stop")
     diag = next_diagnostics(env["got"]["diag"], env["peer"], None, what="diagnostics after the worker died")
     assert diag["_message"] == "the registration worker thread has stopped: no frame is processed", diag

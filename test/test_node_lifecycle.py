@@ -377,9 +377,9 @@ def test_an_error_in_a_transition_goes_back_to_unconfigured(tmp_path, monkeypatc
         monkeypatch.setattr(node, "_activate", lambda: (_ for _ in ()).throw(RuntimeError("injected")))
         assert node.trigger_activate() == TransitionCallbackReturn.ERROR
         assert node._state_machine.current_state[1] == "unconfigured"
-        assert node.core is None and node._worker is None and not node._pubs, "on_error released the node"
+        assert node.core is None and node._workers == [] and not node._pubs, "on_error released the node"
         assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        assert node._worker.is_alive()
+        assert all(w.is_alive() for w in node._workers)
     finally:
         node.shutdown()
         node.destroy_node()
