@@ -172,7 +172,8 @@ class LocalizerCore:
         if covariance is not None:
             covariance = np.asarray(covariance, dtype=np.float64)
             if covariance.shape != (6, 6) or not np.all(np.isfinite(covariance)):
-                raise FrameError(f"initial pose covariance: expected a finite 6x6 matrix, got shape {covariance.shape}")
+                what = f"shape {covariance.shape}" if covariance.shape != (6, 6) else "non-finite entries"
+                raise FrameError(f"initial pose covariance: expected a finite 6x6 matrix, got {what}")
         with self._lock:
             self._generation += 1
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
