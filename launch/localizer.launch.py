@@ -28,7 +28,8 @@ OVERRIDES = (
     "map_frame",
     "base_frame",
     "odom_frame",
-)
+    "map_path",
+)  # string parameters only: a launch argument is text (set others in params_file)
 
 
 def _node(context):
