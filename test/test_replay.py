@@ -112,3 +112,16 @@ def test_missing_bag_is_a_clear_error(tmp_path):
         timeout=120,
     )
     assert run.returncode == 1 and "no such bag" in run.stderr
+
+
+def test_initial_pose_gt_seeds_the_prior_the_same_way_direct_and_over_dds(tmp_path):
+    """--initial-pose gt (issue 14): over DDS the replay waits until the node reports the prior from
+    /initialpose (or fails); both paths then give the same poses."""
+    shipped_checkpoint()
+    direct = _replay(tmp_path, "direct_gt", "--direct", "--initial-pose", "gt")
+    dds = _replay(tmp_path, "dds_gt", "--fast", "--initial-pose", "gt")
+    assert direct["RR"] >= 75.0 and dds["RR"] >= 75.0
+    a, b = _poses(tmp_path / "direct_gt_bag"), _poses(tmp_path / "dds_gt_bag")
+    assert set(a) == set(b) and a
+    for stamp, T in a.items():
+        np.testing.assert_allclose(b[stamp][:3, 3], T[:3, 3], atol=1e-3)
