@@ -71,6 +71,12 @@ class AugmentConfig:
     noise_sigma: tuple = (1.0, 6.0)  # Gaussian noise sigma, grey levels of 255
     jpeg_prob: float = 0.3
     jpeg_quality: tuple = (30, 90)  # JPEG re-encoding quality
+    # novel view (data/novel_view.py): the frame's depth points re-rendered from a virtual camera; off until
+    # it is shown to help cross-scene RR (docs/results.md)
+    novel_view_prob: float = 0.0
+    novel_view_deg: float = 20.0  # orbit angle about the pivot at the median depth, degrees +- this
+    novel_view_shift_m: float = 0.1  # camera shift sigma per axis, metres
+    novel_view_min_valid: float = 0.3  # share of pixels that must get a point, else the frame is kept
     # view: image + depth + K + pose change together
     zoom_prob: float = 0.5
     zoom_range: tuple = (1.0, 1.3)  # scale, then a random crop back to the input size

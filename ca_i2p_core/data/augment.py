@@ -33,26 +33,26 @@ _YIQ_TO_RGB = np.linalg.inv(_RGB_TO_YIQ)
 _NORMAL = ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
 
 
-def _draw(rng: np.random.Generator, prob: float) -> bool:
+def draw(rng: np.random.Generator, prob: float) -> bool:
     return bool(rng.random() < prob)
 
 
-def _uniform(rng: np.random.Generator, bounds) -> float:
+def uniform(rng: np.random.Generator, bounds) -> float:
     return float(rng.uniform(bounds[0], bounds[1]))
 
 
 def _color(img: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
     """Brightness, contrast, saturation, hue on a float32 (H, W, 3) image (0-255)."""
-    if _draw(rng, cfg.brightness_prob):
-        img *= np.float32(1.0 + _uniform(rng, (-cfg.brightness, cfg.brightness)))
-    if _draw(rng, cfg.contrast_prob):
+    if draw(rng, cfg.brightness_prob):
+        img *= np.float32(1.0 + uniform(rng, (-cfg.brightness, cfg.brightness)))
+    if draw(rng, cfg.contrast_prob):
         mean = img.mean()
-        img = (img - mean) * np.float32(1.0 + _uniform(rng, (-cfg.contrast, cfg.contrast))) + mean
-    if _draw(rng, cfg.saturation_prob):
+        img = (img - mean) * np.float32(1.0 + uniform(rng, (-cfg.contrast, cfg.contrast))) + mean
+    if draw(rng, cfg.saturation_prob):
         gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)[..., None]
-        img = gray + (img - gray) * np.float32(1.0 + _uniform(rng, (-cfg.saturation, cfg.saturation)))
-    if _draw(rng, cfg.hue_prob):
-        a = np.radians(_uniform(rng, (-cfg.hue_deg, cfg.hue_deg)))
+        img = gray + (img - gray) * np.float32(1.0 + uniform(rng, (-cfg.saturation, cfg.saturation)))
+    if draw(rng, cfg.hue_prob):
+        a = np.radians(uniform(rng, (-cfg.hue_deg, cfg.hue_deg)))
         rot = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
         img = img @ (_YIQ_TO_RGB @ rot @ _RGB_TO_YIQ).T.astype(np.float32)
     return img
@@ -74,17 +74,17 @@ def photometric(image: np.ndarray, rng: np.random.Generator, cfg) -> np.ndarray:
             f"photometric augmentation: expected an (H, W, 3) uint8 RGB image, got {image.dtype} {image.shape}"
         )
     out = np.clip(_color(image.astype(np.float32), rng, cfg), 0, 255).astype(np.uint8)
-    if _draw(rng, cfg.gamma_prob):
-        gamma = np.exp(_uniform(rng, np.log(cfg.gamma)))  # log-uniform: as likely darker as brighter
+    if draw(rng, cfg.gamma_prob):
+        gamma = np.exp(uniform(rng, np.log(cfg.gamma)))  # log-uniform: as likely darker as brighter
         out = cv2.LUT(out, (255.0 * (np.arange(256) / 255.0) ** gamma + 0.5).astype(np.uint8))
-    if _draw(rng, cfg.blur_prob):
-        out = cv2.GaussianBlur(out, (0, 0), _uniform(rng, cfg.blur_sigma))
-    if _draw(rng, cfg.motion_blur_prob):
+    if draw(rng, cfg.blur_prob):
+        out = cv2.GaussianBlur(out, (0, 0), uniform(rng, cfg.blur_sigma))
+    if draw(rng, cfg.motion_blur_prob):
         out = cv2.filter2D(out, -1, _motion_kernel(rng, cfg))
-    if _draw(rng, cfg.noise_prob):
+    if draw(rng, cfg.noise_prob):
         noise = _NORMAL[rng.integers(0, len(_NORMAL), out.shape, dtype=np.uint16)]
-        out = cv2.add(out, noise * np.float32(_uniform(rng, cfg.noise_sigma)), dtype=cv2.CV_8U)  # saturating
-    if _draw(rng, cfg.jpeg_prob):
+        out = cv2.add(out, noise * np.float32(uniform(rng, cfg.noise_sigma)), dtype=cv2.CV_8U)  # saturating
+    if draw(rng, cfg.jpeg_prob):
         quality = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
         _, buf = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
         decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
@@ -112,8 +112,8 @@ def warp_view(
     """Random zoom / crop and in-plane rotation; None when neither was drawn (nothing changes)."""
     if image.shape[:2] != depth.shape:
         raise ValueError(f"view augmentation: image {image.shape[:2]} and depth {depth.shape} differ in size")
-    zoom = _uniform(rng, cfg.zoom_range) if _draw(rng, cfg.zoom_prob) else 1.0
-    roll = _uniform(rng, (-cfg.rotation_deg, cfg.rotation_deg)) if _draw(rng, cfg.rotation_prob) else 0.0
+    zoom = uniform(rng, cfg.zoom_range) if draw(rng, cfg.zoom_prob) else 1.0
+    roll = uniform(rng, (-cfg.rotation_deg, cfg.rotation_deg)) if draw(rng, cfg.rotation_prob) else 0.0
     if zoom == 1.0 and roll == 0.0:
         return None
     h, w = depth.shape
@@ -143,20 +143,20 @@ def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random
     n = len(points)
     keep = np.ones(n, bool)
     changed = False
-    if _draw(rng, cfg.density_prob) and n:
+    if draw(rng, cfg.density_prob) and n:
         keep = np.zeros(n, bool)
-        keep[geo.random_subset(n, max(1, round(_uniform(rng, cfg.density_keep) * n)), rng)] = True
+        keep[geo.random_subset(n, max(1, round(uniform(rng, cfg.density_keep) * n)), rng)] = True
         changed = True
-    if _draw(rng, cfg.dropout_prob) and n:
+    if draw(rng, cfg.dropout_prob) and n:
         floor = (1.0 - cfg.dropout_max_share) * keep.sum()  # the balls remove at most this share
         for _ in range(int(rng.integers(cfg.dropout_balls[0], cfg.dropout_balls[1] + 1))):
             centre = points[rng.choice(np.nonzero(keep)[0])]
-            inside = np.sum((points - centre) ** 2, axis=1) < _uniform(rng, cfg.dropout_radius) ** 2
+            inside = np.sum((points - centre) ** 2, axis=1) < uniform(rng, cfg.dropout_radius) ** 2
             if (keep & ~inside).sum() >= floor:  # else skip this ball
                 keep &= ~inside
                 changed = True
     out = points[keep] if not keep.all() else points
-    if _draw(rng, cfg.depth_noise_prob) and len(out):
+    if draw(rng, cfg.depth_noise_prob) and len(out):
         centre = geo.invert(cloud_to_image)[:3, 3]  # camera centre in the cloud frame
         ray = out.astype(np.float64) - centre
         dist = np.linalg.norm(ray, axis=1, keepdims=True)

@@ -15,6 +15,8 @@ A sample is a dict of tensors (batch size 1, as in the paper)::
 
 Augmentation (training only), in this order, all drawn from the sample's seeded rng:
 
+0. ``novel_view.novel_view`` (``cfg.augment.novel_view_*``): the frame re-rendered from a virtual camera
+   near the real one; image, depth and ``cloud_to_image`` change together;
 1. ``augment.warp_view`` (``cfg.augment``): zoom / crop and camera roll; image, depth, K and
    ``cloud_to_image`` change together;
 2. ``augment.augment_cloud``: density change, ball dropout, noise along the camera rays (after the
@@ -44,6 +46,7 @@ from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import Config
 from ca_i2p_core.data import augment as aug
 from ca_i2p_core.data import ground_truth as gt
+from ca_i2p_core.data.novel_view import novel_view
 from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
 from ca_i2p_core.ops.images import image_tensor
 
@@ -105,11 +108,14 @@ class PairDataset(Dataset):
         changed = False
         if augmented:
             assert rng is not None  # augmented implies train
+            novel = novel_view(image, depth, K, transform, rng, self.cfg.augment)
+            if novel is not None:
+                image, depth, K, transform = novel.image, novel.depth, novel.K, novel.cloud_to_image
             view = aug.warp_view(image, depth, K, transform, rng, self.cfg.augment)
             if view is not None:
                 image, depth, K, transform = view.image, view.depth, view.K, view.cloud_to_image
             points, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment)
-            changed = view is not None or cloud_changed
+            changed = novel is not None or view is not None or cloud_changed
         cache_file = None
         if self.cache and not changed and (keep is None or not self.train):
             cache_file = gt.cache_path(
