@@ -56,16 +56,18 @@ def splat(colors: np.ndarray, points: np.ndarray, K: np.ndarray, shape: tuple[in
     front = z > 1e-3
     uv, z, colors = uv[front], z[front], colors[front]
     base, nearest = np.floor(uv).astype(np.int64), np.rint(uv).astype(np.int64)
-    cells, depths, sources = [], [], []
+    cell_parts: list[np.ndarray] = []
+    depth_parts: list[np.ndarray] = []
+    source_parts: list[np.ndarray] = []
     for du in range(SPLAT):
         for dv in range(SPLAT):
             u, v = base[:, 0] + du, base[:, 1] + dv
             inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
             own = (u == nearest[:, 0]) & (v == nearest[:, 1])  # the pixel the point projects into
-            cells.append(v[inside] * w + u[inside])
-            depths.append((z * np.where(own, 1.0, 1.0 + FOOTPRINT_PENALTY))[inside])
-            sources.append(np.nonzero(inside)[0])
-    cells, depths, sources = np.concatenate(cells), np.concatenate(depths), np.concatenate(sources)
+            cell_parts.append(v[inside] * w + u[inside])
+            depth_parts.append((z * np.where(own, 1.0, 1.0 + FOOTPRINT_PENALTY))[inside])
+            source_parts.append(np.nonzero(inside)[0])
+    cells, depths, sources = np.concatenate(cell_parts), np.concatenate(depth_parts), np.concatenate(source_parts)
     # one int64 sort key, cell-major, then depth in 0.1 mm steps (one argsort: 4x faster than lexsort)
     key = cells * DEPTH_STEPS + np.minimum(depths * 1e4, DEPTH_STEPS - 1).astype(np.int64)
     order = np.argsort(key)
