@@ -186,6 +186,15 @@ def backproject(depth: np.ndarray, K: np.ndarray, pixels: np.ndarray | None = No
     return np.stack([x, y, z], axis=1), np.stack([u, v], axis=1)
 
 
+def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
+    """A rotation about a uniformly random axis by an angle uniform in [0, max_deg] (Rodrigues)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(rng.uniform(0.0, max_deg))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
 def random_subset(n: int, cap: int, rng=0) -> np.ndarray:
     """Sorted indices of ``cap`` of ``n`` items drawn without replacement (all ``n`` when n <= cap).
     ``rng``: a seed (the same seed picks the same items every time) or a numpy Generator."""

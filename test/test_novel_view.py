@@ -55,7 +55,7 @@ def test_the_new_pose_is_exact(frame):
         assert 0.3 < np.count_nonzero(view.depth) / depth.size < 0.9  # holes left as they are
         points, _ = geo.backproject(view.depth, K)
         near = tree.query(geo.transform(geo.invert(view.cloud_to_image), points[::10]))[0]
-        assert np.median(near) < 0.003 and np.percentile(near, 95) < 0.006  # measured 1.5 / 3.4 mm
+        assert np.median(near) < 0.003 and np.percentile(near, 95) < 0.006  # measured 1.2-1.4 / 2.4-3.0 mm
         # read with the frame's old pose, the same depth misses the surface by centimetres
         stale = tree.query(geo.transform(geo.invert(T), points[::10]))[0]
         assert np.median(stale) > 0.02

@@ -51,18 +51,10 @@ from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
 from ca_i2p_core.ops.images import image_tensor
 
 
-def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.radians(rng.uniform(0.0, max_deg))
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-
-
 def augment(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, data_cfg):
     """Move the cloud by A (rotation about its centroid + translation) and return (points', T @ A^-1)."""
     c = points.mean(axis=0).astype(np.float64)
-    R = random_rotation(rng, data_cfg.aug_rotation_deg)
+    R = geo.random_rotation(rng, data_cfg.aug_rotation_deg)
     t = rng.normal(scale=data_cfg.aug_translation_sigma, size=3)
     A = geo.make_pose(R, c + t - R @ c)
     moved = geo.transform(A, points.astype(np.float64))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.data.augment import draw, uniform
+from ca_i2p_core.data.augment import draw
 
 SPLAT = 2  # footprint side in pixels
 # footprint pixels other than a point's own lose depth ties by this share of their depth, so a pixel keeps
@@ -37,13 +37,9 @@ class NovelView:
 
 
 def orbit(rng: np.random.Generator, pivot: np.ndarray, max_deg: float, shift_sigma: float) -> np.ndarray:
-    """T (4, 4) old camera -> virtual camera: a rotation about ``pivot`` by an angle uniform in
-    [-max_deg, max_deg] about a random axis, then a Gaussian shift."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.radians(uniform(rng, (-max_deg, max_deg)))
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    """T (4, 4) old camera -> virtual camera: a rotation about ``pivot`` by up to ``max_deg`` about a random
+    axis, then a Gaussian shift."""
+    R = geo.random_rotation(rng, max_deg)
     t = pivot - R @ pivot + rng.normal(scale=shift_sigma, size=3)
     return geo.make_pose(R, t)
 
@@ -68,7 +64,7 @@ def splat(colors: np.ndarray, points: np.ndarray, K: np.ndarray, shape: tuple[in
             depth_parts.append((z * np.where(own, 1.0, 1.0 + FOOTPRINT_PENALTY))[inside])
             source_parts.append(np.nonzero(inside)[0])
     cells, depths, sources = np.concatenate(cell_parts), np.concatenate(depth_parts), np.concatenate(source_parts)
-    # one int64 sort key, cell-major, then depth in 0.1 mm steps (one argsort: 4x faster than lexsort)
+    # one int64 sort key, cell-major, then depth in 0.1 mm steps (one argsort instead of a lexsort of two)
     key = cells * DEPTH_STEPS + np.minimum(depths * 1e4, DEPTH_STEPS - 1).astype(np.int64)
     order = np.argsort(key)
     sorted_cells = cells[order]
