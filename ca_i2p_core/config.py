@@ -255,6 +255,9 @@ class TrainConfig:
     epochs: int = 20
     batch_size: int = 1
     seed: int = 0
+    # no gradient for a pretrained image encoder: features learnt on many scenes are not rewritten by the
+    # one or two rooms a run trains on (its decoder, the point side and the matching heads still learn)
+    freeze_image_encoder: bool = False
 
 
 @dataclass

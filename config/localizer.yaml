@@ -16,8 +16,9 @@
     sync_slop_s: 0.02
     # messages kept per input topic while waiting for partners
     sync_queue_size: 10
-    # fewest PnP inliers for a pose to be published; fewer -> no pose, state lost
-    min_inliers: 20
+    # fewest PnP inliers for a pose to be published, above the registration's own floor (the checkpoint's
+    # pnp.min_inliers, 40 in the shipped one); fewer -> no pose, state lost; 0 = that floor only
+    min_inliers: 0
     # points handed to the model; 0 = the model's own point budget
     max_points: 0
     # scan clouds with more points are rejected with a warning

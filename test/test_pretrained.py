@@ -196,3 +196,40 @@ def test_fresh_training_run_starts_from_the_weights_and_records_them(sevenscenes
     tuned_sd = read_checkpoint(tuned / "last.pt")["state_dict"]
     assert torch.equal(tuned_sd[key], start[key])
     assert train(tmp_path / "bad", "--encoder", "resnet", "--pretrained", "efficientnet_lite0") == 2
+
+
+def test_a_frozen_encoder_keeps_the_published_weights_while_the_rest_learns(sevenscenes_root, tmp_path, capsys):
+    pairs = build_tiny_pairs(sevenscenes_root, tmp_path / "pairs")
+    base = ["train", "--config", "compact", "--data-root", str(pairs / "data"), "--resume"]
+    base += ["--metadata", str(pairs / "metadata" / "train.pkl"), "--num-workers", "0", "--no-progress"]
+    base += ["--threads", "1", "--set", "train.freeze_image_encoder=true", "--out", str(tmp_path / "run")]
+    assert cli([*base, "--pretrained", "xfeat", "--max-steps", "0"]) == 0
+    start = read_checkpoint(tmp_path / "run" / "last.pt")["state_dict"]
+    assert cli([*base, "--max-steps", "2"]) == 0
+    trained = read_checkpoint(tmp_path / "run" / "last.pt")
+    assert trained["training_state"]["step"] == 2
+    file = torch.load(pe.weights_path(pe.PRETRAINED["xfeat"]), map_location="cpu", weights_only=True)
+    key = "image_backbone.encoder.stage3.0.conv.weight"
+    assert torch.equal(trained["state_dict"][key], file["block3.0.layer.0.weight"])
+    encoder = [k for k in start if k.startswith("image_backbone.encoder.")]
+    assert encoder and all(torch.equal(start[k], trained["state_dict"][k]) for k in encoder)
+    decoder = [k for k in start if k.startswith("image_backbone.") and k not in encoder and k.endswith("weight")]
+    assert decoder and any(not torch.equal(start[k], trained["state_dict"][k]) for k in decoder)
+    base[base.index(str(tmp_path / "run"))] = str(tmp_path / "scratch")
+    assert cli(base) == 2
+    assert "train.freeze_image_encoder=true needs a pretrained image encoder" in capsys.readouterr().err
+
+
+STAGES = sorted((Path(__file__).resolve().parents[1] / "checkpoints").glob("*.pt"))
+
+
+@pytest.mark.parametrize("path", STAGES, ids=[p.name for p in STAGES])
+def test_training_stage_checkpoints_load_and_name_their_weights(path):
+    """checkpoints/*.pt (starting points for --init): each loads strict into the model its config builds,
+    names the published weights its encoder started from, and is listed in checkpoints/README.md."""
+    ckpt = read_checkpoint(path)
+    model = CAI2P(ckpt["config"])
+    load_into_model(model, ckpt["state_dict"], ckpt["config"])
+    pretrained = ckpt["metadata"]["training"]["pretrained"]
+    assert pretrained["licence"] and pretrained["package"] == pe.PRETRAINED[ckpt["config"].image.pretrained]["package"]
+    assert f"`{path.name}`" in (path.parent / "README.md").read_text()

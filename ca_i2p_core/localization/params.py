@@ -86,7 +86,11 @@ class LocalizerParams:
     )
     sync_slop_s: float = _p(0.02, "largest stamp difference between an image and its camera_info / scan cloud")
     sync_queue_size: int = _p(10, "messages kept per input topic while waiting for partners")
-    min_inliers: int = _p(20, "fewest PnP inliers for a pose to be published; fewer -> no pose, state lost")
+    min_inliers: int = _p(
+        0,
+        "fewest PnP inliers for a pose to be published, above the registration's own floor (the checkpoint's "
+        "pnp.min_inliers, 40 in the shipped one); fewer -> no pose, state lost; 0 = that floor only",
+    )
     max_points: int = _p(0, "points handed to the model; 0 = the model's own point budget")
     max_cloud_points: int = _p(1000000, "scan clouds with more points are rejected with a warning")
     map_max_range_m: float = _p(6.0, "map mode: farthest map point kept in the frustum crop around the prior")
