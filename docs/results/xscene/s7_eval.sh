@@ -1,5 +1,5 @@
 #!/bin/bash
-# eval7.sh CKPT TAG: ca-i2p eval --max-pairs 40 on in-scene, apt0 and hololens; JSON into docs/results/xscene/s7_TAG_*.json
+# s7_eval.sh CKPT TAG: ca-i2p eval --max-pairs 40 on in-scene, apt0 and hololens; JSON into docs/results/xscene/s7_TAG_*.json
 cd "$(dirname "$0")/../../.."  # the repository root
 M=work/pairs_xscene/metadata
 for set in redkitchen_val apt0 hololens; do
