@@ -124,15 +124,14 @@ def default_threads(num_workers: int, world_size: int = 1) -> int:
     return max(1, (os.cpu_count() or 1) // world_size - num_workers)
 
 
-def freeze_encoder(model: CAI2P) -> None:
+def freeze_encoder(model: CAI2P, cfg: Config) -> None:
     """No gradient for the image encoder (``train.freeze_image_encoder``); only a pretrained one makes sense."""
-    backbone = model.image_backbone
-    if backbone.encoder_name == "resnet":
+    if not cfg.image.pretrained:
         raise ValueError(
             "train.freeze_image_encoder=true needs a pretrained image encoder (--pretrained xfeat or "
-            "efficientnet_lite0, or --init from such a run); the resnet encoder starts random"
+            f"efficientnet_lite0, or --init from such a run); this {cfg.image.encoder} encoder starts random"
         )
-    for p in backbone.encoder.parameters():
+    for p in model.image_backbone.encoder.parameters():
         p.requires_grad_(False)
 
 
@@ -246,7 +245,7 @@ class Trainer:
         if self.pretrained and not (opts.resume or opts.init):
             load_pretrained(self.model.image_backbone, cfg.image)
         if cfg.train.freeze_image_encoder:
-            freeze_encoder(self.model)
+            freeze_encoder(self.model, cfg)
         self.model = self.model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.train.lr_decay)
