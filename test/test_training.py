@@ -134,6 +134,7 @@ def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
     # resume: 4 training pairs = 4 steps an epoch, so it runs steps 3 and 4, then closes the epoch
     assert cli(_train_args(pairs, out, "--resume", "--epochs", "1")) == 0
     assert [r["step"] for r in _rows(out / "train_log.csv")] == ["1", "2", "3", "4"]
+    assert {r["scene"] for r in _rows(out / "train_log.csv")} == {"redkitchen"}  # per-scene loss curves read it
     state = read_checkpoint(out / "last.pt")
     ts = state["training_state"]
     assert (ts["step"], ts["epoch"], ts["step_in_epoch"]) == (4, 1, 0)

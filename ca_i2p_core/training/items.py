@@ -10,7 +10,8 @@ from ca_i2p_core.ops.tensors import to_numpy
 
 
 def training_item(sample: dict, cfg) -> dict:
-    """A ``PairDataset`` sample -> {"inputs": prepare_inputs(...), "gt": the keys ``CAI2P.loss`` reads}.
+    """A ``PairDataset`` sample -> {"inputs": prepare_inputs(...), "gt": the keys ``CAI2P.loss`` reads,
+    "scene": the sample's scene name (train_log.csv records it, for per-scene loss curves)}.
 
     The patch overlaps of the coarse loss depend on geometry only, so they are computed here (in the
     DataLoader worker) as gt["overlap_2d"], gt["overlap_3d"] (P, Nn) tensors."""
@@ -21,4 +22,4 @@ def training_item(sample: dict, cfg) -> dict:
     gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(
         inputs, gt["corr_pixels"], gt["corr_points"], gt["depth"], cfg.matching.patch_pixel_stride
     )
-    return {"inputs": inputs, "gt": gt}
+    return {"inputs": inputs, "gt": gt, "scene": str(sample["scene"])}

@@ -8,7 +8,7 @@ Run directory layout (``--out``):
     epoch_NNN.pt      weights at the end of each epoch
     best.pt           weights with the best validation RR so far (ties: higher IR) on the cross-scene set
                       when one is given (a scene the run never trains on), else on the in-scene set
-    train_log.csv     one row per optimizer step (loss terms, lr, seconds)
+    train_log.csv     one row per optimizer step (loss terms, lr, seconds, the scene(s) it drew)
     val_log.csv       one row per validation set and validation (RR, IR, FMR, PIR, RRE, RTE, latency)
     curves.png        loss and validation RR against step, redrawn after each validation
 
@@ -274,7 +274,7 @@ class Trainer:
         if self.dist.is_main:
             self.train_log = CsvLog(
                 self.out / "train_log.csv",
-                ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped"],
+                ["step", "epoch", "lr", *[f"loss_{k}" for k in LOSS_KEYS], "seconds", "skipped", "scene"],
                 resume_step,
             )
             self.val_log = CsvLog(
@@ -410,12 +410,13 @@ class Trainer:
             if len(micro) < bs:
                 continue
             losses = self._optimizer_step(micro)
+            scenes = "+".join(sorted({item["scene"] for item in micro}))
             micro = []
             seconds = time.perf_counter() - started
             self.elapsed += seconds
             self.step += 1
             self.step_in_epoch += 1
-            self._log_step(losses, seconds)
+            self._log_step(losses, seconds, scenes)
             bar.update(1)
             bar.set_postfix(loss=f"{losses['total']:.3f}", lr=f"{self._lr():.2e}")
             if self.opts.val_every and self.step % self.opts.val_every == 0:
@@ -465,7 +466,7 @@ class Trainer:
     def _lr(self) -> float:
         return self.optimizer.param_groups[0]["lr"]
 
-    def _log_step(self, losses: dict, seconds: float) -> None:
+    def _log_step(self, losses: dict, seconds: float, scenes: str) -> None:
         if self.train_log:
             self.train_log.write(
                 {
@@ -474,6 +475,7 @@ class Trainer:
                     "lr": self._lr(),
                     "seconds": seconds,
                     "skipped": self.skipped,
+                    "scene": scenes,
                     **{f"loss_{k}": v for k, v in losses.items()},
                 }
             )
