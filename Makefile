@@ -59,8 +59,17 @@ $(XS_META)/apt0.pkl: | $(STAMP)
 	$(XS_BUILD) --dataset frames --root $(SHARED)/data --scenes bundlefusion-apt0 --frames-per-fragment 2 \
 		--image-stride 2 --name apt0
 
+# ROOM_near: the pairs of a room whose geometry lies within the redkitchen training pairs' (rotation and
+# translation of image camera against fragment at most their 90th percentile, overlap at least their 10th;
+# `python tools/pair_geometry.py`): the other rooms' pairs are much wider apart, so a cross-scene number
+# on all of them mixes a new room with a harder task (docs/results.md, eighth session).
+NEAR     := --max-rotation-deg 25 --max-translation-m 1.0 --min-overlap 0.5
+$(XS_META)/%_near.pkl: $(XS_META)/%.pkl
+	$(VPY) tools/pair_geometry.py $< $(NEAR) --write $@
+
 .PHONY: xscene-pairs train-xscene
-xscene-pairs: $(XS_META)/redkitchen_train.pkl $(XS_META)/redkitchen_val.pkl $(XS_META)/hololens.pkl $(XS_META)/apt0.pkl
+xscene-pairs: $(XS_META)/redkitchen_train.pkl $(XS_META)/redkitchen_val.pkl $(XS_META)/hololens.pkl $(XS_META)/apt0.pkl \
+	$(XS_META)/hololens_near.pkl $(XS_META)/apt0_near.pkl
 
 # Training recipe (docs/training.md). Stages 1 and 2 made the first shipped checkpoint (redkitchen only):
 # stage 1 on calibration `none` pairs, stage 2 fine-tunes its last.pt on `community` pairs. Stage 3
