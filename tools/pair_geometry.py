@@ -55,7 +55,7 @@ def main() -> None:
         cells = [" / ".join(f"{v:.2f}" for v in np.percentile(g[k], [10, 50, 90])) for k in g]
         print(f"| {path.name} | {len(records)} | {' | '.join(cells)} | {int(keep.sum())} |")
         if args.write:
-            write_metadata(args.write, [r for r, k in zip(records, keep) if k])
+            write_metadata(args.write, [r for r, k in zip(records, keep, strict=True) if k])
             print(f"wrote {int(keep.sum())} pairs to {args.write}")
 
 
