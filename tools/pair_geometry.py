@@ -1,6 +1,7 @@
 """How far apart a pairs file's image camera and cloud frame are, and a subset with bounded geometry.
 
-    python tools/pair_geometry.py work/pairs_xscene/metadata/*.pkl
+    python tools/pair_geometry.py work/pairs_xscene/metadata/{redkitchen_train,apt0,hololens}.pkl \
+        --figure docs/figures/pair_geometry.png
     python tools/pair_geometry.py work/pairs_xscene/metadata/apt0.pkl --max-rotation-deg 10 \
         --max-translation-m 0.4 --min-overlap 0.6 --write work/pairs_xscene/metadata/apt0_easy.pkl
 
@@ -20,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ca_i2p_core.data.pairs import read_metadata, write_metadata  # noqa: E402
+from ca_i2p_core.figures import _plt, _save  # noqa: E402
 from ca_i2p_core.geometry import rotation_angle_deg  # noqa: E402
 
 
@@ -32,6 +34,22 @@ def geometry(records: list[dict]) -> dict[str, np.ndarray]:
     }
 
 
+def cdf_figure(path: Path, named: dict[str, dict[str, np.ndarray]]) -> None:
+    """One panel per quantity, one cumulative curve per pairs file."""
+    fig, axes = _plt().subplots(1, 3, figsize=(12, 3.6), tight_layout=True)
+    labels = {"rotation_deg": "rotation (deg)", "translation_m": "translation (m)", "overlap": "overlap"}
+    for ax, (key, label) in zip(axes, labels.items(), strict=True):
+        for name, g in named.items():
+            v = np.sort(g[key])
+            ax.plot(v, np.arange(1, len(v) + 1) / len(v), label=name)
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of pairs")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("image camera against its fragment's frame, per pairs file")
+    _save(fig, path)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("metadata", nargs="+", type=Path, help="pairs .pkl files")
@@ -39,14 +57,16 @@ def main() -> None:
     p.add_argument("--max-translation-m", type=float, default=np.inf)
     p.add_argument("--min-overlap", type=float, default=0.0)
     p.add_argument("--write", type=Path, help="write the pairs within the bounds here (one input file only)")
+    p.add_argument("--figure", type=Path, help="PNG of the three quantities' cumulative distributions")
     args = p.parse_args()
     if args.write and len(args.metadata) != 1:
         p.error("--write takes one input file")
     print("| pairs file | pairs | rotation (deg) p10 / p50 / p90 | translation (m) | overlap | within bounds |")
     print("|---|---|---|---|---|---|")
+    named = {}
     for path in args.metadata:
         records = read_metadata(path)
-        g = geometry(records)
+        g = named[path.stem] = geometry(records)
         keep = (
             (g["rotation_deg"] <= args.max_rotation_deg)
             & (g["translation_m"] <= args.max_translation_m)
@@ -57,6 +77,8 @@ def main() -> None:
         if args.write:
             write_metadata(args.write, [r for r, k in zip(records, keep, strict=True) if k])
             print(f"wrote {int(keep.sum())} pairs to {args.write}")
+    if args.figure:
+        cdf_figure(args.figure, named)
 
 
 if __name__ == "__main__":
