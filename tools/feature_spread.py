@@ -22,21 +22,17 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from ca_i2p_core.checkpoint import load_into_model, read_checkpoint  # noqa: E402
 from ca_i2p_core.data import read_metadata  # noqa: E402
 from ca_i2p_core.data.dataset import PairDataset  # noqa: E402
 from ca_i2p_core.model import CAI2P  # noqa: E402
+from ca_i2p_core.registrar import Registrar  # noqa: E402
 from ca_i2p_core.training.items import training_item  # noqa: E402
 
 XS = Path("work/pairs_xscene")
 
 
 def load(path: Path) -> CAI2P:
-    state = read_checkpoint(path / "last.pt" if path.is_dir() else path)
-    cfg = state["config"]
-    model = CAI2P(cfg)
-    load_into_model(model, state["state_dict"], cfg, cfg)
-    return model.eval()
+    return Registrar.from_checkpoint(path / "last.pt" if path.is_dir() else path).model
 
 
 def pair_stats(model: CAI2P, item: dict) -> list[float]:
