@@ -135,13 +135,8 @@ def fuse_map(source, members: list[int], cfg: BagConfig, progress: bool) -> tupl
     for i in tqdm(members, desc="fuse map", disable=not progress, leave=False):
         frame = source.frame(i)
         cam = frame.points(cfg.map_pixel_stride)
-        uv, _ = geo.project(cam, frame.K)
-        inside = geo.in_image(uv, frame.color.shape[1], frame.color.shape[0])
-        rgb = np.zeros((len(cam), 3), np.uint8)
-        u, v = np.round(uv[inside]).astype(int).T
-        rgb[inside] = frame.color[v, u]
         points.append(geo.transform(frame.pose, cam))
-        colours.append(rgb.astype(np.float32))
+        colours.append(frame.point_colors(cam).astype(np.float32))
     pts, rgb = geo.voxel_downsample(np.concatenate(points), cfg.map_voxel, np.concatenate(colours))
     return pts.astype(np.float32), np.clip(np.round(rgb), 0, 255).astype(np.uint8)
 
@@ -156,7 +151,7 @@ def sequence_views(
         view = View(stamp_ns(i, cfg), frame.color, frame.K, frame.pose, frame.depth_in_color() if with_depth else None)
         if mode == "pairs":
             members = [j for j in pool if i <= j < i + data_cfg.fragment_frames]
-            local, T_world_first = fuse_fragment(source, members, data_cfg, data_cfg.fragment_voxel)
+            local, _, T_world_first = fuse_fragment(source, members, data_cfg, data_cfg.fragment_voxel)
             view.points = geo.transform(T_world_first, local.astype(np.float64)).astype(np.float32)
         yield view
 

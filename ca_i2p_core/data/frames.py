@@ -165,6 +165,15 @@ class RGBDFrame:
         pts, _ = geo.backproject(self.depth, self.K_depth, np.stack([u, v], axis=1) * pixel_stride)
         return geo.transform(self.depth_to_color, pts)
 
+    def point_colors(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) uint8 RGB of colour-camera points at their nearest pixel; black where they fall outside."""
+        uv, _ = geo.project(points, self.K)
+        inside = geo.in_image(uv, self.color.shape[1], self.color.shape[0])
+        rgb = np.zeros((len(points), 3), np.uint8)
+        u, v = np.round(uv[inside]).astype(int).T
+        rgb[inside] = self.color[v, u]
+        return rgb
+
     def depth_in_color(self) -> np.ndarray:
         """Depth map aligned with the colour image under ``K`` (the raw depth when the cameras coincide)."""
         return register_depth(self.depth, self.K_depth, self.depth_to_color, self.K, self.color.shape[:2])
