@@ -163,23 +163,6 @@ def dropped_modules(ckpt_cfg: Config, model_cfg: Config) -> list[str]:
     return [m for m in MODULE_PREFIXES if getattr(ckpt_cfg.caa, m) and not getattr(model_cfg.caa, m)]
 
 
-STEM_WEIGHT = "point_backbone.stem.conv.weight"
-
-
-def add_color_input(state_dict: dict, ckpt_cfg: Config, model_cfg: Config) -> tuple[dict, Config]:
-    """Weights of an xyz-only checkpoint for a model with ``point.color_input``: the stem's KPConv gets
-    zero weights for R, G, B, so the model starts as the checkpoint's function and learns what colour adds.
-    Anything else is returned as it is."""
-    if ckpt_cfg.point.color_input or not model_cfg.point.color_input:
-        return state_dict, ckpt_cfg
-    weight = state_dict[STEM_WEIGHT]  # (kernel_points * 1, w0): row k = kernel point k
-    kernel_points = model_cfg.point.kernel_points
-    grown = weight.new_zeros(kernel_points, 4, weight.shape[1])
-    grown[:, 0] = weight.reshape(kernel_points, weight.shape[1])
-    cfg = Config.from_dict({**ckpt_cfg.to_dict(), "point": {**ckpt_cfg.to_dict()["point"], "color_input": True}})
-    return {**state_dict, STEM_WEIGHT: grown.reshape(kernel_points * 4, -1)}, cfg
-
-
 def load_into_model(
     model: torch.nn.Module,
     state_dict: dict,
@@ -187,11 +170,8 @@ def load_into_model(
     model_cfg: Config | None = None,
     source: str = "checkpoint",
     drop_modules: bool = False,
-    add_colors: bool = False,
 ) -> None:
     """Load weights strictly; a config or shape mismatch raises CheckpointError naming the differences.
-
-    ``add_colors``: an xyz-only checkpoint into a model with ``point.color_input`` (``add_color_input``).
 
     ``drop_modules``: a model without some of the checkpoint's CAA modules (an ablation row below it, e.g.
     M1 from M8) takes every other weight; the dropped modules' weights are left out."""
@@ -202,8 +182,6 @@ def load_into_model(
         ckpt_cfg = Config.from_dict(
             {**ckpt_cfg.to_dict(), "caa": {**ckpt_cfg.to_dict()["caa"], **{m: False for m in dropped}}}
         )
-    if model_cfg is not None and add_colors:
-        state_dict, ckpt_cfg = add_color_input(state_dict, ckpt_cfg, model_cfg)
     if model_cfg is not None:
         diffs = [d for d in config_differences(ckpt_cfg, model_cfg) if d.split(".")[0] in ARCHITECTURE_SECTIONS]
         if diffs:

@@ -123,9 +123,6 @@ class PointBackboneConfig:
     norm_groups: int = 32
     min_group_channels: int = 8
     leaky_slope: float = 0.1
-    # also feed each point's RGB (0-1, minus 0.5) to the stem next to the constant 1: for coloured maps
-    # (RGB-D / camera-LiDAR SLAM). Not in the paper, whose clouds are xyz only (docs/color_input.md).
-    color_input: bool = False
 
 
 @dataclass

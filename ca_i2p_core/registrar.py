@@ -227,21 +227,15 @@ class Registrar:
         cap = self.cfg.data.max_points
         return min(cap, max_points) if max_points and max_points > 0 else cap
 
-    def _clean_points(self, points: np.ndarray, max_points: int | None, colors=None):
-        """(finite points under the budget, their colours or None, how many were dropped as non-finite)."""
+    def _clean_points(self, points: np.ndarray, max_points: int | None) -> tuple[np.ndarray, int]:
         finite = np.isfinite(points).all(1)
-        if colors is not None and len(colors) != len(points):
-            raise RegistrationInputError(
-                f"colors: {len(colors)} rows for {len(points)} points; expected one RGB a point"
-            )
-        keep = np.nonzero(finite)[0]
+        points = points[finite]
         cap = self.point_budget(max_points)
-        if len(keep) > cap:
-            keep = keep[random_subset(len(keep), cap, SUBSAMPLE_SEED)]
-        rgb = None if colors is None else np.asarray(colors)[keep]
-        return points[keep].astype(np.float32), rgb, int((~finite).sum())
+        if len(points) > cap:
+            points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
+        return points.astype(np.float32), int((~finite).sum())
 
-    def _prepare(self, image, K, points, timings, max_points=None, fit: bool = False, colors=None):
+    def _prepare(self, image, K, points, timings, max_points=None, fit: bool = False):
         """Checked arguments and the network's inputs; ``fit``: a large image (and K) downscaled first, its
         (x, y) scale returned (None when the image is used as it is)."""
         check_image(image, self.cfg)
@@ -252,17 +246,14 @@ class Registrar:
         scale = None
         if fit:
             image, K, scale = self._fit_image(image, K)
-        points, colors, dropped = self._clean_points(check_points(points), max_points, colors)
+        points, dropped = self._clean_points(check_points(points), max_points)
         notes = [self.warning] if self.warning else []
         if dropped:
             notes.append(f"dropped {dropped} non-finite points")
         start = time.perf_counter()
         inputs = None
         if len(points) >= self.cfg.pnp.min_correspondences:
-            try:
-                inputs = inputs_to(prepare_inputs(image, K, points, self.cfg, colors), self.device)
-            except ValueError as err:  # a coloured model given no (or wrong) colours
-                raise RegistrationInputError(str(err)) from err
+            inputs = inputs_to(prepare_inputs(image, K, points, self.cfg), self.device)
         timings["prepare"] = time.perf_counter() - start
         return K, points, dropped, notes, inputs, scale
 
@@ -293,7 +284,6 @@ class Registrar:
         max_points: int | None = None,
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
-        colors: np.ndarray | None = None,
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
@@ -302,16 +292,13 @@ class Registrar:
         perturbation in the camera frame, x y z rx ry rz, m / rad; see ``pose.prior``) the matches are
         gated around the prior and the pose must agree with it (``mode`` "prior"). ``max_points`` lowers
         the point budget. Images larger than ``data.max_image_size`` are registered downscaled; ``pixels``
-        are in the given image's pixels. ``colors`` (Nx3 uint8 RGB of ``points``) is needed by a model
-        with ``point.color_input`` and ignored by others.
+        are in the given image's pixels.
         """
         start = time.perf_counter()
         timings: dict = {}
         checked = check_prior(prior, prior_covariance, self.cfg.prior)
         mode = "global" if checked is None else "prior"
-        K, points, dropped, notes, inputs, scale = self._prepare(
-            image, K, points, timings, max_points, fit=True, colors=colors
-        )
+        K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:
             timings["total"] = time.perf_counter() - start
@@ -387,9 +374,9 @@ class Registrar:
             f"{limit:.1f}, the chi-square {self.cfg.prior.max_mahalanobis_quantile:g} quantile of 6 dof)",
         )
 
-    def coarse_features(self, image, K, points, colors=None) -> tuple[np.ndarray, np.ndarray]:
+    def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
         """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
-        _, points, _, _, inputs, _ = self._prepare(image, K, points, {}, colors=colors)
+        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
         if inputs is None:
             raise RegistrationInputError("points: no finite points to compute features of")
         with torch.inference_mode():
@@ -397,13 +384,13 @@ class Registrar:
         valid = inputs["node_valid"]
         return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
 
-    def patch_overlap(self, image, K, points, depth, cloud_to_image, colors=None) -> np.ndarray:
+    def patch_overlap(self, image, K, points, depth, cloud_to_image) -> np.ndarray:
         """Ground-truth overlap (P, Nn) of the patches ``register`` builds for these inputs (evaluation
         only: it needs depth and the true pose). ``res.patch_pairs`` index it; PIR counts overlap > 0."""
         from ca_i2p_core.data.ground_truth import correspondences
         from ca_i2p_core.ops.patches import patch_overlaps, pyramid_grids
 
-        _, points, _, _, inputs, _ = self._prepare(image, K, points, {}, colors=colors)
+        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
         if inputs is None:
             t = self.cfg.transformer
             return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))

@@ -151,7 +151,7 @@ def sequence_views(
         view = View(stamp_ns(i, cfg), frame.color, frame.K, frame.pose, frame.depth_in_color() if with_depth else None)
         if mode == "pairs":
             members = [j for j in pool if i <= j < i + data_cfg.fragment_frames]
-            local, _, T_world_first = fuse_fragment(source, members, data_cfg, data_cfg.fragment_voxel)
+            local, T_world_first = fuse_fragment(source, members, data_cfg, data_cfg.fragment_voxel)
             view.points = geo.transform(T_world_first, local.astype(np.float64)).astype(np.float32)
         yield view
 

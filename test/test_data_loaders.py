@@ -56,6 +56,21 @@ def test_sevenscenes_community_moves_depth_into_colour_camera(sevenscenes_root):
     assert reg.shape == (480, 640) and 0.4 < (reg > 0).mean() < (f.depth > 0).mean() + 0.01
 
 
+def test_point_colours_are_the_pixels_the_points_project_to(sevenscenes_root):
+    """The map bag's colours (``fuse_map``): each point takes the colour of the pixel it falls on, and a
+    point outside the image (or behind the camera) is black rather than a wrapped-around pixel."""
+    f = SevenScenes(sevenscenes_root, calibration="community").frame(0)
+    cam = f.points(4)
+    uv, _ = geo.project(cam, f.K)
+    inside = geo.in_image(uv, 640, 480)
+    assert inside.mean() > 0.9
+    u, v = np.round(uv[inside]).astype(int).T
+    rgb = f.point_colors(cam)
+    np.testing.assert_array_equal(rgb[inside], f.color[v, u])
+    off = np.array([[0.0, 0.0, -1.0], [100.0, 0.0, 1.0]])  # behind the camera; far left of the image
+    np.testing.assert_array_equal(f.point_colors(off), np.zeros((2, 3), np.uint8))
+
+
 def test_sevenscenes_official_split():
     assert set(SCENES) == {"chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"}
     assert split_sequences("redkitchen", "train") == [

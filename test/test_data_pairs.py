@@ -206,36 +206,6 @@ def test_dataset_sample(built_pairs, train):
         assert torch.equal(again["points"], s["points"]) and torch.equal(again["corr_points"], s["corr_points"])
 
 
-def test_fragment_colours_are_those_of_the_images(built_pairs):
-    """build-pairs' cloud-*.rgb.npy: a fragment seen from its own first frame shows the image's colours."""
-    out, records, _ = built_pairs
-    for r in [r for r in records if r["image_frame"] == r["cloud_frames"][0]]:
-        pair = load_pair(out / "data", r)
-        assert pair.colors is not None and pair.colors.shape == (len(pair.points), 3)
-        cam = geo.transform(pair.cloud_to_image, pair.points.astype(np.float64))
-        uv, z = geo.project(cam, pair.K)
-        ok = geo.in_image(uv, 640, 480)
-        u, v = np.round(uv[ok]).astype(int).T
-        seen = np.abs(pair.depth[v, u] - z[ok]) < 0.03  # the surface the pixel shows, not one behind it
-        image_rgb = pair.image[v[seen], u[seen]].astype(float)
-        own = np.abs(image_rgb - pair.colors[ok][seen]).mean()
-        shuffled = np.abs(image_rgb - np.random.default_rng(0).permutation(pair.colors[ok][seen])).mean()
-        assert own < 0.5 * shuffled, (own, shuffled)
-
-
-def test_dataset_colours_follow_the_points(built_pairs):
-    """The capped evaluation subset and the training augmentation keep each point's own colour."""
-    out, records, _ = built_pairs
-    cfg = get_config("compact")
-    cfg.data.max_points = 8000
-    full = load_pair(out / "data", records[0])
-    lookup = {p.tobytes(): c for p, c in zip(full.points, full.colors, strict=True)}
-    s = PairDataset(out / "data", records[:1], cfg)[0]
-    assert len(s["colors"]) == len(s["points"]) == 8000
-    expected = np.stack([lookup[p.tobytes()] for p in s["points"].numpy()])
-    np.testing.assert_array_equal(s["colors"].numpy(), expected)
-
-
 def test_dataset_rgb_option(built_pairs):
     out, _, _ = built_pairs
     cfg = get_config("compact")

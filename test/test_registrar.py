@@ -206,30 +206,3 @@ def test_a_larger_image_of_the_same_view_gives_the_same_pose(shipped, factor):
     assert res.pixels[:, 0].max() > w and res.pixels[:, 1].max() > h  # reported in the given image's pixels
     ratio = res.reprojection_error_px / small.reprojection_error_px  # the given image's pixels too
     assert 0.7 * factor < ratio < 1.3 * factor, ratio
-
-
-def test_colour_model_from_an_xyz_one_starts_as_the_same_function(registrar, pair):
-    """--init of a coloured run from an xyz-only checkpoint: zero colour weights, identical outputs; the
-    coloured model then needs colours and says so."""
-    from ca_i2p_core.checkpoint import add_color_input, load_into_model
-
-    cfg = get_config("compact")
-    cfg.point.color_input = True
-    coloured = Registrar(CAI2P(cfg), cfg)
-    load_into_model(coloured.model, registrar.model.state_dict(), registrar.cfg, cfg, add_colors=True)
-    state, _ = add_color_input(registrar.model.state_dict(), registrar.cfg, cfg)
-    assert state["point_backbone.stem.conv.weight"].shape[0] == 4 * cfg.point.kernel_points
-    points = pair.points[:6000]
-    assert pair.colors is not None and pair.colors.dtype == np.uint8
-    a = registrar.coarse_features(pair.image, pair.K, points)
-    b = coloured.coarse_features(pair.image, pair.K, points, pair.colors[:6000])
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_allclose(x, y, atol=1e-5)
-    with torch.no_grad():  # colour now changes the features
-        coloured.model.point_backbone.stem.conv.weight.add_(0.5)
-    c = coloured.coarse_features(pair.image, pair.K, points, pair.colors[:6000])
-    assert np.abs(c[1] - b[1]).max() > 1e-3
-    with pytest.raises(RegistrationInputError, match="this model reads point colours"):
-        coloured.register(pair.image, pair.K, points)
-    with pytest.raises(RegistrationInputError, match="rows for 6000 points"):
-        coloured.register(pair.image, pair.K, points, colors=pair.colors[:10])

@@ -159,7 +159,7 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         start = time.perf_counter()
-        res = registrar.register(pair.image, pair.K, pair.points, colors=pair.colors)
+        res = registrar.register(pair.image, pair.K, pair.points)
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         return time.perf_counter() - start, res

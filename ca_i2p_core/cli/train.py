@@ -111,12 +111,6 @@ def add_arguments(p) -> None:
         help="override a training setting of the config (data, augment, loss, train), e.g. "
         "augment.enabled=false or train.lr_decay=0.9; repeatable; stored in the run's config",
     )
-    p.add_argument(
-        "--point-colors",
-        action="store_true",
-        help="feed each point's RGB to the point backbone (point.color_input; not in the paper): needs pairs "
-        "from this build-pairs (cloud-*.rgb.npy); --init from an xyz-only run starts with zero colour weights",
-    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars (logs still written)")
 
 
@@ -132,16 +126,10 @@ def resolve_config(args):
             None,
             cfg.image.pretrained,
         )
-        other_points = args.point_colors and not cfg.point.color_input
-        if (
-            (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name)
-            or other_image
-            or other_points
-            or args.set
-        ):
+        if (asked.caa, asked.gos, asked.name) != (cfg.caa, cfg.gos, cfg.name) or other_image or args.set:
             print(
                 f"--resume: using the config of {last} ({cfg.name}), not --config/--ablation/--encoder/--pretrained"
-                "/--point-colors/--set",
+                "/--set",
                 file=sys.stderr,
             )
         return cfg
@@ -149,10 +137,7 @@ def resolve_config(args):
         print(f"--resume: {last} does not exist yet; starting a new run", file=sys.stderr)
         args.resume = False
     cfg = get_config(args.config, args.ablation)
-    start = _init_config(args)
-    _set_encoder(cfg, args, start)
-    # a coloured --init stays coloured; --point-colors makes an xyz-only start coloured
-    cfg.point.color_input = args.point_colors or bool(start and start.point.color_input)
+    _set_encoder(cfg, args)
     if args.epochs is not None:
         cfg.train.epochs = args.epochs
     if args.lr is not None:
@@ -161,20 +146,15 @@ def resolve_config(args):
     return cfg
 
 
-def _init_config(args):
-    """The config of the --init checkpoint, or None without --init."""
-    from ca_i2p_core.checkpoint import read_checkpoint
-
-    return read_checkpoint(args.init)["config"] if args.init else None
-
-
-def _set_encoder(cfg, args, start) -> None:
-    """--encoder / --pretrained into cfg.image; --init (``start``: its config) without them keeps the
-    starting checkpoint's encoder."""
+def _set_encoder(cfg, args) -> None:
+    """--encoder / --pretrained into cfg.image; --init without them keeps the starting checkpoint's encoder."""
     from ca_i2p_core.model.pretrained_encoders import PRETRAINED, pretrained_entry
 
-    if start is not None and args.encoder is None and args.pretrained is None:
-        cfg.image.encoder, cfg.image.pretrained = start.image.encoder, start.image.pretrained
+    if args.init and args.encoder is None and args.pretrained is None:
+        from ca_i2p_core.checkpoint import read_checkpoint
+
+        start = read_checkpoint(args.init)["config"].image
+        cfg.image.encoder, cfg.image.pretrained = start.encoder, start.pretrained
         return
     if args.pretrained is not None:
         cfg.image.pretrained = args.pretrained

@@ -137,10 +137,9 @@ def warp_view(
     return View(new_image, new_depth, K_new, geo.make_pose(Rz, np.zeros(3)) @ cloud_to_image, pixel_map, zoom, roll)
 
 
-def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, cfg, colors=None):
-    """(points', colors', changed): density change, ball dropout, noise along the camera rays.
-    ``points'`` is a new array (fewer rows when points were dropped) or ``points`` itself when unchanged;
-    ``colors'`` (per-point rows, or None when ``colors`` is None) keeps the rows ``points'`` keeps."""
+def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, cfg):
+    """(points', changed): density change, ball dropout, noise along the camera rays.
+    ``points'`` is a new array (fewer rows when points were dropped) or ``points`` itself when unchanged."""
     n = len(points)
     keep = np.ones(n, bool)
     changed = False
@@ -157,8 +156,6 @@ def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random
                 keep &= ~inside
                 changed = True
     out = points[keep] if not keep.all() else points
-    if colors is not None and not keep.all():
-        colors = colors[keep]
     if draw(rng, cfg.depth_noise_prob) and len(out):
         centre = geo.invert(cloud_to_image)[:3, 3]  # camera centre in the cloud frame
         ray = out.astype(np.float64) - centre
@@ -166,4 +163,4 @@ def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random
         step = rng.standard_normal((len(out), 1)) * cfg.depth_noise * dist
         out = (out + ray / np.maximum(dist, 1e-9) * step).astype(points.dtype)
         changed = True
-    return out, colors, changed
+    return out, changed

@@ -35,7 +35,7 @@ from ca_i2p_core.config import DataConfig
 from ca_i2p_core.data import frames_layout, rgbdv2, sevenscenes
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.frames import DataError, read_intrinsics_txt, write_depth_mm, write_intrinsics_txt
-from ca_i2p_core.data.pairs import cloud_colors_path, write_metadata
+from ca_i2p_core.data.pairs import write_metadata
 
 DATASETS = ("7scenes", "rgbdv2", "frames")
 HIST_BINS = np.round(np.arange(0.0, 1.0001, 0.1), 2)
@@ -136,19 +136,15 @@ def image_frames(indices: list[int], frames: tuple | None, stride: int) -> list[
 
 
 def fuse_fragment(source, members: list[int], cfg: DataConfig, voxel: float):
-    """(float32 points in the first member's colour camera, their uint8 RGB, T_world_cam of that camera).
-
-    Colours are each voxel's mean; a model with ``point.color_input`` reads them (``cloud_colors_path``)."""
-    first = source.frame(members[0])
+    """(float32 points in the first member's colour camera, T_world_cam of that camera)."""
+    first = source.frame(members[0], color=False)
     world_to_first = geo.invert(first.pose)
-    parts, colours = [], []
+    parts = []
     for i in members:
-        f = first if i == members[0] else source.frame(i)
-        cam = f.points(cfg.fragment_pixel_stride)
-        parts.append(geo.transform(world_to_first @ f.pose, cam))
-        colours.append(f.point_colors(cam).astype(np.float32))
-    points, rgb = geo.voxel_downsample(np.concatenate(parts), voxel, np.concatenate(colours))
-    return points.astype(np.float32), np.clip(np.round(rgb), 0, 255).astype(np.uint8), first.pose
+        f = first if i == members[0] else source.frame(i, color=False)
+        parts.append(geo.transform(world_to_first @ f.pose, f.points(cfg.fragment_pixel_stride)))
+    points = geo.voxel_downsample(np.concatenate(parts), voxel)
+    return points.astype(np.float32), first.pose
 
 
 def rel_dir(source) -> str:
@@ -182,14 +178,14 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
         _write_intrinsics(data_dir / source.scene / "camera-intrinsics.txt", source.K)
         fused = []
         for members in tqdm(frags, desc=f"fuse {rel}", disable=not progress, leave=False):
-            pts, rgb, pose = fuse_fragment(source, members, cfg, voxel)
-            fused.append((members, pts, rgb, pose, cKDTree(pts.astype(np.float64))))
+            pts, pose = fuse_fragment(source, members, cfg, voxel)
+            fused.append((members, pts, pose, cKDTree(pts.astype(np.float64))))
         kept_images = {}
         for index in tqdm(images, desc=f"pair {rel}", disable=not progress, leave=False):
             frame = source.frame(index, color=False)
             depth = frame.depth_in_color()
             pixels, pixel_points = gt.depth_pixels(depth, frame.K, cfg.overlap_pixel_stride)
-            for members, pts, _, pose, tree in fused:
+            for members, pts, pose, tree in fused:
                 T = geo.invert(frame.pose) @ pose
                 ov = gt.pixel_overlap(
                     pixels, pixel_points, pts.astype(np.float64), tree, T, frame.K, cfg.gt_dist_3d, cfg.gt_dist_2d
@@ -217,12 +213,11 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
                     )
                 )
         used = {r["cloud_file"] for r in records if r["scene_name"] == source.scene}
-        for members, pts, rgb, _, _ in fused:
+        for members, pts, _, _ in fused:
             path = f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy"
             if path in used:
                 (data_dir / path).parent.mkdir(parents=True, exist_ok=True)
                 np.save(data_dir / path, pts)
-                np.save(cloud_colors_path(data_dir / path), rgb)
                 cloud_sizes.append(len(pts))
                 fragment_counts.append(len(members))
         for index, (frame, depth) in kept_images.items():

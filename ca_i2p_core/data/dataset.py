@@ -11,7 +11,6 @@ A sample is a dict of tensors (batch size 1, as in the paper)::
     transform    (4, 4) float32      cloud_to_image, updated by the augmentation
     corr_pixels  (M, 2) int64        (u, v) of ground-truth pixel-point pairs (``ground_truth.py``)
     corr_points  (M,) int64          indices into ``points``
-    colors       (N, 3) uint8        RGB of ``points``, when the pairs were built with colours
     scene, pair_id (str), overlap (float)
 
 Augmentation (training only), in this order, all drawn from the sample's seeded rng:
@@ -96,7 +95,6 @@ class PairDataset(Dataset):
         rng = self._rng(index) if self.train else None
         keep = self._cap(len(pair.points), pair.pair_id, rng)
         points = pair.points if keep is None else pair.points[keep]
-        colors = pair.colors if keep is None or pair.colors is None else pair.colors[keep]
         image, depth, K, transform = pair.image, pair.depth, pair.K, pair.cloud_to_image
         augmented = self.train and self.cfg.augment.enabled
         changed = False
@@ -108,7 +106,7 @@ class PairDataset(Dataset):
             view = aug.warp_view(image, depth, K, transform, rng, self.cfg.augment)
             if view is not None:
                 image, depth, K, transform = view.image, view.depth, view.K, view.cloud_to_image
-            points, colors, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment, colors)
+            points, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment)
             changed = novel is not None or view is not None or cloud_changed
         cache_file = None
         if self.cache and not changed and (keep is None or not self.train):
@@ -128,7 +126,7 @@ class PairDataset(Dataset):
             if augmented:
                 image = aug.photometric(image, rng, self.cfg.augment)
             points, transform = augment(points, transform, rng, d)
-        sample = {
+        return {
             "image": image_tensor(image, d.gray),
             "depth": torch.from_numpy(depth),
             "K": torch.from_numpy(np.asarray(K, dtype=np.float32)),
@@ -140,6 +138,3 @@ class PairDataset(Dataset):
             "pair_id": pair_id_of(record),
             "overlap": float(pair.overlap),
         }
-        if colors is not None:
-            sample["colors"] = torch.from_numpy(np.ascontiguousarray(colors))
-        return sample

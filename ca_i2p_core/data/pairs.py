@@ -3,7 +3,6 @@
     <out>/metadata/<split>.pkl           list of dicts, one per image / point-cloud pair
     <out>/data/<scene>/camera-intrinsics.txt
     <out>/data/<image_file>, <depth_file> (uint16 PNG, millimetres), <cloud_file> (.npy, (N, 3) float)
-    <out>/data/<cloud_file minus .npy>.rgb.npy   (N, 3) uint8 point colours (optional; build-pairs writes them)
 
 A record holds at least ``scene_name``, ``image_file``, ``depth_file``, ``cloud_file`` (paths relative
 to ``<out>/data``), ``overlap`` and ``cloud_to_image`` (4x4 ``T_cam_cloud``). Records written here add
@@ -37,7 +36,6 @@ class Pair:
     pair_id: str
     overlap: float
     record: dict = field(default_factory=dict)
-    colors: np.ndarray | None = None  # (N, 3) uint8 RGB of ``points`` when build-pairs wrote them
 
 
 def pair_id_of(record: dict) -> str:
@@ -98,25 +96,6 @@ def _fragment_cloud(path: Path) -> np.ndarray:
     return pts
 
 
-def cloud_colors_path(cloud_file) -> Path:
-    """Where build-pairs keeps a fragment's (N, 3) uint8 colours: ``cloud-....npy`` -> ``cloud-....rgb.npy``."""
-    cloud_file = Path(cloud_file)
-    return cloud_file.with_name(cloud_file.name.removesuffix(".npy") + ".rgb.npy")
-
-
-def _fragment_colors(path: Path, count: int) -> np.ndarray | None:
-    """The fragment's colours, or None when its pairs were built before colours were written."""
-    path = cloud_colors_path(path)
-    if not path.is_file():
-        return None
-    rgb = np.load(path)
-    if rgb.shape != (count, 3) or rgb.dtype != np.uint8:
-        raise DataError(
-            f"{path}: colours of shape {rgb.shape} {rgb.dtype}; expected ({count}, 3) uint8 (one per point)"
-        )
-    return rgb
-
-
 def load_pair(
     data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_depth: float = MAX_DEPTH, with_image: bool = True
 ) -> Pair:
@@ -129,12 +108,11 @@ def load_pair(
         image = read_color(data_root / record["image_file"], depth.shape)
     else:
         image = np.zeros(depth.shape + (3,), np.uint8)
-    points = _fragment_cloud(data_root / record["cloud_file"])
     return Pair(
         image=image,
         depth=depth,
         K=K,
-        points=points,
+        points=_fragment_cloud(data_root / record["cloud_file"]),
         cloud_to_image=check_pose(
             np.asarray(record["cloud_to_image"], dtype=np.float64),
             f"metadata entry {pair_id_of(record)}: cloud_to_image",
@@ -143,5 +121,4 @@ def load_pair(
         pair_id=pair_id_of(record),
         overlap=float(record["overlap"]),
         record=record,
-        colors=_fragment_colors(data_root / record["cloud_file"], len(points)),
     )

@@ -39,20 +39,7 @@ def prepare_image(image, cfg) -> torch.Tensor:
     return tensor.contiguous()
 
 
-def point_colors(colors, count: int) -> np.ndarray:
-    """(count, 3) float32 RGB in [0, 1] from uint8 colours; a clear error when a coloured model gets none."""
-    if colors is None:
-        raise ValueError(
-            "this model reads point colours (point.color_input): give the cloud's (N, 3) uint8 RGB "
-            "(a PointCloud2 'rgb' field, a coloured PLY / PCD, or build-pairs' cloud-*.rgb.npy)"
-        )
-    colors = np.asarray(colors)
-    if colors.shape != (count, 3):
-        raise ValueError(f"point colours of shape {colors.shape}; expected ({count}, 3), one RGB per point")
-    return (colors.astype(np.float32) / 255.0).astype(np.float32)
-
-
-def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg, colors=None) -> dict:
+def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) -> dict:
     """Network inputs for one image / cloud pair.
 
     ``points`` are used as given (level 0 of the pyramid); callers cap their number
@@ -61,11 +48,9 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg, co
     upsampling: lists per pyramid level (see ``kpconv.build_pyramid``); node_points (Nn, max) padded with
     N; node_counts, node_valid (Nn,); point_node (N,) node of each level-0 point or -1; lattice (L, 2)
     full-resolution pixels (u, v); patch_pixels (P, max) padded with L; patch_level (P,);
-    lattice_patch (L, levels); point_colors (N, 3) float32 in [0, 1] when ``cfg.point.color_input``
-    (``colors``: (N, 3) uint8 RGB of ``points``, required then and ignored otherwise).
+    lattice_patch (L, levels).
     """
     points = np.asarray(points, dtype=np.float32)
-    rgb = point_colors(colors, len(points)) if cfg.point.color_input else None
     height, width = image.shape[-2:] if torch.is_tensor(image) else np.asarray(image).shape[:2]
     pyramid = build_pyramid(points, cfg.point)
     nodes = node_patches(points, pyramid["points"][-1], cfg.matching.patch_max_points, cfg.matching.patch_min_points)
@@ -77,8 +62,6 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg, co
         "K": torch.tensor(np.asarray(K, dtype=np.float64)),
         "image_size": (int(height), int(width)),
     }
-    if rgb is not None:
-        inputs["point_colors"] = torch.from_numpy(rgb)
     for key, arrays in pyramid.items():
         inputs[key] = [torch.from_numpy(a) for a in arrays]
     for key, value in {**nodes, **patches}.items():

@@ -1,6 +1,6 @@
 """KPConv-FPN point backbone ("KPFCNN") over the grid pyramid of ``ops.kpconv.build_pyramid``.
 
-Widths w0..w4: level 0 runs a KPConv (1, or 4 with RGB, -> w0) and a residual block (w0 -> w1); each coarser level l
+Widths w0..w4: level 0 runs a KPConv (1 -> w0) and a residual block (w0 -> w1); each coarser level l
 runs a strided residual block (max-pool shortcut) from level l-1 and two residual blocks
 (w_l -> w_{l+1} -> w_{l+1}). The decoder goes back to level 0 by nearest upsampling, concatenation
 with the encoder features of that level and a unary layer. Outputs: coarse = last-level nodes
@@ -16,11 +16,6 @@ from torch import nn
 
 from ca_i2p_core.model.layers import KPConv, PointGroupNorm
 from ca_i2p_core.ops.kpconv import gather_rows, kernel_disposition, kernel_influence, stage_radius, stage_sigma
-
-
-def input_channels(cfg) -> int:
-    """Per-point input features: the constant 1, plus RGB with ``color_input``."""
-    return 4 if cfg.color_input else 1
 
 
 class Unary(nn.Module):
@@ -82,7 +77,7 @@ class PointBackbone(nn.Module):
         self.register_buffer(
             "kernel", torch.from_numpy(kernel_disposition(cfg.kernel_points, cfg.kernel_shell)), persistent=False
         )
-        self.stem = KPConvBlock(cfg, input_channels(cfg), w[0])
+        self.stem = KPConvBlock(cfg, 1, w[0])
         self.encoders = nn.ModuleList([nn.ModuleList([ResidualBlock(cfg, w[0], w[1])])])
         for level in range(1, levels):
             self.encoders.append(
@@ -116,8 +111,6 @@ class PointBackbone(nn.Module):
         own, down = self.influences(inputs)
         nbrs, subs = inputs["neighbors"], inputs["subsampling"]
         x = torch.ones(len(inputs["points"][0]), 1, device=self.kernel.device)
-        if self.cfg.color_input:
-            x = torch.cat([x, inputs["point_colors"].to(x) - 0.5], 1)
         x = self.stem(x, nbrs[0], own[0])
         skips = []
         for level, blocks in enumerate(self.encoders):

@@ -40,12 +40,10 @@ def evaluate_records(
     for record in tqdm(records, desc=desc, disable=not progress, leave=False):
         pair = load_pair(data_root, record)
         start = time.perf_counter()
-        result = registrar.register(pair.image, pair.K, pair.points, colors=pair.colors)
+        result = registrar.register(pair.image, pair.K, pair.points)
         latency = time.perf_counter() - start
         # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
-        overlap = registrar.patch_overlap(
-            pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image, colors=pair.colors
-        )
+        overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
         metrics = evaluate_pair(
             result.pixels,
             result.points,

@@ -312,26 +312,18 @@ class Trainer:
                 file=sys.stderr,
             )
 
-    def _load_weights(self, path, drop_modules: bool = False, add_colors: bool = False) -> dict:
+    def _load_weights(self, path, drop_modules: bool = False) -> dict:
         """Load a checkpoint's weights into the model (its architecture must match, or hold the model's
-        and more CAA modules with ``drop_modules``, or lack only the colour input with ``add_colors``);
-        the raw checkpoint."""
+        and more CAA modules with ``drop_modules``); the raw checkpoint."""
         payload = read_checkpoint(path, map_location=self.device)
         load_into_model(
-            self.model,
-            payload["state_dict"],
-            payload["config"],
-            self.cfg,
-            source=str(path),
-            drop_modules=drop_modules,
-            add_colors=add_colors,
+            self.model, payload["state_dict"], payload["config"], self.cfg, source=str(path), drop_modules=drop_modules
         )
         return payload
 
     def _init_from(self, path: str) -> None:
         """Fine-tuning: the weights of another run, nothing of its training state."""
-        # an xyz-only run may start a coloured one (zero colour weights): it is the same function at step 0
-        payload = self._load_weights(path, self.opts.init_drop_modules, add_colors=True)
+        payload = self._load_weights(path, self.opts.init_drop_modules)
         meta = payload.get("metadata", {})
         # the provenance of the starting weights goes into every checkpoint of this run
         self.init_info = {
