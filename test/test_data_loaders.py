@@ -67,7 +67,7 @@ def test_point_colours_are_the_pixels_the_points_project_to(sevenscenes_root):
     u, v = np.round(uv[inside]).astype(int).T
     rgb = f.point_colors(cam)
     np.testing.assert_array_equal(rgb[inside], f.color[v, u])
-    off = np.array([[0.0, 0.0, -1.0], [100.0, 0.0, 1.0]])  # behind the camera; far left of the image
+    off = np.array([[0.0, 0.0, -1.0], [100.0, 0.0, 1.0]])  # behind the camera; far right of the image
     np.testing.assert_array_equal(f.point_colors(off), np.zeros((2, 3), np.uint8))
 
 
