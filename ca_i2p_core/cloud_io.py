@@ -218,3 +218,22 @@ def _read_pcd(path: Path) -> np.ndarray:
             f"(re-save binary_compressed clouds as binary)"
         )
     return points  # NaN points (organized clouds) are left for the Registrar to drop
+
+
+def write_ply(path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """(N, 3) points (+ (N, 3) uint8 RGB) as a binary little-endian PLY of float x, y, z (+ uchar red, green,
+    blue), the layout ``read_cloud`` and common viewers read."""
+    points = np.asarray(points, dtype="<f4").reshape(-1, 3)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rows = np.empty(len(points), dtype=fields)
+    rows["x"], rows["y"], rows["z"] = points.T
+    props = "property float x\nproperty float y\nproperty float z\n"
+    if colors is not None:
+        rows["red"], rows["green"], rows["blue"] = np.asarray(colors, dtype=np.uint8).reshape(-1, 3).T
+        props += "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+    header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n{props}end_header\n"
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rows.tobytes())

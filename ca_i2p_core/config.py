@@ -232,6 +232,30 @@ class PriorConfig:
 
 
 @dataclass
+class AppearanceConfig:
+    """Pretrained appearance correspondences against a site map's keyframes (ca_i2p_core/appearance;
+    docs/site_maps.md). XFeat's numbers are its paper's / its release's defaults."""
+
+    max_image_side: int = 640  # longer side XFeat sees (dims rounded down to multiples of 32, as it was trained)
+    top_k: int = 2048  # keypoints a query image keeps (keyframes: build time, SiteConfig.keyframe_top_k)
+    detection_threshold: float = 0.05  # XFeat's keypoint heatmap threshold
+    nms_kernel: int = 5  # XFeat's non-maximum suppression window, pixels
+    min_cosine: float = 0.82  # XFeat's mutual-nearest-neighbour acceptance
+    reprojection_error_px: float = 3.0  # the PnP's inlier threshold when appearance matches take part (XFeat's
+    # keypoints are precise to a pixel or two; at pnp.reprojection_error's 8 px, 8 of 30 HoloLens queries got a
+    # pose 0.1-4 m off, at 3 px 2; docs/site_maps.md)
+    keyframes: int = 3  # best keyframes a query is matched against
+    retrieval_candidates: int = 6  # global descriptor: this many ranked by it, then by mutual matches
+    prior_max_distance_m: float = 2.0  # with a prior: keyframes within this of the prior camera ...
+    prior_max_angle_deg: float = 60.0  # ... whose optical axis is within this angle of the prior's
+    prior_metres_per_degree: float = 0.02  # prior ranking: distance + this x angle (15 deg ~ 0.3 m)
+    crop_margin: float = 0.1  # CA-I2P's crop: the chosen keyframes' frusta, widened by this share of the image
+    crop_max_range_m: float = 6.0  # ... up to this depth (the data's max_depth)
+    vlad_clusters: int = 32  # site vocabulary of the VLAD global descriptor (k-means over keyframe descriptors)
+    vlad_seed: int = 0
+
+
+@dataclass
 class LossConfig:
     l1_cmcf: float = 1.0
     l2_coarse: float = 1.0
@@ -282,6 +306,20 @@ class BagConfig:
 
 
 @dataclass
+class SiteConfig:
+    """Site maps (``ca-i2p map build``, ca_i2p_core/site): keyframes by motion, the fused cloud."""
+
+    keyframe_translation_m: float = 0.25  # a new keyframe once the camera moved this far from the last one ...
+    keyframe_rotation_deg: float = 15.0  # ... or turned this much
+    keyframe_top_k: int = 4096  # XFeat keypoints per keyframe before those without depth are dropped
+    depth_edge_m: float = 0.05  # a keypoint whose 3x3 depth neighbourhood spans more is on an edge: dropped
+    cloud_voxel: float = 0.02  # metres, grid of cloud.ply
+    cloud_pixel_stride: int = 4  # depth pixels fused into the cloud, every k-th row/column
+    jpeg_quality: int = 95
+    max_depth_m: float = 6.0
+
+
+@dataclass
 class Config:
     name: str = "paper"
     data: DataConfig = field(default_factory=DataConfig)
@@ -294,6 +332,7 @@ class Config:
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     metric: MetricConfig = field(default_factory=MetricConfig)
@@ -382,7 +421,7 @@ def get_config(name: str = "compact", ablation: str | None = None) -> Config:
     return apply_ablation(cfg, ablation) if ablation else cfg
 
 
-INFERENCE_SECTIONS = ("matching", "gos", "pnp", "metric")
+INFERENCE_SECTIONS = ("matching", "gos", "pnp", "metric", "appearance")
 TRAINING_SECTIONS = ("data", "augment", "loss", "train")
 
 

@@ -20,6 +20,7 @@ numbers in ``prior``), and a PnP pose that disagrees with the prior is a failure
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -28,6 +29,9 @@ import cv2
 import numpy as np
 import torch
 
+from ca_i2p_core.appearance.keyframes import AppearanceMatches, KeyframeSet
+from ca_i2p_core.appearance.source import appearance_matches, keyframe_crop
+from ca_i2p_core.appearance.xfeat import XFeat
 from ca_i2p_core.config import Config, get_config
 from ca_i2p_core.geometry import GeometryError, project, random_subset, transform, validate_intrinsics, validate_pose
 from ca_i2p_core.matching.coarse import coarse_match
@@ -78,6 +82,8 @@ class RegistrationResult:
     warnings: list = field(default_factory=list)
     reprojection_error_px: float = float("nan")  # median over the PnP inliers (given image's pixels); NaN if failed
     mode: str = "global"  # "prior" (register got a prior) or "global"
+    inliers_by_source: dict = field(default_factory=dict)  # with keyframes: {"ca_i2p": n, "appearance": m}
+    keyframes: list = field(default_factory=list)  # with keyframes: the names of those matched, best first
 
 
 def _failed(
@@ -198,6 +204,7 @@ class Registrar:
         self.cfg, self.device = cfg, torch_device(device)
         self.model = model.to(self.device).eval()
         self.warning = warning
+        self._xfeat: XFeat | None = None  # the appearance source's network, built at the first keyframes
 
     @classmethod
     def from_checkpoint(cls, path=None, device="cpu") -> Registrar:
@@ -284,6 +291,7 @@ class Registrar:
         max_points: int | None = None,
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
+        keyframes: KeyframeSet | None = None,
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
@@ -293,22 +301,88 @@ class Registrar:
         gated around the prior and the pose must agree with it (``mode`` "prior"). ``max_points`` lowers
         the point budget. Images larger than ``data.max_image_size`` are registered downscaled; ``pixels``
         are in the given image's pixels.
+
+        ``keyframes`` (a site map's, in the cloud's frame): pretrained appearance matches against the best
+        of them (near the prior, else by retrieval) join CA-I2P's in the one PnP, and CA-I2P matches only
+        the part of the cloud those keyframes see. Without keyframes nothing of this runs.
         """
         start = time.perf_counter()
         timings: dict = {}
         checked = check_prior(prior, prior_covariance, self.cfg.prior)
         mode = "global" if checked is None else "prior"
+        looks = None
+        if keyframes is not None:
+            looks, points = self._appearance(image, K, points, keyframes, checked, timings)
         K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:
             timings["total"] = time.perf_counter() - start
             return _failed(reason, timings, dropped, len(points), notes, mode)
 
+        matches, reason = self._network(inputs, points, checked, timings)
+        if matches is None and looks is None:
+            if inputs is None:  # the message names what was dropped
+                reason = f"{reason} after dropping {dropped} non-finite points"
+            return failed(reason)
+        if reason:
+            notes.append(f"CA-I2P: {reason}")
+        t0 = time.perf_counter()
+        c = _Correspondences.of(matches, looks, scale, self.cfg.pnp.verdict_score)
+        cfg_pnp = self.cfg.pnp
+        if looks is not None:
+            cfg_pnp = dataclasses.replace(cfg_pnp, reprojection_error=self.cfg.appearance.reprojection_error_px)
+        pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident)
+        if checked is not None:
+            pnp = self._against_prior(pnp, *checked)
+        timings["pnp"] = time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - start
+        return RegistrationResult(
+            transform=pnp.transform,
+            success=pnp.success,
+            reason=pnp.reason,
+            num_correspondences=len(c.pixels),
+            num_inliers=pnp.num_inliers,
+            pixels=c.pixels if scale is None else (c.pixels + 0.5) / np.array(scale) - 0.5,
+            points=c.points,
+            inliers=pnp.inliers,
+            scores=c.scores,
+            patch_pairs=c.patch_pairs,
+            covariance=pnp.covariance,
+            timings=timings,
+            dropped_points=dropped,
+            used_points=len(points),
+            warnings=notes,
+            reprojection_error_px=_median_error(c.pixels, c.points, K, pnp, scale),
+            mode=mode,
+            inliers_by_source=c.inliers_by_source(pnp.inliers) if looks is not None else {},
+            keyframes=[keyframes.keyframes[k].name for k in looks.keyframes] if looks is not None else [],
+        )
+
+    def _appearance(self, image, K, points, keyframes: KeyframeSet, checked, timings: dict):
+        """(AppearanceMatches of the image against the keyframes, the cloud cropped to what the matched
+        keyframes see); stage times ``appearance`` and ``keyframe_crop``."""
+        check_image(image, self.cfg)
+        try:
+            K = validate_intrinsics(K)
+        except GeometryError as err:
+            raise RegistrationInputError(f"K: {err}") from err
+        if self._xfeat is None:
+            self._xfeat = XFeat(self.cfg.appearance, self.device)
+        t0 = time.perf_counter()
+        looks = appearance_matches(self._xfeat, image, K, keyframes, checked, self.cfg.prior)
+        timings["appearance"] = (t1 := time.perf_counter()) - t0
+        cropped = keyframe_crop(check_points(points), keyframes, looks.keyframes, self.cfg.appearance)
+        timings["keyframe_crop"] = time.perf_counter() - t1
+        return looks, cropped
+
+    @torch.no_grad()
+    def _network(self, inputs, points, checked, timings: dict) -> tuple[Matches | None, str]:
+        """CA-I2P's matches of the prepared inputs (gated by the prior when there is one), or (None, why
+        the network could not match this cloud)."""
         if inputs is None:
-            what = "empty" if len(points) == 0 else f"only {len(points)} finite points"
-            return failed(f"point cloud is {what} after dropping {dropped} non-finite points")
+            return None, f"point cloud is {'empty' if len(points) == 0 else f'only {len(points)} finite points'}"
         if not bool(inputs["node_valid"].any()):
-            return failed(
+            return None, (
                 f"no point patch has more than {self.cfg.matching.patch_min_points} points: the "
                 f"{len(points)}-point cloud is too sparse"
             )
@@ -319,40 +393,14 @@ class Registrar:
             timings[PRIOR_STAGE] = time.perf_counter() - t0
             gated = int(gate.allowed[:, inputs["node_valid"].cpu().numpy()].sum())
             if gated < self.cfg.prior.min_gated_pairs:
-                return failed(
+                return None, (
                     f"{PRIOR_REASON}: only {gated} coarse pairs inside the gate, fewer than "
                     f"{self.cfg.prior.min_gated_pairs} (prior.min_gated_pairs): the prior does not see this cloud"
                 )
         with torch.inference_mode():
             out = self.model(inputs)
             timings.update(out["timings"])
-            matches = match_features(out, inputs, self.cfg, timings, gate)
-        t0 = time.perf_counter()
-        pnp = solve_pnp(matches.pixels, matches.points, K, self.cfg.pnp, scores=matches.scores)
-        if checked is not None:
-            pnp = self._against_prior(pnp, *checked)
-        timings["pnp"] = time.perf_counter() - t0
-        timings["total"] = time.perf_counter() - start
-        pixels = matches.pixels if scale is None else (matches.pixels + 0.5) / np.array(scale) - 0.5
-        return RegistrationResult(
-            pnp.transform,
-            pnp.success,
-            pnp.reason,
-            len(matches),
-            pnp.num_inliers,
-            pixels,
-            matches.points,
-            pnp.inliers,
-            matches.scores,
-            matches.patch_pairs,
-            pnp.covariance,
-            timings,
-            dropped,
-            len(points),
-            notes,
-            _median_error(matches, K, pnp, scale),
-            mode,
-        )
+            return match_features(out, inputs, self.cfg, timings, gate), ""
 
     def _against_prior(self, pnp: PnPResult, prior: np.ndarray, prior_covariance: np.ndarray) -> PnPResult:
         """``pnp`` as it is; a failure where its pose lies beyond ``prior.max_mahalanobis_quantile`` of the
@@ -408,11 +456,51 @@ class Registrar:
         return torch.minimum(o2d, o3d).numpy()
 
 
-def _median_error(matches: Matches, K: np.ndarray, pnp: PnPResult, scale: tuple | None) -> float:
-    """Median reprojection error of the PnP inliers in the given image's pixels (``K`` and ``matches`` are
+SOURCES = ("ca_i2p", "appearance")  # RegistrationResult.inliers_by_source keys
+
+
+@dataclass
+class _Correspondences:
+    """CA-I2P's matches and the appearance matches, one list for the PnP, in the model image's pixels."""
+
+    pixels: np.ndarray
+    points: np.ndarray
+    scores: np.ndarray
+    confident: np.ndarray | None  # the verdict's confident matches; None: CA-I2P's scores alone decide
+    source: np.ndarray  # (M,) index into SOURCES
+    patch_pairs: np.ndarray
+
+    @classmethod
+    def of(cls, matches: Matches | None, looks: AppearanceMatches | None, scale, verdict_score: float) -> _Correspondences:
+        if looks is None:  # CA-I2P alone: its arrays as they are (bit-identical to a registrar without keyframes)
+            assert matches is not None
+            n = len(matches)
+            return cls(matches.pixels, matches.points, matches.scores, None, np.zeros(n, int), matches.patch_pairs)
+        pixels = looks.pixels if scale is None else (looks.pixels + 0.5) * np.array(scale) - 0.5
+        net = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0)) if matches is None else (
+            matches.pixels, matches.points, matches.scores
+        )
+        # appearance matches passed XFeat's mutual test: each counts as confident in the verdict
+        # (their cosine is not on the scale of CA-I2P's scores)
+        confident = np.r_[net[2] >= verdict_score, np.ones(len(looks), bool)]
+        return cls(
+            np.concatenate([net[0], pixels]),
+            np.concatenate([net[1], looks.points]),
+            np.concatenate([net[2], looks.scores]),
+            confident,
+            np.r_[np.zeros(len(net[0]), int), np.ones(len(looks), int)],
+            np.zeros((0, 2), dtype=np.int64) if matches is None else matches.patch_pairs,
+        )
+
+    def inliers_by_source(self, inliers: np.ndarray) -> dict:
+        return {name: int(np.count_nonzero(inliers & (self.source == i))) for i, name in enumerate(SOURCES)}
+
+
+def _median_error(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, pnp: PnPResult, scale) -> float:
+    """Median reprojection error of the PnP inliers in the given image's pixels (``K`` and ``pixels`` are
     the model image's, ``scale`` its (x, y) scale); NaN without a pose."""
     if not pnp.success or pnp.num_inliers == 0:
         return float("nan")
-    uv = project(transform(pnp.transform, matches.points[pnp.inliers]), K)[0]
-    residual = uv - matches.pixels[pnp.inliers]
+    uv = project(transform(pnp.transform, points[pnp.inliers]), K)[0]
+    residual = uv - pixels[pnp.inliers]
     return float(np.median(np.linalg.norm(residual if scale is None else residual / np.array(scale), axis=1)))

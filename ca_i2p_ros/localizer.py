@@ -47,6 +47,7 @@ from std_srvs.srv import Trigger
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.covariance import offset_pose_covariance
 from ca_i2p_core.localization.initial_pose import T_BODY_OPTICAL, camera_prior, planar_covariance, planar_pose
+from ca_i2p_core.localization.site_status import site_diagnostics
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
@@ -502,7 +503,7 @@ class LocalizerLogic:
 
     def _load_map_file(self, path: str) -> None:
         try:
-            self._map_stats = stats = self.core.load_map_file(path)
+            self._map_stats = stats = self.core.load_map_file(path, log=self.get_logger().info)
         except ValueError as err:  # the node keeps running and takes a map from 'points' instead
             self.get_logger().error(f"map_path: {err}; waiting for a map on {self.resolve_topic_name('points')}")
             return
@@ -812,6 +813,7 @@ class LocalizerLogic:
                     "map_load_s": f"{stats.load_s:.3f}",
                     "map_build_s": f"{stats.build_s:.3f}",
                 }
+            values |= site_diagnostics(out, core.keyframes)
             if core.prior is None:
                 size = f"its {stats.global_points}-point downsample" if stats is not None else "a subsample"
                 values["search"] = f"no prior: registering against the whole map ({size})"

@@ -54,6 +54,12 @@ class ReplayError(RuntimeError):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="rosbag2 directory written by `ca-i2p bag convert` (pairs or map mode)")
     parser.add_argument("--checkpoint", default="", help="model checkpoint (default: the shipped one)")
+    parser.add_argument(
+        "--map",
+        metavar="SITE",
+        help="register against this site map (`ca-i2p map build`: cloud + keyframes) in map mode instead of "
+        "the bag's own map or clouds; the bag's ground truth must be in the site's world frame",
+    )
     parser.add_argument("--json", help="write the summary JSON here")
     parser.add_argument("--record", help="write the node's outputs and the ground truth into this MCAP bag")
     parser.add_argument(
@@ -232,6 +238,8 @@ def run_dds(
             "the localizer to start, subscribe and publish its state",
             proc,
         )
+        if layout.get("site"):  # frames before the site is loaded would find no map
+            col.wait(lambda: "site_keyframes" in col.diag, args.timeout, "the localizer to load the site map", proc)
         if initial is not None:
             _send_initial_pose(col, initial, args.timeout, proc)
 
@@ -279,8 +287,10 @@ def run_dds(
         rclpy.try_shutdown()
 
 
-def _params_from_args(args, layout: dict) -> dict:
+def _params_from_args(args, layout: dict, truth_frame: str = "") -> dict:
     params = {"cloud_mode": layout["cloud_mode"], "input_qos": "reliable"}
+    if layout.get("site"):  # poses in the frame the ground truth is in (the site's world frame)
+        params |= {"map_path": str(Path(layout["site"]).resolve()), "map_frame": truth_frame}
     if args.no_prior:
         params["prior_matching"] = "false"
     if args.checkpoint:
@@ -301,10 +311,15 @@ def run(args) -> int:
         if args.record and Path(args.record).exists():
             raise ReplayError(f"--record {args.record}: exists already; remove it or choose another path")
         source = replay_source(bag_path, args.skip_damaged)  # the bag, or a copy of its intact messages
-        layout = bag_layout(source.path)
-        node_params = _params_from_args(args, layout)
+        layout = bag_layout(source.path, args.map)
+        site_points = None
+        if args.map:
+            site_points = read_manifest_cloud(args.map)
+        params = LocalizerParams.from_strings(_params_from_args(args, layout))
+        truth = ground_truth(source.path, layout, params, site_points)
+        frames = {t.cloud_frame for t in truth.values()}
+        node_params = _params_from_args(args, layout, next(iter(frames), ""))
         params = LocalizerParams.from_strings(node_params)  # what the node runs with, --param included
-        truth = ground_truth(source.path, layout, params)
         initial = None
         if args.initial_pose == "gt":
             initial = initial_pose_from_truth(truth, args.initial_sigma_m, args.initial_sigma_deg)
@@ -328,7 +343,8 @@ def run(args) -> int:
     how += "".join(
         [", initial pose: ground truth" if initial is not None else "", ", --no-prior" if args.no_prior else ""]
     )
-    title = f"ca-i2p replay {bag_path.name} ({layout['cloud_mode']} mode, {how})"
+    where = f"site {Path(args.map).name}, " if args.map else ""
+    title = f"ca-i2p replay {bag_path.name} ({where}{layout['cloud_mode']} mode, {how})"
     print("\n".join([format_summary(summary, title), *loss_lines(source.loss)]))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
@@ -347,6 +363,15 @@ def run(args) -> int:
     )
     print(f"trajectory plot: {figure}")
     return 0
+
+
+def read_manifest_cloud(site) -> object:
+    """The site's cloud points (for the ground truth's RMSE crop); SiteError naming the folder otherwise."""
+    from ca_i2p_core.cloud_io import read_cloud
+    from ca_i2p_core.site.format import CLOUD, read_manifest
+
+    read_manifest(site)
+    return read_cloud(Path(site) / CLOUD)
 
 
 def stage_times_of(diag: dict) -> dict:

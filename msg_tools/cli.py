@@ -6,7 +6,7 @@ import argparse
 import sys
 from datetime import UTC, datetime
 
-from ca_i2p_core.data.build_pairs import parse_frames
+from ca_i2p_core.data.build_pairs import parse_frame_ranges
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
@@ -20,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--root", required=True, help="dataset root (for 'pairs': the build-pairs data folder)")
     c.add_argument("--metadata", help="pairs metadata .pkl (--dataset pairs)")
     c.add_argument("--out", required=True, help="bag directory to create")
-    c.add_argument("--frames", help="A:B frame range [A, B) (record range for --dataset pairs)")
+    c.add_argument(
+        "--frames", help="A:B[,C:D...] frame ranges [A, B), ... (one record range A:B for --dataset pairs)"
+    )
     c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
     c.add_argument(
         "--mode",
@@ -111,7 +113,7 @@ def run(args) -> int:
             root=args.root,
             out=args.out,
             metadata=args.metadata,
-            frames=parse_frames(args.frames),
+            frames=parse_frame_ranges(args.frames),
             stride=args.stride,
             mode=args.mode,
             compression=args.compression,

@@ -32,6 +32,7 @@ from tqdm import tqdm
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import BagConfig, DataConfig
 from ca_i2p_core.data.attribution import attribution, attributions
+from ca_i2p_core.data.build_pairs import as_ranges, in_ranges
 from ca_i2p_core.data.pairs import read_metadata
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, make_camera_info
@@ -64,7 +65,7 @@ class ConvertOptions:
     root: str
     out: str
     metadata: str | None = None  # --dataset pairs: the build-pairs metadata .pkl
-    frames: tuple | None = None  # [A, B) frame indices (records for --dataset pairs)
+    frames: tuple | list | None = None  # (A, B) or [(A, B), ...] frame ranges (one record range for --dataset pairs)
     stride: int | None = None  # an image at frames A, A+K, ...; None: DataConfig.image_stride (pairs), 1 (map)
     mode: str = "pairs"
     compression: str = "zstd"
@@ -111,15 +112,17 @@ def open_sequence(opts: ConvertOptions, data_cfg: DataConfig):
     return FramesSequence(opts.root, opts.scene, sequence, data_cfg, opts.depth_scale)
 
 
-def select(indices: list[int], frames: tuple | None, stride: int) -> tuple[list[int], list[int]]:
-    """(every existing frame in [A, B), the image frames: those at A, A + K, A + 2K, ... that exist)."""
-    lo, hi = frames if frames else (indices[0], indices[-1] + 1)
-    pool = [i for i in indices if lo <= i < hi]
+def select(indices: list[int], frames: list | None, stride: int) -> tuple[list[int], list[int]]:
+    """(every existing frame in the ranges [A, B), ..., the image frames: those at A, A + K, A + 2K, ... of
+    each range that exist)."""
+    ranges = as_ranges(frames) or [(indices[0], indices[-1] + 1)]
+    pool = in_ranges(indices, ranges)
+    text = ",".join(f"{a}:{b}" for a, b in ranges)
     if not pool:
-        raise BagError(f"no frames in --frames {lo}:{hi} (the source has {indices[0]}..{indices[-1]})")
-    chosen = [i for i in pool if (i - lo) % stride == 0]
+        raise BagError(f"no frames in --frames {text} (the source has {indices[0]}..{indices[-1]})")
+    chosen = [i for a, b in ranges for i in pool if a <= i < b and (i - a) % stride == 0]
     if not chosen:
-        raise BagError(f"no frame at {lo} + k x {stride} in --frames {lo}:{hi}; frames there: {pool[:10]}...")
+        raise BagError(f"no frame at A + k x {stride} in --frames {text}; frames there: {pool[:10]}...")
     return pool, chosen
 
 
@@ -165,7 +168,10 @@ def pair_views(opts: ConvertOptions, cfg: BagConfig):
     root = Path(opts.root)
     if records and not (root / records[0]["scene_name"]).is_dir() and (root / "data").is_dir():
         root = root / "data"  # --root given as build-pairs' --out
-    lo, hi = opts.frames or (0, len(records))
+    ranges = as_ranges(opts.frames)
+    if ranges and len(ranges) > 1:
+        raise BagError("--dataset pairs takes one --frames range A:B of records")
+    lo, hi = ranges[0] if ranges else (0, len(records))
     keys = list(range(len(records)))[lo:hi][:: opts.stride or 1]
     if not keys:
         raise BagError(f"{opts.metadata}: no records in --frames {lo}:{hi} ({len(records)} records)")

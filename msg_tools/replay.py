@@ -79,8 +79,10 @@ def loss_lines(loss: dict) -> list[str]:
     return lines
 
 
-def bag_layout(bag_path) -> dict:
-    """{"cloud_mode": scan | map, "cloud_topic", "topics" to play} of a bag written by ``ca-i2p bag convert``."""
+def bag_layout(bag_path, site=None) -> dict:
+    """{"cloud_mode": scan | map, "cloud_topic", "topics" to play, "site"} of a bag written by ``ca-i2p bag
+    convert``. With ``site`` (a site folder) the bag's images are registered against the site in map mode:
+    its own map or clouds are not played (they stay the partner that pairs the ground truth)."""
     with BagReader(bag_path) as bag:
         topics = bag.topics
         for t in (IMAGE_TOPIC, INFO_TOPIC, GT_TOPIC):
@@ -91,17 +93,19 @@ def bag_layout(bag_path) -> dict:
         mode, cloud = "map", MAP_TOPIC
     else:
         raise MissingTopicError(f"{bag_path}: neither {CLOUD_TOPIC} (pairs mode) nor {MAP_TOPIC} (map mode) in the bag")
-    return {"cloud_mode": mode, "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC, cloud]}
+    if site is not None:
+        return {"cloud_mode": "map", "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC], "site": str(site)}
+    return {"cloud_mode": mode, "cloud_topic": cloud, "topics": [IMAGE_TOPIC, INFO_TOPIC, cloud], "site": None}
 
 
-def ground_truth(bag_path, layout: dict, params: LocalizerParams) -> dict[int, Truth]:
-    """stamp -> Truth; the RMSE cloud is the scan, or the map seen from the true pose within the node's range.
-    Frames pair as the node pairs them (its ``sync_slop_s``)."""
+def ground_truth(bag_path, layout: dict, params: LocalizerParams, site_points=None) -> dict[int, Truth]:
+    """stamp -> Truth; the RMSE cloud is the scan, or the map (``site_points`` when given) seen from the true
+    pose within the node's range. Frames pair as the node pairs them (its ``sync_slop_s``)."""
     out = {}
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
-        points = np.asarray(s.points, dtype=np.float64)
+        points = np.asarray(s.points if site_points is None else site_points, dtype=np.float64)
         assert s.T_cloud_cam is not None  # the ground truth topic is one of SampleSync's partners
-        if s.from_map:
+        if s.from_map or site_points is not None:
             points = points[
                 frustum_mask(
                     points, geo.invert(s.T_cloud_cam), s.K, s.camera.width, s.camera.height, params.map_max_range_m, 0.0
@@ -139,10 +143,12 @@ def run_direct(
     from ca_i2p_core.registrar import Registrar
 
     core = LocalizerCore(Registrar.from_checkpoint(params.checkpoint or None, device=params.device), params)
+    if layout.get("site"):
+        core.load_map_file(layout["site"])
     results, failed, played, outcomes, current_map = {}, 0, 0, [], None
     for s in SampleSync(bag_path, cloud_topic=layout["cloud_topic"], slop_s=params.sync_slop_s):
         played += 1
-        if s.from_map and s.points is not current_map:
+        if s.from_map and not layout.get("site") and s.points is not current_map:
             core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
             current_map = s.points
         if initial is not None and played == 1:
@@ -154,7 +160,7 @@ def run_direct(
             K,
             s.camera.width,
             s.camera.height,
-            None if s.from_map else np.asarray(s.points, dtype=np.float64),
+            None if s.from_map or layout.get("site") else np.asarray(s.points, dtype=np.float64),
             s.cloud_frame,
         )
         start = time.perf_counter()

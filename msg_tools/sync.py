@@ -54,7 +54,7 @@ class Sample:
         return None if self.T_cloud_cam is None else geo.invert(self.T_cloud_cam)
 
 
-def _depth_metres(msg) -> np.ndarray:
+def depth_metres(msg) -> np.ndarray:
     raw = image_to_numpy(msg)
     if msg.encoding in ("16UC1", "mono16"):
         return raw.astype(np.float32) / np.float32(1000.0)  # REP 118: uint16 millimetres
@@ -166,7 +166,7 @@ class SampleSync:
             cloud_frame=str(cloud_msg.header.frame_id),
             cloud_stamp_ns=stamp_to_ns(cloud_msg.header.stamp),
             T_cloud_cam=T,
-            depth=_depth_metres(found[self.depth_topic]) if self.depth_topic else None,
+            depth=depth_metres(found[self.depth_topic]) if self.depth_topic else None,
             from_map=self.latched,
             messages=messages,
         )

@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "eval": ("ca_i2p_core.cli.evaluate", "evaluate a checkpoint on a pairs metadata file"),
     "register": ("ca_i2p_core.cli.register", "register one image against one point cloud"),
     "bench": ("ca_i2p_core.cli.bench", "per-stage latency and memory benchmark"),
+    "map": ("ca_i2p_core.cli.site_map", "build a site map (cloud + keyframes) and show what one holds"),
     "bag": ("msg_tools.cli", "convert datasets to rosbag2 MCAP bags and inspect bags"),
     "replay": ("ca_i2p_ros.replay", "replay a bag through the localization node and score it"),
 }

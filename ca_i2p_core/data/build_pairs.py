@@ -59,15 +59,40 @@ class BuildOptions:
 
 
 def parse_frames(text: str | None) -> tuple | None:
+    """``A:B`` -> (A, B); None / "" -> None (all frames)."""
+    ranges = parse_frame_ranges(text)
+    if ranges is not None and len(ranges) > 1:
+        raise DataError(f"--frames {text!r}: expected one range A:B here")
+    return None if ranges is None else ranges[0]
+
+
+def parse_frame_ranges(text: str | None) -> list[tuple[int, int]] | None:
+    """``A:B[,C:D...]`` -> [(A, B), (C, D), ...] (frames A <= i < B, or C <= i < D, ...); None / "" -> None."""
     if text in (None, ""):
         return None
-    try:
-        a, b = (int(x) for x in text.split(":"))
-    except ValueError:
-        raise DataError(f"--frames {text!r}: expected A:B with integers A < B") from None
-    if not 0 <= a < b:
-        raise DataError(f"--frames {text!r}: expected 0 <= A < B")
-    return a, b
+    ranges = []
+    for part in str(text).split(","):
+        try:
+            a, b = (int(x) for x in part.split(":"))
+        except ValueError:
+            raise DataError(f"--frames {text!r}: expected A:B[,C:D...] with integers A < B") from None
+        if not 0 <= a < b:
+            raise DataError(f"--frames {text!r}: expected 0 <= A < B in every range")
+        ranges.append((a, b))
+    return ranges
+
+
+def as_ranges(frames) -> list[tuple[int, int]] | None:
+    """One range (A, B) or a list of them, as a list; None stays None (all frames)."""
+    if frames is None or len(frames) == 0:
+        return None
+    return [tuple(frames)] if isinstance(frames[0], int | np.integer) else [tuple(r) for r in frames]
+
+
+def in_ranges(indices, frames) -> list[int]:
+    """The indices inside any of the ranges (``as_ranges``; all of them for None), in their order."""
+    ranges = as_ranges(frames)
+    return [i for i in indices if ranges is None or any(a <= i < b for a, b in ranges)]
 
 
 def open_sources(opts: BuildOptions, cfg: DataConfig) -> list:

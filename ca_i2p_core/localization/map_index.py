@@ -42,12 +42,14 @@ class MapStats:
     nbytes: int  # memory the index holds
     load_s: float  # reading the file
     build_s: float  # building the index
+    keyframes: int = 0  # a site map's keyframes (appearance matches), 0 for a cloud
 
     def summary(self) -> str:
         where = f" from {self.source}" if self.source else ""
         dropped = f" ({self.dropped} non-finite dropped)" if self.dropped else ""
+        site = f", {self.keyframes} keyframes" if self.keyframes else ""
         return (
-            f"map{where}: {self.points} points{dropped}, {self.cells} cells, global fallback "
+            f"map{where}: {self.points} points{dropped}{site}, {self.cells} cells, global fallback "
             f"{self.global_points} points, index {self.nbytes / 2**20:.0f} MiB; "
             f"read {self.load_s:.2f} s, indexed {self.build_s:.2f} s"
         )

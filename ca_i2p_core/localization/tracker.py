@@ -22,9 +22,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.appearance.keyframes import KeyframeSet
 from ca_i2p_core.localization.covariance import camera_pose_covariance, registration_covariance
 from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
 from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.site.format import is_site
+from ca_i2p_core.site.load import load_site
 
 NOT_INITIALIZED, TRACKING, LOST = "not_initialized", "tracking", "lost"
 MAP_FILE_FRAME = "map"  # frame of a map read from a file when map_frame is empty (a file names none)
@@ -63,6 +66,8 @@ class Outcome:
     bad_input: bool = False
     kind: str = ""  # what failed, for throttling: the error's class, "registration", "gate", "discarded"
     discarded: bool = False  # registered across a reset / new initial pose: the result belongs to the old state
+    inliers_by_source: dict = field(default_factory=dict)  # site maps: {"ca_i2p": n, "appearance": m}
+    keyframes: list = field(default_factory=list)  # site maps: the keyframes matched, best first
     pixels: np.ndarray | None = None  # correspondences, for the debug image
     inlier_mask: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
@@ -131,6 +136,7 @@ class LocalizerCore:
         self.failures = 0
         self.map_index: MapIndex | None = None
         self.map_frame = ""
+        self.keyframes: KeyframeSet | None = None  # a site map's (map_path:=SITE): appearance matches too
 
     @property
     def map_points(self) -> np.ndarray | None:
@@ -139,31 +145,41 @@ class LocalizerCore:
         return None if index is None else index.points
 
     # --- inputs that change the state (executor thread) -------------------------------------------
-    def set_map(self, points: np.ndarray, frame_id: str) -> MapStats:
-        """Index a new map and swap it in. Indexing takes seconds for 10M points and runs outside the
-        lock, so call this off the frame thread: frames keep the map they started with, the next frame
-        gets the new one. Raises FrameError and keeps the old map when the points are not a map."""
+    def set_map(self, points: np.ndarray, frame_id: str, keyframes: KeyframeSet | None = None) -> MapStats:
+        """Index a new map and swap it in, with the keyframes of its site (None: a cloud without images;
+        a map from the topic replaces a site's keyframes too, they belong to its cloud). Indexing takes
+        seconds for 10M points and runs outside the lock, so call this off the frame thread: frames keep
+        the map they started with, the next frame gets the new one. Raises FrameError and keeps the old
+        map when the points are not a map."""
         p = self.params
         try:
             index = MapIndex(points, p.map_voxel_m, p.map_global_voxel_m, self.point_budget)
         except ValueError as err:
             raise FrameError(f"{err}; the map was not replaced") from None
         with self._lock:
-            self.map_index = index
+            self.map_index, self.keyframes = index, keyframes
             if self.prior_frame not in ("", frame_id):  # a prior in another frame means nothing here
                 self.prior, self.prior_source, self.prior_covariance = None, "none", None
             self.map_frame = frame_id
         return index.stats()
 
-    def load_map_file(self, path) -> MapStats:
-        """Read a map file (.pcd ascii / binary, .ply, .npy; non-finite points dropped) and set it as the
-        map in frame ``map_frame`` (MAP_FILE_FRAME when empty). Raises a ValueError naming the file and
-        what was expected; on error the old map is kept."""
+    def load_map_file(self, path, log=None) -> MapStats:
+        """Read a map file (.pcd ascii / binary, .ply, .npy; non-finite points dropped) or a site folder
+        (``ca-i2p map build``: its cloud and keyframes; ``log`` hears about a feature cache being made) and
+        set it as the map in frame ``map_frame`` (else the site's frame, else MAP_FILE_FRAME). Raises a
+        ValueError naming the file and what was expected; on error the old map is kept."""
         start = time.perf_counter()
-        points, dropped = read_map(path)
+        keyframes, frame = None, self.params.map_frame or MAP_FILE_FRAME
+        if is_site(path):
+            site = load_site(path, self.registrar.cfg.appearance, log=log)
+            points, dropped, keyframes = site.points, 0, site.keyframes
+            frame = self.params.map_frame or site.frame_id
+        else:
+            points, dropped = read_map(path)
         load_s = time.perf_counter() - start
-        stats = self.set_map(points, self.params.map_frame or MAP_FILE_FRAME)
-        return replace(stats, source=str(path), dropped=dropped, load_s=load_s)
+        stats = self.set_map(points, frame, keyframes)
+        count = 0 if keyframes is None else len(keyframes)
+        return replace(stats, source=str(path), dropped=dropped, load_s=load_s, keyframes=count)
 
     def set_initial_pose(self, T_cloud_cam: np.ndarray, frame_id: str, covariance: np.ndarray | None = None) -> None:
         """A new prior from an operator: the camera pose in ``frame_id`` and its 6x6 covariance there (x y z
@@ -249,13 +265,13 @@ class LocalizerCore:
         frame without any, which the registrar rejects; map mode: the crop around the prior)."""
         p = self.params
         with self._lock:
-            index, map_frame = self.map_index, self.map_frame
+            index, map_frame, keyframes = self.map_index, self.map_frame, self.keyframes
         if p.cloud_mode == "scan":
             return frame.points, frame.cloud_frame
         if index is None:
             raise FrameError("map mode: no map received yet on 'points' (reliable, transient-local); waiting")
-        if prior is None:
-            return index.global_points, map_frame
+        if prior is None:  # a site: the registrar crops the map to the keyframes it retrieves
+            return (index.global_points if keyframes is None else index.points), map_frame
         points = index.crop(prior, frame.K, frame.width, frame.height, p.map_max_range_m, p.map_frustum_margin)
         if len(points) == 0:
             raise FrameError(
@@ -275,8 +291,15 @@ class LocalizerCore:
             points, cloud_frame = self._inputs(frame, prior, source)
             if not p.prior_matching:  # the prior only crops the map; matching is global
                 prior = prior_cov = None
+            keyframes = self.keyframes if p.cloud_mode == "map" else None
             result = self.registrar.register(
-                frame.image, frame.K, points, max_points=p.max_points, prior=prior, prior_covariance=prior_cov
+                frame.image,
+                frame.K,
+                points,
+                max_points=p.max_points,
+                prior=prior,
+                prior_covariance=prior_cov,
+                **({"keyframes": keyframes} if keyframes is not None else {}),
             )
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
             return Outcome(
@@ -298,6 +321,8 @@ class LocalizerCore:
             points_used=int(result.used_points),
             num_inliers=int(result.num_inliers),
             num_correspondences=int(result.num_correspondences),
+            inliers_by_source=dict(getattr(result, "inliers_by_source", {}) or {}),
+            keyframes=list(getattr(result, "keyframes", []) or []),
             pixels=getattr(result, "pixels", None),
             inlier_mask=getattr(result, "inliers", None),
             timings=dict(getattr(result, "timings", {}) or {}),

@@ -122,13 +122,15 @@ def check_config(cfg_pnp) -> None:
             raise ValueError(f"pnp.{key} must be one of {sorted(allowed)}, got {getattr(cfg_pnp, key)!r}")
 
 
-def weak_matches(n: int, scores, cfg_pnp) -> str:
+def weak_matches(n: int, scores, cfg_pnp, confident_mask=None) -> str:
     """Why these matches cannot hold a reliable pose ("" if they might): fewer than ``min_inliers``, or
-    fewer than ``verdict_min_confident`` scoring ``verdict_score`` or more (``scores`` None: not judged)."""
+    fewer than ``verdict_min_confident`` scoring ``verdict_score`` or more (``scores`` None: not judged;
+    ``confident_mask`` (M,) bool: which matches count as confident, for scores of several scales)."""
     if n < cfg_pnp.min_inliers:
         return f"{n} matches, fewer than the {cfg_pnp.min_inliers} inliers a reliable pose needs"
     if scores is not None:
-        confident = int(np.count_nonzero(np.asarray(scores) >= cfg_pnp.verdict_score))
+        mask = np.asarray(scores) >= cfg_pnp.verdict_score if confident_mask is None else confident_mask
+        confident = int(np.count_nonzero(mask))
         if confident < cfg_pnp.verdict_min_confident:
             return (
                 f"{confident} of {n} matches score {cfg_pnp.verdict_score:g} or more, fewer than "
@@ -186,15 +188,19 @@ def _legacy(pixels, points, K, cfg_pnp):
     return True, rvec, tvec, mask
 
 
-def solve_pnp(pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, scores=None) -> PnPResult:
+def solve_pnp(
+    pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, scores=None, confident=None
+) -> PnPResult:
     """PnP-RANSAC on (M, 2) full-resolution pixels (u, v) and (M, 3) cloud points, zero distortion.
     ``scores`` (M,) are the matching scores (higher = more confident): they order the matches for the
-    USAC solvers and feed the early verdict; None keeps the given order and skips the score test."""
+    USAC solvers and feed the early verdict; None keeps the given order and skips the score test.
+    ``confident`` (M,) bool, optional: the matches the verdict counts as confident, when the scores of
+    several correspondence sources are not on one scale."""
     check_config(cfg_pnp)
     pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(points)
-    weak = "" if cfg_pnp.solver == "legacy" else weak_matches(n, scores, cfg_pnp)
+    weak = "" if cfg_pnp.solver == "legacy" else weak_matches(n, scores, cfg_pnp, confident)
     if weak:
         return _failed(n, f"{NO_RELIABLE_POSE}: {weak}")
     if n < max(cfg_pnp.min_correspondences, 4):

@@ -90,6 +90,23 @@ def prior_gate(inputs: dict, prior: np.ndarray, covariance: np.ndarray, cfg_prio
     return Gate(allowed, pixels, radius)
 
 
+def point_gate(
+    pixels: np.ndarray, points: np.ndarray, prior: np.ndarray, covariance: np.ndarray, K: np.ndarray, cfg_prior
+) -> np.ndarray:
+    """(M,) bool: 2D-3D correspondences whose point projects under ``prior`` within ``base_px`` + ``sigmas``
+    standard deviations (its 2x2 pixel covariance under ``covariance``) of its pixel, the node gate for a
+    single point (no extent); points nearer than ``min_depth`` under the prior are dropped."""
+    cam = transform(prior, np.asarray(points, dtype=np.float64))
+    keep = cam[:, 2] > cfg_prior.min_depth
+    if keep.any():
+        c = cam[keep]
+        J = reprojection_jacobian(c, K).reshape(-1, 2, 6)
+        spread = np.sqrt(np.maximum(_largest_eigenvalue(J @ covariance @ J.transpose(0, 2, 1)), 0.0))
+        distance = np.linalg.norm(project(c, K)[0] - pixels[keep], axis=1)
+        keep[keep] = distance <= cfg_prior.base_px + cfg_prior.sigmas * spread
+    return keep
+
+
 def pose_error(T: np.ndarray, prior: np.ndarray) -> np.ndarray:
     """delta (6,) with T = [Exp(delta[3:]) | delta[:3]] @ prior (the module's convention)."""
     D = T @ invert(prior)
