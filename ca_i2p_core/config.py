@@ -245,10 +245,12 @@ class AppearanceConfig:
     # keypoints are precise to a pixel or two; at pnp.reprojection_error's 8 px, 8 of 30 HoloLens queries got a
     # pose 0.1-4 m off, at 3 px 2; docs/site_maps.md)
     keyframes: int = 3  # best keyframes a query is matched against
-    retrieval_candidates: int = 6  # global descriptor: this many ranked by it, then by mutual matches
+    retrieval_candidates: int = 4  # global descriptor: this many ranked by it, then by mutual matches
     prior_max_distance_m: float = 2.0  # with a prior: keyframes within this of the prior camera ...
     prior_max_angle_deg: float = 60.0  # ... whose optical axis is within this angle of the prior's
     prior_metres_per_degree: float = 0.02  # prior ranking: distance + this x angle (15 deg ~ 0.3 m)
+    network_max_points: int = 10000  # CA-I2P's point budget beside the appearance source (the keyframes' crop):
+    # the full 30k-point budget made the point backbone the slowest stage (0.2 s)
     crop_margin: float = 0.1  # CA-I2P's crop: the chosen keyframes' frusta, widened by this share of the image
     crop_max_range_m: float = 6.0  # ... up to this depth (the data's max_depth)
     vlad_clusters: int = 32  # site vocabulary of the VLAD global descriptor (k-means over keyframe descriptors)

@@ -313,6 +313,9 @@ class Registrar:
         looks = None
         if keyframes is not None:
             looks, points = self._appearance(image, K, points, keyframes, checked, timings)
+            max_points = min(
+                max_points or self.cfg.appearance.network_max_points, self.cfg.appearance.network_max_points
+            )
         K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:
@@ -331,7 +334,8 @@ class Registrar:
         cfg_pnp = self.cfg.pnp
         if looks is not None:
             cfg_pnp = dataclasses.replace(cfg_pnp, reprojection_error=self.cfg.appearance.reprojection_error_px)
-        pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident)
+        groups = None if looks is None else c.source
+        pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident, groups=groups)
         if checked is not None:
             pnp = self._against_prior(pnp, *checked)
         timings["pnp"] = time.perf_counter() - t0
@@ -355,7 +359,9 @@ class Registrar:
             reprojection_error_px=_median_error(c.pixels, c.points, K, pnp, scale),
             mode=mode,
             inliers_by_source=c.inliers_by_source(pnp.inliers) if looks is not None else {},
-            keyframes=[keyframes.keyframes[k].name for k in looks.keyframes] if looks is not None else [],
+            keyframes=[]
+            if looks is None or keyframes is None
+            else [keyframes.keyframes[k].name for k in looks.keyframes],
         )
 
     def _appearance(self, image, K, points, keyframes: KeyframeSet, checked, timings: dict):
@@ -376,7 +382,7 @@ class Registrar:
         return looks, cropped
 
     @torch.no_grad()
-    def _network(self, inputs, points, checked, timings: dict) -> tuple[Matches | None, str]:
+    def _network(self, inputs, points, checked: tuple | None, timings: dict) -> tuple[Matches | None, str]:
         """CA-I2P's matches of the prepared inputs (gated by the prior when there is one), or (None, why
         the network could not match this cloud)."""
         if inputs is None:
@@ -389,7 +395,7 @@ class Registrar:
         gate = None
         if checked is not None:
             t0 = time.perf_counter()
-            gate = prior_gate(inputs, *checked, self.cfg.prior)
+            gate = prior_gate(inputs, checked[0], checked[1], self.cfg.prior)
             timings[PRIOR_STAGE] = time.perf_counter() - t0
             gated = int(gate.allowed[:, inputs["node_valid"].cpu().numpy()].sum())
             if gated < self.cfg.prior.min_gated_pairs:
@@ -456,6 +462,10 @@ class Registrar:
         return torch.minimum(o2d, o3d).numpy()
 
 
+def _names(keyframes: KeyframeSet | None, looks: AppearanceMatches | None) -> list[str]:
+    return [] if looks is None or keyframes is None else [keyframes.keyframes[k].name for k in looks.keyframes]
+
+
 SOURCES = ("ca_i2p", "appearance")  # RegistrationResult.inliers_by_source keys
 
 
@@ -471,14 +481,18 @@ class _Correspondences:
     patch_pairs: np.ndarray
 
     @classmethod
-    def of(cls, matches: Matches | None, looks: AppearanceMatches | None, scale, verdict_score: float) -> _Correspondences:
+    def of(
+        cls, matches: Matches | None, looks: AppearanceMatches | None, scale, verdict_score: float
+    ) -> _Correspondences:
         if looks is None:  # CA-I2P alone: its arrays as they are (bit-identical to a registrar without keyframes)
             assert matches is not None
             n = len(matches)
             return cls(matches.pixels, matches.points, matches.scores, None, np.zeros(n, int), matches.patch_pairs)
         pixels = looks.pixels if scale is None else (looks.pixels + 0.5) * np.array(scale) - 0.5
-        net = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0)) if matches is None else (
-            matches.pixels, matches.points, matches.scores
+        net = (
+            (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0))
+            if matches is None
+            else (matches.pixels, matches.points, matches.scores)
         )
         # appearance matches passed XFeat's mutual test: each counts as confident in the verdict
         # (their cosine is not on the scale of CA-I2P's scores)

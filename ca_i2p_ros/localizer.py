@@ -47,8 +47,8 @@ from std_srvs.srv import Trigger
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.covariance import offset_pose_covariance
 from ca_i2p_core.localization.initial_pose import T_BODY_OPTICAL, camera_prior, planar_covariance, planar_pose
-from ca_i2p_core.localization.site_status import site_diagnostics
 from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.site_status import site_diagnostics
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
 from ca_i2p_core.localization.tracker import Frame, FrameError, LocalizerCore, Outcome, camera_image

@@ -20,9 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--root", required=True, help="dataset root (for 'pairs': the build-pairs data folder)")
     c.add_argument("--metadata", help="pairs metadata .pkl (--dataset pairs)")
     c.add_argument("--out", required=True, help="bag directory to create")
-    c.add_argument(
-        "--frames", help="A:B[,C:D...] frame ranges [A, B), ... (one record range A:B for --dataset pairs)"
-    )
+    c.add_argument("--frames", help="A:B[,C:D...] frame ranges [A, B), ... (one record range A:B for --dataset pairs)")
     c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
     c.add_argument(
         "--mode",

@@ -112,7 +112,7 @@ def open_sequence(opts: ConvertOptions, data_cfg: DataConfig):
     return FramesSequence(opts.root, opts.scene, sequence, data_cfg, opts.depth_scale)
 
 
-def select(indices: list[int], frames: list | None, stride: int) -> tuple[list[int], list[int]]:
+def select(indices: list[int], frames: tuple | list | None, stride: int) -> tuple[list[int], list[int]]:
     """(every existing frame in the ranges [A, B), ..., the image frames: those at A, A + K, A + 2K, ... of
     each range that exist)."""
     ranges = as_ranges(frames) or [(indices[0], indices[-1] + 1)]

@@ -60,7 +60,7 @@ class BagFrames:
         self.frame_id = map_frame  # the frame of the poses (a pose topic's frame id once one is read)
 
     def __len__(self) -> int:
-        return self.bag.topics[self.image_topic].msgcount
+        return self.bag.topics[self.image_topic].count
 
     def __iter__(self) -> Iterator[SiteFrame]:
         partners = [self.info_topic, self.depth_topic] + ([self.pose_topic] if self.pose_topic else [])
@@ -87,7 +87,7 @@ class BagFrames:
         if depth.header.frame_id != image.header.frame_id:
             raise MessageError(
                 f"{where}: depth on {self.depth_topic} is in frame {depth.header.frame_id!r}, the image in "
-                f"{image.header.frame_id!r}; expected depth registered to the colour image (e.g. aligned_depth_to_color)"
+                f"{image.header.frame_id!r}; expected depth registered to the colour image (aligned_depth_to_color)"
             )
         rgb = to_rgb(*compressed_to_numpy(image)) if self.compressed else image_to_rgb(image)
         if self.pose_topic:

@@ -23,7 +23,11 @@ def appearance_matches(
     matches = keyframes.match(features, T_cam_map, xfeat.cfg)
     if prior is not None and len(matches):
         keep = point_gate(matches.pixels, matches.points, prior[0], prior[1], K, cfg_prior)
-        matches.pixels, matches.points, matches.scores = matches.pixels[keep], matches.points[keep], matches.scores[keep]
+        matches.pixels, matches.points, matches.scores = (
+            matches.pixels[keep],
+            matches.points[keep],
+            matches.scores[keep],
+        )
     return matches
 
 

@@ -1,10 +1,10 @@
 """``ca-i2p map build`` / ``ca-i2p map info``: site maps (a fused cloud + the mapping run's keyframes).
 
-    ca-i2p map build --out SITE --dataset 7scenes|rgbdv2|frames --root R --scenes S [--sequence Q]
-                     [--frames A:B[,C:D...]] [--calibration community]
-    ca-i2p map build --out SITE --bag BAG [--image-topic T] [--info-topic T] [--depth-topic T]
-                     [--pose-topic T | --map-frame F (poses from /tf)]
-    ca-i2p map info SITE [--verify]
+ca-i2p map build --out SITE --dataset 7scenes|rgbdv2|frames --root R --scenes S [--sequence Q]
+                 [--frames A:B[,C:D...]] [--calibration community]
+ca-i2p map build --out SITE --bag BAG [--image-topic T] [--info-topic T] [--depth-topic T]
+                 [--pose-topic T | --map-frame F (poses from /tf)]
+ca-i2p map info SITE [--verify]
 """
 
 from __future__ import annotations
@@ -110,7 +110,8 @@ def info(args) -> int:
     print(f"  format     {m['format']} v{m['version']}, units {m.get('units')}, digest {m.get('digest', '')[:16]}")
     print(f"  provenance {m.get('provenance', {}).get('input', '')}")
     rule = m.get("keyframe_rule", {})
-    print(f"  keyframes  every {rule.get('translation_m')} m or {rule.get('rotation_deg')} deg of {m['counts']['frames']} frames")
+    every = f"{rule.get('translation_m')} m or {rule.get('rotation_deg')} deg"
+    print(f"  keyframes  every {every} of {m['counts']['frames']} frames")
     lo, hi = site.points.min(axis=0), site.points.max(axis=0)
     print(f"  extent     {(hi - lo).round(2).tolist()} m, from {lo.round(2).tolist()}")
     if args.verify:

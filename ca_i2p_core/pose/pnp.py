@@ -188,14 +188,26 @@ def _legacy(pixels, points, K, cfg_pnp):
     return True, rvec, tvec, mask
 
 
+def _ratio_base(inliers: np.ndarray, groups) -> int:
+    """The match count the inlier ratio is taken of: all matches, or those of the source with the best ratio."""
+    if groups is None:
+        return len(inliers)
+    groups = np.asarray(groups)
+    sizes = {g: int(np.count_nonzero(groups == g)) for g in np.unique(groups)}
+    best = max(sizes, key=lambda g: np.count_nonzero(inliers & (groups == g)) / sizes[g])
+    return sizes[best]
+
+
 def solve_pnp(
-    pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, scores=None, confident=None
+    pixels: np.ndarray, points: np.ndarray, K: np.ndarray, cfg_pnp, scores=None, confident=None, groups=None
 ) -> PnPResult:
     """PnP-RANSAC on (M, 2) full-resolution pixels (u, v) and (M, 3) cloud points, zero distortion.
     ``scores`` (M,) are the matching scores (higher = more confident): they order the matches for the
     USAC solvers and feed the early verdict; None keeps the given order and skips the score test.
     ``confident`` (M,) bool, optional: the matches the verdict counts as confident, when the scores of
-    several correspondence sources are not on one scale."""
+    several correspondence sources are not on one scale. ``groups`` (M,) int, optional: the source of each
+    match; ``min_inlier_ratio`` then holds for the source with the best ratio (a source that matches nothing
+    right must not veto the pose another one found)."""
     check_config(cfg_pnp)
     pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
@@ -219,7 +231,7 @@ def solve_pnp(
         if not ok or rvec is None:
             return _failed(n, f"{NO_RELIABLE_POSE}: PnP-RANSAC found no pose")
         mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)  # all matches, past the cap too
-        needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * n)))
+        needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * _ratio_base(mask, groups))))
         if mask.sum() < needed:
             return _failed(
                 n,

@@ -14,6 +14,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -53,8 +54,8 @@ class SiteFrame:
     source: str  # where it came from (dataset frame id, bag topic and stamp): named in errors
 
 
-def check_frame(f: SiteFrame) -> tuple[np.ndarray, np.ndarray]:
-    """(K, T_map_cam) validated; SiteError naming the frame's source and what is wrong."""
+def check_frame(f: SiteFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(depth, K, T_map_cam) validated; SiteError naming the frame's source and what is wrong."""
     h, w = f.color.shape[:2]
     if f.depth is None:
         raise SiteError(f"{f.source}: no depth image; a site needs depth registered to each colour image")
@@ -72,7 +73,7 @@ def check_frame(f: SiteFrame) -> tuple[np.ndarray, np.ndarray]:
         raise SiteError(f"{f.source}: {err}") from None
     if abs(K[0, 2] - (w - 1) / 2) > w / 2 or abs(K[1, 2] - (h - 1) / 2) > h / 2:
         raise SiteError(f"{f.source}: K's principal point {K[:2, 2].tolist()} lies outside the {w}x{h} image")
-    return K, geo.make_pose(geo.nearest_rotation(T[:3, :3]), T[:3, 3])
+    return f.depth, K, geo.make_pose(geo.nearest_rotation(T[:3, :3]), T[:3, 3])
 
 
 def moved_enough(T_last: np.ndarray | None, T: np.ndarray, cfg: SiteConfig) -> bool:
@@ -87,21 +88,25 @@ class _Cloud:
     """The fused, coloured cloud, voxel-downsampled every FUSE_EVERY frames."""
 
     def __init__(self, cfg: SiteConfig):
-        self.cfg, self.parts, self.colors, self.pending = cfg, [], [], 0
+        self.cfg, self.pending = cfg, 0
+        self.parts: list[np.ndarray] = []
+        self.colors: list[np.ndarray] = []
 
-    def add(self, f: SiteFrame, K: np.ndarray, T: np.ndarray) -> None:
+    def add(self, depth: np.ndarray, color: np.ndarray, K: np.ndarray, T: np.ndarray) -> None:
         s = self.cfg.cloud_pixel_stride
-        v, u = np.nonzero((f.depth[::s, ::s] > 0) & (f.depth[::s, ::s] <= self.cfg.max_depth_m))
-        cam, pix = geo.backproject(f.depth, K, np.stack([u, v], axis=1) * s)
+        v, u = np.nonzero((depth[::s, ::s] > 0) & (depth[::s, ::s] <= self.cfg.max_depth_m))
+        cam, pix = geo.backproject(depth, K, np.stack([u, v], axis=1) * s)
         self.parts.append(geo.transform(T, cam))
-        self.colors.append(f.color[pix[:, 1], pix[:, 0]].astype(np.float32))
+        self.colors.append(color[pix[:, 1], pix[:, 0]].astype(np.float32))
         self.pending += 1
         if self.pending >= FUSE_EVERY:
             self._fuse()
 
     def _fuse(self) -> None:
         if self.parts:
-            pts, rgb = geo.voxel_downsample(np.concatenate(self.parts), self.cfg.cloud_voxel, np.concatenate(self.colors))
+            pts, rgb = geo.voxel_downsample(
+                np.concatenate(self.parts), self.cfg.cloud_voxel, np.concatenate(self.colors)
+            )
             self.parts, self.colors, self.pending = [pts], [rgb], 0
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
@@ -135,19 +140,20 @@ def build_site(
     """Write the site folder ``out`` from ``frames`` (in recording order); returns its manifest."""
     cfg, out, started = cfg or SiteConfig(), Path(out), time.perf_counter()
     prepare_folder(out, force)
-    cloud, keyframes, last, seen = _Cloud(cfg), [], None, 0
+    cloud, last, seen = _Cloud(cfg), None, 0
+    keyframes: list[Keyframe] = []
     for f in tqdm(frames, total=total, desc=f"site {out.name}", disable=not progress, unit="frame"):
-        K, T = check_frame(f)
+        depth, K, T = check_frame(f)
         seen += 1
-        cloud.add(f, K, T)
+        cloud.add(depth, f.color, K, T)
         if moved_enough(last, T, cfg):
-            keyframes.append(_write_keyframe(out, f, K, T, len(keyframes), cfg))
+            keyframes.append(_write_keyframe(out, f.color, depth, K, T, len(keyframes), f.source, cfg))
             last = T
     if not keyframes:
         raise SiteError("no frames to build a site from (check the input's frame range or topics)")
     points, colors = cloud.result()
     write_ply(out / CLOUD, points, colors)
-    manifest = {
+    manifest: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
         "frame_id": frame_id,
@@ -167,13 +173,14 @@ def build_site(
     return manifest
 
 
-def _write_keyframe(out: Path, f: SiteFrame, K: np.ndarray, T: np.ndarray, index: int, cfg: SiteConfig) -> Keyframe:
-    h, w = f.color.shape[:2]
-    kf = Keyframe(f"{index:06d}", K, T, w, h, f.source)
+def _write_keyframe(out: Path, color, depth, K, T, index: int, source: str, cfg: SiteConfig) -> Keyframe:
+    h, w = color.shape[:2]
+    kf = Keyframe(f"{index:06d}", K, T, w, h, source)
     color_path, depth_path = keyframe_files(out, kf.name)
-    if not cv2.imwrite(str(color_path), cv2.cvtColor(f.color, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality]):
+    bgr = cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(color_path), bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality]):
         raise SiteError(f"{color_path}: could not write the keyframe image")
-    write_depth_mm(depth_path, f.depth)
+    write_depth_mm(depth_path, depth)
     return kf
 
 

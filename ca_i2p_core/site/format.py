@@ -77,7 +77,9 @@ def _keyframe(entry, where: str) -> Keyframe:
     try:
         K = geo.validate_intrinsics(np.asarray(entry["K"], dtype=np.float64))
         T = geo.validate_pose(np.asarray(entry["T_map_cam"], dtype=np.float64), atol=1e-6, what=f"{where}: T_map_cam")
-        return Keyframe(str(entry["name"]), K, T, int(entry["width"]), int(entry["height"]), str(entry.get("source", "")))
+        return Keyframe(
+            str(entry["name"]), K, T, int(entry["width"]), int(entry["height"]), str(entry.get("source", ""))
+        )
     except (KeyError, TypeError, ValueError) as err:
         raise SiteError(f"{where}: {err}; expected name, width, height, K (3x3) and T_map_cam (4x4)") from None
 

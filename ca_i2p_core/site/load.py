@@ -1,6 +1,6 @@
 """Load a site map: its cloud, its keyframes and their features (the cache, or computed once and cached).
 
-    site = load_site("SITE", cfg.appearance)     # SiteMap: points (N, 3), keyframes (KeyframeSet), manifest
+site = load_site("SITE", cfg.appearance)     # SiteMap: points (N, 3), keyframes (KeyframeSet), manifest
 """
 
 from __future__ import annotations
@@ -77,7 +77,9 @@ def compute_features(
         except DataError as err:
             raise SiteError(str(err)) from None
         features = xfeat.detect(image, cfg_site.keyframe_top_k)
-        keep, pts = lift(features, keyframe_depth(site, kf, cfg_site.max_depth_m), kf.K, kf.T_map_cam, cfg_site.depth_edge_m)
+        keep, pts = lift(
+            features, keyframe_depth(site, kf, cfg_site.max_depth_m), kf.K, kf.T_map_cam, cfg_site.depth_edge_m
+        )
         kept = features.subset(keep)
         kps.append(kept.keypoints)
         descs.append(kept.descriptors.astype(np.float16))

@@ -1,0 +1,215 @@
+"""Site maps on real frames: build round trip, lifted features, retrieval, the fused registration in a room
+the shipped network never trained on (apt0, Structure Sensor), and refusals that name the file."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from ca_i2p_core import geometry as geo
+from ca_i2p_core.appearance.xfeat import XFeat
+from ca_i2p_core.cli import main as cli
+from ca_i2p_core.cloud_io import read_cloud
+from ca_i2p_core.config import AppearanceConfig, DataConfig, get_config
+from ca_i2p_core.data.frames_layout import FramesSequence
+from ca_i2p_core.pose.pnp import solve_pnp
+from ca_i2p_core.registrar import Registrar
+from ca_i2p_core.site.build import SiteFrame, build_site, check_frame, dataset_frames
+from ca_i2p_core.site.format import SiteError, read_manifest
+from ca_i2p_core.site.load import keyframe_depth, load_site
+
+SITE_FRAMES = [(0, 30)]
+QUERIES = (3, 9, 14, 21, 26)  # apt0 frames inside the site's range that are not keyframes
+
+
+@pytest.fixture(scope="module")
+def apt0(frames_root):
+    return FramesSequence(frames_root, "bundlefusion-apt0", "seq-01", DataConfig())
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory, apt0):
+    out = tmp_path_factory.mktemp("site") / "apt0"
+    chosen, frames = dataset_frames(apt0, SITE_FRAMES)
+    build_site(frames, out, AppearanceConfig(), total=len(chosen), progress=False, provenance={"input": "test"})
+    return load_site(out, AppearanceConfig())
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return Registrar.from_checkpoint()
+
+
+@pytest.fixture(scope="module")
+def xfeat():
+    return XFeat(AppearanceConfig())
+
+
+def _error(T_cam_map, frame):
+    D = T_cam_map @ frame.pose
+    return float(np.linalg.norm(D[:3, 3])), geo.rotation_angle_deg(D[:3, :3])
+
+
+def test_site_round_trip_keeps_poses_intrinsics_and_depth(site, apt0):
+    manifest, keyframes = read_manifest(site.path)
+    assert manifest["counts"]["frames"] == 30 and manifest["counts"]["keyframes"] == len(keyframes) >= 5
+    assert len(read_cloud(site.path / "cloud.ply")) == manifest["counts"]["cloud_points"] == len(site.points)
+    for kf in keyframes:
+        index = int(kf.source.split("frame-")[1][:6])
+        frame = apt0.frame(index)
+        assert np.allclose(kf.T_map_cam, frame.pose, atol=1e-6) and np.allclose(kf.K, frame.K, atol=1e-9)
+        # the stored depth back-projects onto the source frame's points (mm PNG: within 1 cm)
+        stored, source = keyframe_depth(site.path, kf, 6.0), frame.depth_in_color()
+        both = (stored > 0) & (source > 0)
+        assert both.mean() > 0.5
+        v, u = np.nonzero(both)
+        a = geo.backproject(stored, kf.K, np.stack([u, v], 1))[0]
+        b = geo.backproject(source, frame.K, np.stack([u, v], 1))[0]
+        assert np.abs(geo.transform(kf.T_map_cam, a) - geo.transform(frame.pose, b)).max() < 0.01
+
+
+def test_a_lifted_match_lands_on_the_query_ground_truth_pixel(site, apt0, xfeat):
+    frame = apt0.frame(QUERIES[1])
+    looks = site.keyframes.match(xfeat.detect(frame.color), None, AppearanceConfig())
+    assert len(looks) > 100
+    projected = geo.project(geo.transform(geo.invert(frame.pose), looks.points), frame.K)[0]
+    error = np.linalg.norm(projected - looks.pixels, axis=1)
+    assert np.median(error) < 3.0  # the mutual matches are mostly right, to a few pixels
+    assert (error < 8.0).mean() > 0.7
+
+
+def test_retrieval_returns_a_keyframe_that_sees_the_query_scene(site, apt0, xfeat):
+    hits = 0
+    for q in QUERIES:
+        frame = apt0.frame(q)
+        best = site.keyframes.keyframes[site.keyframes.retrieve(xfeat.detect(frame.color), 1)[0]]
+        distance = np.linalg.norm(best.T_map_cam[:3, 3] - frame.pose[:3, 3])
+        angle = np.degrees(np.arccos(np.clip(best.T_map_cam[:3, 2] @ frame.pose[:3, 2], -1, 1)))
+        hits += distance < 1.0 and angle < 30.0
+    assert hits >= 4
+
+
+def test_keyframes_near_a_prior_come_nearest_first(site, apt0):
+    T_cam_map = geo.invert(apt0.frame(QUERIES[2]).pose)
+    near = site.keyframes.near(T_cam_map, AppearanceConfig())
+    centres = [site.keyframes.keyframes[k].T_map_cam[:3, 3] for k in near]
+    assert near and np.linalg.norm(centres[0] - apt0.frame(QUERIES[2]).pose[:3, 3]) < 0.5
+    far = geo.make_pose(np.eye(3), [100.0, 0.0, 0.0]) @ T_cam_map
+    assert site.keyframes.near(far, AppearanceConfig()) == []
+
+
+def test_fused_registration_of_a_room_the_network_never_saw(site, apt0, shipped):
+    """apt0 is outside the shipped checkpoint's training rooms: the appearance source makes the pose."""
+    for q in QUERIES[:3]:
+        frame = apt0.frame(q)
+        res = shipped.register(frame.color, frame.K, site.points, keyframes=site.keyframes)
+        assert res.success, res.reason
+        dt, dr = _error(res.transform, frame)
+        assert dt < 0.05 and dr < 2.0, (q, dt, dr)
+        assert res.inliers_by_source["appearance"] >= 40 and res.keyframes
+        assert res.num_inliers == sum(res.inliers_by_source.values())
+
+
+def test_with_a_prior_the_keyframes_near_it_are_matched(site, apt0, shipped):
+    frame = apt0.frame(QUERIES[3])
+    prior = geo.make_pose(np.eye(3), [0.05, 0.0, 0.0]) @ geo.invert(frame.pose)
+    cov = np.diag([0.1**2] * 3 + [np.radians(5) ** 2] * 3)
+    res = shipped.register(
+        frame.color, frame.K, site.points, prior=prior, prior_covariance=cov, keyframes=site.keyframes
+    )
+    assert res.success and res.mode == "prior", res.reason
+    assert _error(res.transform, frame)[0] < 0.05
+
+
+def test_appearance_pnp_refuses_unrelated_matches(site, apt0, xfeat):
+    """Matches of one frame paired with the points of another keyframe's: no reliable pose."""
+    looks = site.keyframes.match(xfeat.detect(apt0.frame(QUERIES[0]).color), None, AppearanceConfig())
+    shuffled = np.random.default_rng(0).permutation(len(looks))
+    cfg = get_config("compact").pnp
+    cfg.reprojection_error = AppearanceConfig().reprojection_error_px
+    assert solve_pnp(looks.pixels, looks.points, apt0.frame(QUERIES[0]).K, cfg).success
+    assert not solve_pnp(looks.pixels, looks.points[shuffled], apt0.frame(QUERIES[0]).K, cfg).success
+
+
+def test_features_are_cached_and_remade_when_stale(site, tmp_path):
+    copy = tmp_path / "site"
+    shutil.copytree(site.path, copy)
+    assert load_site(copy, AppearanceConfig()).features_cached
+    (copy / "features.npz").write_bytes(b"not an npz")
+    notes = []
+    again = load_site(copy, AppearanceConfig(), log=notes.append)
+    assert not again.features_cached and notes and "computing the features" in notes[0]
+    assert np.array_equal(again.keyframes.descriptors, site.keyframes.descriptors)
+    assert load_site(copy, AppearanceConfig()).features_cached
+
+
+@pytest.mark.parametrize(
+    "damage, expected",
+    [
+        (lambda p: (p / "site.yaml").unlink(), "no site.yaml; not a site folder"),
+        (lambda p: (p / "site.yaml").write_text("format: other\n"), "expected ca-i2p-site"),
+        (lambda p: (p / "cloud.ply").unlink(), "cloud.ply: missing"),
+        (lambda p: (p / "keyframes" / "000001.depth.png").unlink(), "000001.depth.png: depth image not found"),
+    ],
+)
+def test_bad_site_folders_are_refused_naming_the_file(site, tmp_path, damage, expected):
+    copy = tmp_path / "site"
+    shutil.copytree(site.path, copy)
+    (copy / "features.npz").unlink()  # make the load read the keyframe files
+    damage(copy)
+    with pytest.raises(SiteError, match=expected.replace(".", r"\.")):
+        load_site(copy, AppearanceConfig())
+
+
+def test_map_info_verifies_the_digest_and_exits_2_on_a_changed_file(site, tmp_path, capsys):
+    copy = tmp_path / "site"
+    shutil.copytree(site.path, copy)
+    assert cli(["map", "info", str(copy), "--verify"]) == 0
+    assert "verified" in capsys.readouterr().out
+    with open(copy / "keyframes" / "000000.color.jpg", "ab") as f:
+        f.write(b"\0")
+    assert cli(["map", "info", str(copy), "--verify"]) == 2
+    assert "do not match the digest" in capsys.readouterr().err
+    assert cli(["map", "info", str(tmp_path / "nowhere")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_build_refuses_frames_it_cannot_use(apt0):
+    frame = apt0.frame(0)
+    ok = SiteFrame(frame.color, frame.depth_in_color(), frame.K, frame.pose, "frame-000000")
+    check_frame(ok)
+    cases = [
+        (SiteFrame(frame.color, None, frame.K, frame.pose, "f0"), "f0: no depth image"),
+        (SiteFrame(frame.color, frame.depth[::2, ::2], frame.K, frame.pose, "f0"), "expected depth registered"),
+        (SiteFrame(frame.color, frame.depth, frame.K, None, "f0"), "f0: no camera pose"),
+        (
+            SiteFrame(frame.color, frame.depth, frame.K * [[1, 1, 4], [1, 1, 4], [1, 1, 1]], frame.pose, "f0"),
+            "principal",
+        ),
+    ]
+    for bad, message in cases:
+        with pytest.raises(SiteError, match=message):
+            check_frame(bad)
+
+
+def test_map_build_from_a_bag_that_bag_convert_wrote(tmp_path, frames_root, apt0):
+    bag = tmp_path / "apt0_bag"
+    argv = ["bag", "convert", "--dataset", "frames", "--root", str(frames_root), "--scene", "bundlefusion-apt0"]
+    assert (
+        cli([*argv, "--frames", "0:12", "--stride", "1", "--mode", "map", "--with-depth", "--quiet", "--out", str(bag)])
+        == 0
+    )
+    out = tmp_path / "site"
+    args = ["map", "build", "--bag", str(bag), "--pose-topic", "/ground_truth/pose", "--out", str(out), "--quiet"]
+    assert cli(args) == 0
+    manifest, keyframes = read_manifest(out)
+    assert manifest["counts"]["frames"] == 12 and manifest["frame_id"] == "map"
+    direct_chosen, frames = dataset_frames(apt0, [(0, 12)])
+    direct = build_site(frames, tmp_path / "direct", AppearanceConfig(), progress=False)
+    assert len(keyframes) == direct["counts"]["keyframes"]
+    first = apt0.frame(0)
+    assert np.allclose(keyframes[0].T_map_cam, first.pose, atol=1e-5)
+    assert cli(["map", "build", "--bag", str(bag), "--out", str(out), "--quiet"]) == 2  # exists: --force
+    assert cli(["map", "build", "--bag", str(bag), "--depth-topic", "/nope", "--out", str(tmp_path / "x")]) == 2
