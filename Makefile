@@ -33,12 +33,16 @@ lint: $(STAMP) $(LINT_STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
-# The README's main command: the pairs-mode sample bag played to a real localizer process over DDS
-# (shipped checkpoint), scored against the bag's ground truth.
-DEMO_BAG ?= bags/redkitchen_pairs
-demo: $(STAMP)
-	mkdir -p work
-	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --json work/demo_replay.json
+# The README's main command: the map-mode sample bag played to a real localizer process over DDS (shipped
+# checkpoint) that localizes against a site map, scored against the bag's ground truth. The site (cloud +
+# keyframes) is built once from redkitchen frames 0-599 in ../shared (the bag's frames are 600-699).
+DEMO_BAG  ?= bags/redkitchen_map
+DEMO_SITE ?= work/sites/redkitchen
+$(DEMO_SITE)/site.yaml: | $(STAMP)
+	$(VPY) -m ca_i2p_core.cli map build --out $(DEMO_SITE) --dataset 7scenes --root $(SHARED)/data/7scenes \
+		--scenes redkitchen --calibration community --frames 0:600 --force
+demo: $(STAMP) $(DEMO_SITE)/site.yaml
+	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --map $(DEMO_SITE) --json work/demo_replay.json
 
 # Pairs of three rooms for the cross-scene protocol (docs/training.md): 7-Scenes redkitchen (train 0-499,
 # in-scene validation 600-699: a 100-frame gap), HoloLens 2 office (frames layout) and the Structure Sensor
@@ -129,3 +133,33 @@ bags: $(STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# Site maps (docs/site_maps.md, docs/results.md "Site maps"): per room a site built from one part of the
+# trajectory (alternate blocks of frames) and a bag of query views from the other blocks, replayed with
+# CA-I2P alone (the site's cloud.ply), the appearance source alone and both; globally and from the
+# ground-truth initial pose. Writes work/site_eval/<room>_<variant>.json and prints the view distances.
+SE       ?= work/site_eval
+SE_7S    := --dataset 7scenes --root $(SHARED)/data/7scenes --calibration community
+SE_FR    := --dataset frames --root $(SHARED)/data
+SE_SITE_redkitchen   := $(SE_7S) --scenes redkitchen --frames 0:100,200:300,400:500,600:700
+SE_QUERY_redkitchen  := $(SE_7S) --scene redkitchen --frames 100:200,300:400,500:600 --stride 10
+SE_SITE_hololens     := $(SE_FR) --scenes hololens --frames 0:40,80:120,160:200,240:280,320:360
+SE_QUERY_hololens    := $(SE_FR) --scene hololens --frames 40:80,120:160,200:240,280:320,360:400 --stride 6
+SE_SITE_apt0         := $(SE_FR) --scenes bundlefusion-apt0 --frames 0:40,80:120,160:200
+SE_QUERY_apt0        := $(SE_FR) --scene bundlefusion-apt0 --frames 40:80,120:160,200:219 --stride 3 --frame-rate 1
+SE_ROOMS ?= redkitchen hololens apt0
+.PHONY: site-eval
+site-eval: $(STAMP)
+	mkdir -p $(SE)
+	for room in $(SE_ROOMS); do \
+	  case $$room in redkitchen) s="$(SE_SITE_redkitchen)"; q="$(SE_QUERY_redkitchen)";; \
+	    hololens) s="$(SE_SITE_hololens)"; q="$(SE_QUERY_hololens)";; apt0) s="$(SE_SITE_apt0)"; q="$(SE_QUERY_apt0)";; esac; \
+	  $(VPY) -m ca_i2p_core.cli map build --out $(SE)/site_$$room $$s --force --quiet || exit 1; \
+	  $(VPY) -m ca_i2p_core.cli bag convert $$q --mode map --with-depth --force --quiet --out $(SE)/$${room}_queries || exit 1; \
+	  $(VPY) tools/view_distance.py $(SE)/site_$$room $(SE)/$${room}_queries; \
+	  for prior in no-prior gt; do p=$$( [ $$prior = gt ] && echo "--initial-pose gt" || echo "--no-prior" ); \
+	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_ca_i2p_$$prior.json --plot $(SE)/$${room}_ca_i2p_$$prior.png || exit 1; \
+	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=appearance --json $(SE)/$${room}_appearance_$$prior.json --plot $(SE)/$${room}_appearance_$$prior.png || exit 1; \
+	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --json $(SE)/$${room}_both_$$prior.json --plot $(SE)/$${room}_both_$$prior.png || exit 1; \
+	  done; \
+	done

@@ -35,6 +35,7 @@ setup(
         "opencv-python-headless",
         "matplotlib",
         "scikit-learn",
+        "PyYAML",
         "rosbags",
         "zstandard",
         "mcap",

@@ -245,15 +245,20 @@ class AppearanceConfig:
     # keypoints are precise to a pixel or two; at pnp.reprojection_error's 8 px, 8 of 30 HoloLens queries got a
     # pose 0.1-4 m off, at 3 px 2; docs/site_maps.md)
     keyframes: int = 3  # best keyframes a query is matched against
-    retrieval_candidates: int = 4  # global descriptor: this many ranked by it, then by mutual matches
+    retrieval_candidates: int = 6  # global descriptor: this many ranked by it, then by mutual matches
+    prior_candidates: int = 2  # with a prior: its nearest keyframes, tried beside the retrieved ones
+    prior_gate: bool = False  # drop appearance matches outside the prior's pixel gate (pose.prior.point_gate); off:
+    # a tracking prior that lags a fast camera dropped the right matches (HoloLens, docs/site_maps.md). The pose
+    # must agree with the prior either way (prior.max_mahalanobis_quantile)
     prior_max_distance_m: float = 2.0  # with a prior: keyframes within this of the prior camera ...
     prior_max_angle_deg: float = 60.0  # ... whose optical axis is within this angle of the prior's
     prior_metres_per_degree: float = 0.02  # prior ranking: distance + this x angle (15 deg ~ 0.3 m)
     network_max_points: int = 10000  # CA-I2P's point budget beside the appearance source (the keyframes' crop):
     # the full 30k-point budget made the point backbone the slowest stage (0.2 s)
-    crop_margin: float = 0.1  # CA-I2P's crop: the chosen keyframes' frusta, widened by this share of the image
+    crop_keyframes: int = 1  # CA-I2P's crop: the frusta of this many of the matched keyframes (best first) ...
+    crop_margin: float = 0.1  # ... widened by this share of the image
     crop_max_range_m: float = 6.0  # ... up to this depth (the data's max_depth)
-    vlad_clusters: int = 32  # site vocabulary of the VLAD global descriptor (k-means over keyframe descriptors)
+    vlad_clusters: int = 64  # site vocabulary of the VLAD global descriptor (k-means over keyframe descriptors)
     vlad_seed: int = 0
 
 
@@ -292,6 +297,8 @@ class MetricConfig:
     fmr_threshold: float = 0.1  # IR share
     rr_rmse: float = 0.1  # metres
     min_correspondences: int = 4  # fewer is a registration failure
+    wrong_pose_m: float = 0.1  # a published camera position farther than this from the truth ... (replay scoring)
+    wrong_pose_deg: float = 5.0  # ... or turned more than this is a wrong pose
 
 
 @dataclass
@@ -313,7 +320,8 @@ class SiteConfig:
 
     keyframe_translation_m: float = 0.25  # a new keyframe once the camera moved this far from the last one ...
     keyframe_rotation_deg: float = 15.0  # ... or turned this much
-    keyframe_top_k: int = 4096  # XFeat keypoints per keyframe before those without depth are dropped
+    keyframe_top_k: int = 2048  # XFeat keypoints per keyframe before those without depth are dropped (4096: the same
+    # RR on the HoloLens split, twice the matching time)
     depth_edge_m: float = 0.05  # a keypoint whose 3x3 depth neighbourhood spans more is on an edge: dropped
     cloud_voxel: float = 0.02  # metres, grid of cloud.ply
     cloud_pixel_stride: int = 4  # depth pixels fused into the cloud, every k-th row/column

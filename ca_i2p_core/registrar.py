@@ -292,6 +292,7 @@ class Registrar:
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
         keyframes: KeyframeSet | None = None,
+        network: bool = True,
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
@@ -304,7 +305,8 @@ class Registrar:
 
         ``keyframes`` (a site map's, in the cloud's frame): pretrained appearance matches against the best
         of them (near the prior, else by retrieval) join CA-I2P's in the one PnP, and CA-I2P matches only
-        the part of the cloud those keyframes see. Without keyframes nothing of this runs.
+        the part of the cloud those keyframes see (``network`` False: the appearance matches alone, CA-I2P
+        does not run). Without keyframes nothing of this runs.
         """
         start = time.perf_counter()
         timings: dict = {}
@@ -312,7 +314,9 @@ class Registrar:
         mode = "global" if checked is None else "prior"
         looks = None
         if keyframes is not None:
-            looks, points = self._appearance(image, K, points, keyframes, checked, timings)
+            looks, points = self._appearance(
+                image, K, points if network else np.zeros((0, 3)), keyframes, checked, timings
+            )
             max_points = min(
                 max_points or self.cfg.appearance.network_max_points, self.cfg.appearance.network_max_points
             )
@@ -322,7 +326,7 @@ class Registrar:
             timings["total"] = time.perf_counter() - start
             return _failed(reason, timings, dropped, len(points), notes, mode)
 
-        matches, reason = self._network(inputs, points, checked, timings)
+        matches, reason = self._network(inputs, points, checked, timings) if network else (None, "")
         if matches is None and looks is None:
             if inputs is None:  # the message names what was dropped
                 reason = f"{reason} after dropping {dropped} non-finite points"
@@ -366,7 +370,8 @@ class Registrar:
 
     def _appearance(self, image, K, points, keyframes: KeyframeSet, checked, timings: dict):
         """(AppearanceMatches of the image against the keyframes, the cloud cropped to what the matched
-        keyframes see); stage times ``appearance`` and ``keyframe_crop``."""
+        keyframes see); stage times ``appearance_features``, ``retrieval``, ``appearance_matching``,
+        ``keyframe_crop``."""
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
@@ -374,9 +379,8 @@ class Registrar:
             raise RegistrationInputError(f"K: {err}") from err
         if self._xfeat is None:
             self._xfeat = XFeat(self.cfg.appearance, self.device)
-        t0 = time.perf_counter()
-        looks = appearance_matches(self._xfeat, image, K, keyframes, checked, self.cfg.prior)
-        timings["appearance"] = (t1 := time.perf_counter()) - t0
+        looks = appearance_matches(self._xfeat, image, K, keyframes, checked, self.cfg.prior, timings)
+        t1 = time.perf_counter()
         cropped = keyframe_crop(check_points(points), keyframes, looks.keyframes, self.cfg.appearance)
         timings["keyframe_crop"] = time.perf_counter() - t1
         return looks, cropped

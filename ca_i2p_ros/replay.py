@@ -57,8 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--map",
         metavar="SITE",
-        help="register against this site map (`ca-i2p map build`: cloud + keyframes) in map mode instead of "
-        "the bag's own map or clouds; the bag's ground truth must be in the site's world frame",
+        help="register against this site map (`ca-i2p map build`: cloud + keyframes; or a plain map file, "
+        "CA-I2P alone) in map mode instead of the bag's own map or clouds; the bag's ground truth must be in "
+        "the map's world frame",
     )
     parser.add_argument("--json", help="write the summary JSON here")
     parser.add_argument("--record", help="write the node's outputs and the ground truth into this MCAP bag")
@@ -314,7 +315,7 @@ def run(args) -> int:
         layout = bag_layout(source.path, args.map)
         site_points = None
         if args.map:
-            site_points = read_manifest_cloud(args.map)
+            site_points = map_points(args.map)
         params = LocalizerParams.from_strings(_params_from_args(args, layout))
         truth = ground_truth(source.path, layout, params, site_points)
         frames = {t.cloud_frame for t in truth.values()}
@@ -365,13 +366,16 @@ def run(args) -> int:
     return 0
 
 
-def read_manifest_cloud(site) -> object:
-    """The site's cloud points (for the ground truth's RMSE crop); SiteError naming the folder otherwise."""
-    from ca_i2p_core.cloud_io import read_cloud
-    from ca_i2p_core.site.format import CLOUD, read_manifest
+def map_points(path) -> object:
+    """The points of a site's cloud or of a map file (for the ground truth's RMSE crop); a ValueError
+    naming the folder or file otherwise."""
+    from ca_i2p_core.localization.map_index import read_map
+    from ca_i2p_core.site.format import CLOUD, is_site, read_manifest
 
-    read_manifest(site)
-    return read_cloud(Path(site) / CLOUD)
+    if is_site(path):
+        read_manifest(path)
+        path = Path(path) / CLOUD
+    return read_map(path)[0]
 
 
 def stage_times_of(diag: dict) -> dict:

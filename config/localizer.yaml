@@ -41,9 +41,13 @@
     # a pose whose PnP inliers have a median reprojection error above this (pixels) is not published (the
     # inlier threshold is 8 px; right poses on the sample bags: 4.6-5.3 px); 0 = no check
     max_reprojection_error_px: 6.0
-    # map mode: a map file (.pcd ascii / binary, .ply, .npy) loaded at configure, in frame map_frame (empty:
-    # 'map'); a map on 'points' replaces it; empty = wait for the map on 'points'
+    # map mode: a map file (.pcd ascii / binary, .ply, .npy) or a site folder (ca-i2p map build: cloud and
+    # keyframes) loaded at configure, in frame map_frame (empty: the site's frame, else 'map'); a map on 'points'
+    # replaces it; empty = wait for the map on 'points'
     map_path: ''
+    # site maps: both = CA-I2P on the keyframes' crop and the keyframe appearance matches in one PnP; appearance
+    # = the keyframe matches alone (CA-I2P does not run: about a third of the time)
+    site_sources: both
     # map mode: cell size of the map's spatial index (a frame's crop tests only the cells it can see)
     map_voxel_m: 0.5
     # map mode: finest grid of the map's downsample searched without a prior; coarsened in sqrt(2) steps

@@ -6,10 +6,12 @@ import argparse
 import sys
 from datetime import UTC, datetime
 
+from ca_i2p_core.config import BagConfig
 from ca_i2p_core.data.build_pairs import parse_frame_ranges
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
+from msg_tools.errors import BagError
 from msg_tools.typestore import NS_PER_S
 
 
@@ -22,6 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--out", required=True, help="bag directory to create")
     c.add_argument("--frames", help="A:B[,C:D...] frame ranges [A, B), ... (one record range A:B for --dataset pairs)")
     c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
+    c.add_argument(
+        "--frame-rate",
+        type=float,
+        default=BagConfig.frame_rate,
+        help=f"Hz the frame indices are stamped at (default {BagConfig.frame_rate:g}, video; keyframe datasets "
+        "such as apt0, 0.1-0.5 m apart, want about 1)",
+    )
     c.add_argument(
         "--mode",
         choices=MODES,
@@ -122,7 +131,9 @@ def run(args) -> int:
             calibration=args.calibration,
             depth_scale=args.depth_scale,
         )
-        summary = convert(opts, progress=not args.quiet)
+        if not args.frame_rate > 0:
+            raise BagError(f"--frame-rate must be > 0, got {args.frame_rate}")
+        summary = convert(opts, BagConfig(frame_rate=args.frame_rate), progress=not args.quiet)
     except ValueError as err:  # BagError, DataError, MessageError: all name what is wrong
         print(f"ca-i2p bag {args.bag_command}: error: {err}", file=sys.stderr)
         return 2

@@ -110,6 +110,7 @@ THIRD_PARTY = {
     "rosbags": ("rosbags", "python3-rosbags-pip"),
     "zstandard": ("zstandard", "python3-zstandard"),
     "mcap": ("mcap", None),
+    "yaml": ("PyYAML", "python3-yaml"),
 }
 
 

@@ -18,6 +18,8 @@ KEYS = {
     "frames_failed",
     "RR",
     "rr_rmse_m",
+    "wrong_poses",
+    "wrong_pose_limits",
     "RRE",
     "RTE",
     "latency_s",

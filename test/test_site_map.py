@@ -3,7 +3,9 @@ the shipped network never trained on (apt0, Structure Sensor), and refusals that
 
 from __future__ import annotations
 
+import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from ca_i2p_core.site.build import SiteFrame, build_site, check_frame, dataset_f
 from ca_i2p_core.site.format import SiteError, read_manifest
 from ca_i2p_core.site.load import keyframe_depth, load_site
 
+REPO = Path(__file__).resolve().parents[1]
 SITE_FRAMES = [(0, 30)]
 QUERIES = (3, 9, 14, 21, 26)  # apt0 frames inside the site's range that are not keyframes
 
@@ -213,3 +216,27 @@ def test_map_build_from_a_bag_that_bag_convert_wrote(tmp_path, frames_root, apt0
     assert np.allclose(keyframes[0].T_map_cam, first.pose, atol=1e-5)
     assert cli(["map", "build", "--bag", str(bag), "--out", str(out), "--quiet"]) == 2  # exists: --force
     assert cli(["map", "build", "--bag", str(bag), "--depth-topic", "/nope", "--out", str(tmp_path / "x")]) == 2
+
+
+BENCH = REPO / "ca_i2p_core" / "bench_pairs"
+
+
+def test_eval_keyframes_uses_each_fragment_first_frame(tmp_path, capsys):
+    """The apt0 bench pairs: an image and a neighbour's fragment; with --keyframes the fragment's first
+    frame is a keyframe (its own pairs excepted) and the appearance matches register pairs CA-I2P cannot."""
+    args = ["eval", "--data-root", str(BENCH / "data"), "--metadata", str(BENCH / "metadata" / "apt0.pkl")]
+    assert cli([*args, "--no-progress", "--json", str(tmp_path / "plain.json")]) == 0
+    assert cli([*args, "--no-progress", "--keyframes", "--json", str(tmp_path / "kf.json")]) == 0
+    plain, kf = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("plain", "kf"))
+    assert 0 < kf["pairs_with_keyframes"] < kf["pairs"]
+    assert kf["mean"]["RR"] > plain["mean"]["RR"]
+    assert "pairs registered with their fragment's first frame" in capsys.readouterr().out
+
+
+def test_bench_times_the_appearance_stages_against_a_site(site, capsys):
+    args = ["bench", "--no-progress", "--max-pairs", "2", "--site", str(site.path)]
+    assert cli([*args, "--pairs", str(BENCH / "metadata" / "apt0.pkl"), "--data-root", str(BENCH / "data")]) == 0
+    out = capsys.readouterr().out
+    for stage in ("appearance_features", "retrieval", "appearance_matching", "site-both/usac", "site-appearance"):
+        assert stage in out
+    assert "RR not scored" in out

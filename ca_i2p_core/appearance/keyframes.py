@@ -82,6 +82,8 @@ def vocabulary(descriptors: np.ndarray, clusters: int, seed: int, sample: int = 
     from sklearn.cluster import KMeans
 
     d = np.asarray(descriptors, dtype=np.float32)
+    if len(d) == 0:  # keyframes without a lifted feature: any unit centre (their VLAD is zero)
+        return np.eye(1, d.shape[1] if d.ndim == 2 else 64, dtype=np.float32)
     if len(d) > sample:
         d = d[np.random.default_rng(seed).choice(len(d), sample, replace=False)]
     k = min(clusters, len(d))
@@ -89,14 +91,14 @@ def vocabulary(descriptors: np.ndarray, clusters: int, seed: int, sample: int = 
     return centres / np.maximum(np.linalg.norm(centres, axis=1, keepdims=True), 1e-12)
 
 
-def mutual_nearest(query: torch.Tensor, reference: torch.Tensor, min_cosine: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (i into query, j into reference) of the mutual nearest neighbours with cosine >= min_cosine."""
-    if len(query) == 0 or len(reference) == 0:
+def mutual_nearest(sim: torch.Tensor, min_cosine: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i, j) of the mutual nearest neighbours of a (query, reference) cosine matrix, cosine >= min_cosine."""
+    if sim.shape[0] == 0 or sim.shape[1] == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    sim = query @ reference.T
-    best_ref, best_query = sim.argmax(1), sim.argmax(0)
-    i = torch.arange(len(query))
-    keep = (best_query[best_ref] == i) & (sim[i, best_ref] >= min_cosine)
+    best, best_ref = sim.max(1)
+    best_query = sim.max(0).indices
+    i = torch.arange(sim.shape[0])
+    keep = (best_query[best_ref] == i) & (best >= min_cosine)
     return i[keep].numpy(), best_ref[keep].numpy()
 
 
@@ -121,6 +123,8 @@ class KeyframeSet:
             raise ValueError("keyframe features: descriptors / points / keypoints do not have one row each")
         self._centres = np.array([k.T_map_cam[:3, 3] for k in self.keyframes]).reshape(-1, 3)
         self._axes = np.array([k.T_map_cam[:3, 2] for k in self.keyframes]).reshape(-1, 3)
+        # float32 once: converting a keyframe's float16 rows every frame cost more than matching them
+        self._reference = torch.from_numpy(self.descriptors.astype(np.float32))
 
     def __len__(self) -> int:
         return len(self.keyframes)
@@ -143,26 +147,31 @@ class KeyframeSet:
         similarity = self.global_descriptors @ vlad(features.descriptors, self.vocabulary)
         return [int(i) for i in np.argsort(-similarity, kind="stable")[:count]]
 
+    def candidates(self, features: Features, T_cam_map: np.ndarray | None, cfg) -> tuple[list[int], str]:
+        """(keyframes to match, best guesses first; how they were found): with a prior its
+        ``prior_candidates`` nearest keyframes, then the ``retrieval_candidates`` the global descriptor ranks
+        best (a prior that lags the camera still finds the keyframes the image looks like)."""
+        near = self.near(T_cam_map, cfg)[: cfg.prior_candidates] if T_cam_map is not None else []
+        chosen = list(dict.fromkeys(near + self.retrieve(features, cfg.retrieval_candidates)))
+        return chosen, "prior" if near else "retrieval"
+
     def match(self, features: Features, T_cam_map: np.ndarray | None, cfg) -> AppearanceMatches:
-        """Mutual nearest-neighbour matches of the query against its best ``cfg.keyframes`` keyframes:
-        candidates near the prior (``T_cam_map``) when there are any, else by retrieval
-        (``retrieval_candidates``); the candidates with the most matches are kept."""
-        candidates = self.near(T_cam_map, cfg) if T_cam_map is not None else []
-        how = "prior" if candidates else "retrieval"
-        if not candidates:
-            candidates = self.retrieve(features, cfg.retrieval_candidates)
-        candidates = candidates[: cfg.retrieval_candidates]
+        """Mutual nearest-neighbour matches of the query against the ``cfg.keyframes`` candidates with the
+        most of them (``candidates``)."""
+        return self.match_candidates(features, *self.candidates(features, T_cam_map, cfg), cfg)
+
+    def match_candidates(self, features: Features, chosen: list[int], how: str, cfg) -> AppearanceMatches:
+        """``match`` on given candidate keyframes."""
         query = torch.from_numpy(features.descriptors)
         found = []
-        for k in candidates:
-            rows = self.rows(k)
-            i, j = mutual_nearest(query, torch.from_numpy(self.descriptors[rows].astype(np.float32)), cfg.min_cosine)
-            found.append((len(i), k, i, j + rows.start))
-        found.sort(key=lambda f: -f[0])
-        best = found[: cfg.keyframes]
+        for k in chosen:
+            r = self.rows(k)
+            i, j = mutual_nearest(query @ self._reference[r].T, cfg.min_cosine)
+            found.append((len(i), k, i, j + r.start))
+        best = sorted(found, key=lambda f: -f[0])[: cfg.keyframes]
         i = np.concatenate([f[2] for f in best]) if best else np.zeros(0, dtype=np.int64)
         j = np.concatenate([f[3] for f in best]) if best else np.zeros(0, dtype=np.int64)
-        scores = np.einsum("ij,ij->i", features.descriptors[i], self.descriptors[j].astype(np.float32))
+        scores = np.einsum("ij,ij->i", features.descriptors[i], self._reference[j].numpy())
         return AppearanceMatches(
             features.keypoints[i].astype(np.float64),
             self.points[j].astype(np.float64),

@@ -51,6 +51,13 @@ def add_arguments(p) -> None:
     p.add_argument("--config", choices=sorted(PRESETS), default="compact", help="preset of --random-init")
     p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None, help="module switches of --random-init")
     p.add_argument(
+        "--site",
+        default=None,
+        help="a site map (ca-i2p map build) of the pairs' room: each image is registered against it with its "
+        "keyframes, both sources and the appearance source alone (timing only: the pairs' ground truth is "
+        "in their fragments' frames, so no RR)",
+    )
+    p.add_argument(
         "--pairs",
         nargs="+",
         default=None,
@@ -148,18 +155,33 @@ def _peak_memory_mb(device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
-def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True) -> dict:
-    """Per variant: wall time and stage timings of every timed registration, and each pair's last result."""
+def site_variants(registrars: dict, site_path: str) -> tuple[dict, Any]:
+    """With a site: the first variant's registrar, registering against the site with both sources and with the
+    appearance source alone ("site-both/<solver>", "site-appearance/<solver>"), and the loaded site."""
+    from ca_i2p_core.site.load import load_site
+
+    name, registrar = next(iter(registrars.items()))
+    site = load_site(site_path, registrar.cfg.appearance)
+    solver = name.split("/", 1)[1]
+    return {f"site-both/{solver}": (registrar, True), f"site-appearance/{solver}": (registrar, False)}, site
+
+
+def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True, site=None) -> dict:
+    """Per variant: wall time and stage timings of every timed registration, and each pair's last result.
+    With ``site`` the variants are (registrar, network) pairs registering against the site's keyframes."""
     import torch
 
     from ca_i2p_core.metrics import evaluate_pair
     from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
 
-    def once(registrar, pair):
+    def once(variant, pair):
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         start = time.perf_counter()
-        res = registrar.register(pair.image, pair.K, pair.points)
+        if site is None:
+            res = variant.register(pair.image, pair.K, pair.points)
+        else:
+            res = variant[0].register(pair.image, pair.K, site.points, keyframes=site.keyframes, network=variant[1])
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         return time.perf_counter() - start, res
@@ -176,8 +198,9 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
                 for stage, seconds in res.timings.items():
                     if stage != "total":
                         log[name]["stages"].setdefault(stage, []).append(seconds)
+            cfg_metric = (registrar if site is None else registrar[0]).cfg.metric
             m = evaluate_pair(
-                res.pixels, res.points, res.transform if res.success else None, pair, registrar.cfg.metric
+                res.pixels, res.points, res.transform if res.success and site is None else None, pair, cfg_metric
             )
             log[name]["per_pair"].append(
                 {
@@ -238,10 +261,11 @@ def format_bench(result: dict) -> str:
     row("registered", lambda r: f"{r['registered']}")
     row("no reliable pose", lambda r: f"{r['no_reliable_pose']}")
     ratios = ", ".join(f"{s} {x:.2f}x" for s, x in result["gos_topk_ratio"].items())
-    lines.append(
-        f"GOS / top-k end-to-end median: {ratios} (the paper's GOS: 2.2x)   "
-        f"peak memory {result['peak_memory_mb']:.0f} MB"
-    )
+    if result.get("site"):
+        lines.append(f"site {result['site']}: RR not scored (the pairs' ground truth is in their fragments' frames)")
+    else:
+        lines.append(f"GOS / top-k end-to-end median: {ratios} (the paper's GOS: 2.2x)")
+    lines.append(f"peak memory {result['peak_memory_mb']:.0f} MB")
     return "\n".join(lines)
 
 
@@ -258,7 +282,14 @@ def run(args) -> int:
     except ValueError as err:  # bad metadata / checkpoint / --set / flags: named in the message
         print(f"ca-i2p bench: {err}", file=sys.stderr)
         return 2
-    runs = time_pairs(registrars, pairs, args.runs, args.warmup, args.device, progress=not args.no_progress)
+    site = None
+    if args.site:
+        try:
+            registrars, site = site_variants(registrars, args.site)
+        except ValueError as err:
+            print(f"ca-i2p bench: {err}", file=sys.stderr)
+            return 2
+    runs = time_pairs(registrars, pairs, args.runs, args.warmup, args.device, not args.no_progress, site)
     solvers = list(dict.fromkeys(r["solver"] for r in runs.values()))
     result = {
         "config": cfg.name,
@@ -272,9 +303,10 @@ def run(args) -> int:
         "pairs_per_scene": {s: sum(p.scene == s for p in pairs) for s in dict.fromkeys(p.scene for p in pairs)},
         "image_sizes": sorted({(int(p.image.shape[1]), int(p.image.shape[0])) for p in pairs}),
         "peak_memory_mb": round(_peak_memory_mb(args.device), 1),
-        "gos_topk_ratio": {
-            s: runs[f"gos/{s}"]["total_s"]["median"] / runs[f"topk/{s}"]["total_s"]["median"] for s in solvers
-        },
+        "gos_topk_ratio": {}
+        if site
+        else {s: runs[f"gos/{s}"]["total_s"]["median"] / runs[f"topk/{s}"]["total_s"]["median"] for s in solvers},
+        "site": args.site,
         "runs": runs,
     }
     print(format_bench(result))

@@ -1,7 +1,7 @@
 """``ca-i2p eval``: register every pair of a metadata file, print the paper-style table, write JSON / figures.
 
     ca-i2p eval [--checkpoint CKPT] --data-root PAIRS/data --metadata PAIRS/metadata/val.pkl \
-        [--json OUT.json] [--figures DIR] [--max-pairs N] [--set gos.readout=mutual_argmax ...]
+        [--json OUT.json] [--figures DIR] [--max-pairs N] [--set gos.readout=mutual_argmax ...] [--keyframes]
 
 The JSON is the metrics layer's ``{"pairs", "mean", "per_scene"}`` plus ``"latency_s": {"median", "p90"}``
 (wall time of ``Registrar.register`` per pair) and what was evaluated. ``--figures`` writes one
@@ -39,6 +39,13 @@ def add_arguments(p) -> None:
         help="also write an fp16 weights-only copy of the checkpoint with this report and the --set "
         "values embedded "
         "(how the shipped ca_i2p_core/checkpoints/ca_i2p_compact_m8.pt is made)",
+    )
+    p.add_argument(
+        "--keyframes",
+        action="store_true",
+        help="register each pair with its fragment's first source frame as a keyframe (appearance matches "
+        "beside CA-I2P's, docs/site_maps.md); pairs whose image is that frame, or whose frame was not "
+        "copied, are registered without",
     )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
@@ -97,7 +104,7 @@ def run(args) -> int:
     from ca_i2p_core.data import read_metadata
     from ca_i2p_core.metrics import format_table
     from ca_i2p_core.registrar import Registrar
-    from ca_i2p_core.training.evaluation import evaluate_records, spread_subset
+    from ca_i2p_core.training.evaluation import FragmentKeyframes, evaluate_records, spread_subset
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -111,8 +118,9 @@ def run(args) -> int:
         registrar = Registrar.from_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT, device=args.device)
         apply_overrides(registrar.cfg, args.set)  # the model reads the same config object
         cfg = registrar.cfg
+        keyframes = FragmentKeyframes(args.data_root, cfg) if args.keyframes else None
         report, outcomes = evaluate_records(
-            registrar, args.data_root, records, cfg.metric, progress=not args.no_progress
+            registrar, args.data_root, records, cfg.metric, progress=not args.no_progress, keyframes_of=keyframes
         )
     except ValueError as err:  # DataError of a record (missing cloud, bad field), CheckpointError, --set
         print(f"ca-i2p eval: {err}", file=sys.stderr)
@@ -120,7 +128,11 @@ def run(args) -> int:
     report["checkpoint"] = str(args.checkpoint or "shipped")
     report["metadata"] = str(args.metadata)
     report["overrides"] = list(args.set)
+    if keyframes is not None:
+        report["pairs_with_keyframes"] = keyframes.used
     print(format_table(report))
+    if keyframes is not None:
+        print(f"{keyframes.used} of {len(outcomes)} pairs registered with their fragment's first frame as keyframe")
     lat = report["latency_s"]
     print(f"latency per registration: median {lat['median']:.3f} s, p90 {lat['p90']:.3f} s ({len(outcomes)} pairs)")
     if args.figures:

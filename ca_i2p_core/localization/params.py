@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 CLOUD_MODES = ("scan", "map")
+SITE_SOURCES = ("both", "appearance")
 # read every frame, so a change takes effect at the next one; everything else is read once at configure
 RUNTIME_PARAMETERS = (
     "min_inliers",
@@ -121,8 +122,15 @@ class LocalizerParams:
     )
     map_path: str = _p(
         "",
-        "map mode: a map file (.pcd ascii / binary, .ply, .npy) loaded at configure, in frame map_frame "
-        "(empty: 'map'); a map on 'points' replaces it; empty = wait for the map on 'points'",
+        "map mode: a map file (.pcd ascii / binary, .ply, .npy) or a site folder (ca-i2p map build: cloud and "
+        "keyframes) loaded at configure, in frame map_frame (empty: the site's frame, else 'map'); a map on "
+        "'points' replaces it; empty = wait for the map on 'points'",
+    )
+    site_sources: str = _p(
+        "both",
+        "site maps: both = CA-I2P on the keyframes' crop and the keyframe appearance matches in one PnP; "
+        "appearance = the keyframe matches alone (CA-I2P does not run: about a third of the time)",
+        SITE_SOURCES,
     )
     map_voxel_m: float = _p(
         0.5, "map mode: cell size of the map's spatial index (a frame's crop tests only the cells it can see)"

@@ -48,16 +48,18 @@ def score(
     median / p90 seconds."""
     cfg = cfg or MetricConfig()
     processed = [r for r in results.values() if r.T_cloud_cam is not None]
-    ok, rre, rte = 0, [], []
+    ok, wrong, rre, rte = 0, 0, [], []
     for r in processed:
         if r.stamp_ns not in truth or r.T_cloud_cam is None:  # (every processed frame has a pose; narrows the type)
             continue
         t = truth[r.stamp_ns]
         gt, est = geo.invert(t.T_cloud_cam), geo.invert(r.T_cloud_cam)  # T_cam_cloud, as the metrics take
+        e_r, e_t = rotation_translation_errors(gt, est)
+        moved = float(np.linalg.norm(r.T_cloud_cam[:3, 3] - t.T_cloud_cam[:3, 3]))  # where the camera is said to be
+        wrong += bool(moved > cfg.wrong_pose_m or e_r > cfg.wrong_pose_deg)
         rmse = registration_rmse(t.points, gt, est) if len(t.points) else float("inf")
         if rmse < cfg.rr_rmse:
             ok += 1
-            e_r, e_t = rotation_translation_errors(gt, est)
             rre.append(e_r)
             rte.append(e_t)
     latencies = [r.latency_s for r in processed if r.latency_s is not None]
@@ -69,6 +71,8 @@ def score(
         "frames_failed": failed,
         "RR": 100.0 * ok / played if played else 0.0,
         "rr_rmse_m": cfg.rr_rmse,
+        "wrong_poses": wrong,  # camera positions off by more than wrong_pose_m, or rotations by wrong_pose_deg
+        "wrong_pose_limits": [cfg.wrong_pose_m, cfg.wrong_pose_deg],
         "RRE": float(np.mean(rre)) if rre else None,
         "RTE": float(np.mean(rte)) if rte else None,
         "latency_s": median_p90(latencies),
@@ -88,6 +92,8 @@ def format_summary(s: dict, title: str) -> str:
         f"  failed {s['frames_failed']}",
         f"  RR (%)   {s['RR']:.1f}      (RMSE < {s['rr_rmse_m']:g} m over the frame's cloud, of the frames played)",
         f"  RRE (deg) {_num(s['RRE'], '.2f')}   RTE (m) {_num(s['RTE'], '.3f')}   (over registered frames)",
+        f"  wrong    {s['wrong_poses']} poses published with the camera off by more than "
+        f"{s['wrong_pose_limits'][0]:g} m or {s['wrong_pose_limits'][1]:g} deg",
         f"  latency  median {_num(lat['median'], '.3f')} s   p90 {_num(lat['p90'], '.3f')} s",
     ]
     if s.get("stages_s"):

@@ -299,7 +299,7 @@ class LocalizerCore:
                 max_points=p.max_points,
                 prior=prior,
                 prior_covariance=prior_cov,
-                **({"keyframes": keyframes} if keyframes is not None else {}),
+                **({"keyframes": keyframes, "network": p.site_sources == "both"} if keyframes is not None else {}),
             )
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
             return Outcome(

@@ -68,18 +68,29 @@ def keyframe_depth(site: Path, kf: Keyframe, max_depth: float) -> np.ndarray:
 def compute_features(
     site: Path, keyframes: list, xfeat: XFeat, cfg_site: SiteConfig, progress: bool = False
 ) -> dict[str, np.ndarray]:
-    """XFeat features of every keyframe lifted through its depth, the VLAD vocabulary and descriptors."""
-    kps, descs, points, counts = [], [], [], []
-    for kf in tqdm(keyframes, desc="keyframe features", disable=not progress, leave=False):
-        color_path, _ = keyframe_files(site, kf.name)
+    """XFeat features of every keyframe of a site folder lifted through its depth, the VLAD vocabulary and
+    descriptors (``keyframe_features`` on the site's files)."""
+
+    def read(kf: Keyframe) -> tuple[np.ndarray, np.ndarray]:
         try:
-            image = read_color(color_path, shape=(kf.height, kf.width))
+            image = read_color(keyframe_files(site, kf.name)[0], shape=(kf.height, kf.width))
         except DataError as err:
             raise SiteError(str(err)) from None
+        return image, keyframe_depth(site, kf, cfg_site.max_depth_m)
+
+    return keyframe_features(keyframes, read, xfeat, cfg_site, progress)
+
+
+def keyframe_features(
+    keyframes: list, read: Callable, xfeat: XFeat, cfg_site: SiteConfig, progress: bool = False
+) -> dict[str, np.ndarray]:
+    """The feature arrays of ``KeyframeSet`` for ``keyframes``, ``read(kf)`` giving each one's (image, depth
+    in metres registered to it)."""
+    kps, descs, points, counts = [], [], [], []
+    for kf in tqdm(keyframes, desc="keyframe features", disable=not progress, leave=False):
+        image, depth = read(kf)
         features = xfeat.detect(image, cfg_site.keyframe_top_k)
-        keep, pts = lift(
-            features, keyframe_depth(site, kf, cfg_site.max_depth_m), kf.K, kf.T_map_cam, cfg_site.depth_edge_m
-        )
+        keep, pts = lift(features, depth, kf.K, kf.T_map_cam, cfg_site.depth_edge_m)
         kept = features.subset(keep)
         kps.append(kept.keypoints)
         descs.append(kept.descriptors.astype(np.float16))

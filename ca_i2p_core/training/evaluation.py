@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,6 +26,50 @@ class PairOutcome:
     latency_s: float
 
 
+class FragmentKeyframes:
+    """``ca-i2p eval --keyframes``: a pair's fragment's first source frame as its one keyframe, when
+    build-pairs copied that frame (image frames and fragment windows share their stride) and it is not the
+    pair's own image. The fragment's cloud is in that frame's camera, so its pose is the identity."""
+
+    def __init__(self, data_root, cfg):
+        from ca_i2p_core.appearance.xfeat import XFeat
+        from ca_i2p_core.config import SiteConfig
+
+        self.root, self.cfg, self.site_cfg = Path(data_root), cfg, SiteConfig()
+        self.xfeat = XFeat(cfg.appearance)
+        self.cache: dict[str, object] = {}
+        self.used = 0  # pairs that got a keyframe
+
+    def _files(self, record) -> tuple[Path, Path] | None:
+        first = int(record["cloud_frames"][0])
+        if first == int(record["image_frame"]):
+            return None
+        folder = (self.root / record["image_file"]).parent
+        color = next(
+            (p for p in (folder / f"frame-{first:06d}.color.{e}" for e in ("png", "jpg")) if p.is_file()), None
+        )
+        depth = folder / f"frame-{first:06d}.depth.png"
+        return (color, depth) if color is not None and depth.is_file() else None
+
+    def __call__(self, record, pair):
+        from ca_i2p_core.appearance.keyframes import Keyframe, KeyframeSet
+        from ca_i2p_core.data.frames import read_color, read_depth
+        from ca_i2p_core.site.load import FEATURE_KEYS, keyframe_features
+
+        files = self._files(record)
+        if files is None:
+            return None
+        key = str(files[0])
+        if key not in self.cache:
+            image = read_color(files[0])
+            depth = read_depth(files[1], float(record.get("depth_scale", 1000.0)), self.site_cfg.max_depth_m)
+            kf = Keyframe(files[0].name.split(".")[0], pair.K, np.eye(4), image.shape[1], image.shape[0], key)
+            arrays = keyframe_features([kf], lambda _: (image, depth), self.xfeat, self.site_cfg)
+            self.cache[key] = KeyframeSet([kf], **{k: arrays[k] for k in FEATURE_KEYS})
+        self.used += 1
+        return self.cache[key]
+
+
 def spread_subset(records: list, cap: int | None) -> list:
     """At most ``cap`` records, evenly spaced through the list (so a capped validation keeps its spread)."""
     if cap is None or cap <= 0 or len(records) <= cap:
@@ -33,14 +78,26 @@ def spread_subset(records: list, cap: int | None) -> list:
 
 
 def evaluate_records(
-    registrar, data_root, records: list, metric_cfg, progress: bool = True, on_pair=None, desc: str = "eval"
+    registrar,
+    data_root,
+    records: list,
+    metric_cfg,
+    progress: bool = True,
+    on_pair=None,
+    desc: str = "eval",
+    keyframes_of=None,
 ) -> tuple[dict, list[PairOutcome]]:
-    """Register every record, score it, aggregate. ``on_pair(outcome)`` sees each pair (figures)."""
+    """Register every record, score it, aggregate. ``on_pair(outcome)`` sees each pair (figures);
+    ``keyframes_of(record, pair)`` (``FragmentKeyframes``) gives the keyframes a pair registers with."""
     outcomes = []
     for record in tqdm(records, desc=desc, disable=not progress, leave=False):
         pair = load_pair(data_root, record)
+        keyframes = keyframes_of(record, pair) if keyframes_of is not None else None
         start = time.perf_counter()
-        result = registrar.register(pair.image, pair.K, pair.points)
+        if keyframes is None:
+            result = registrar.register(pair.image, pair.K, pair.points)
+        else:
+            result = registrar.register(pair.image, pair.K, pair.points, keyframes=keyframes)
         latency = time.perf_counter() - start
         # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
         overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
