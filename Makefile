@@ -36,13 +36,15 @@ lint: $(STAMP) $(LINT_STAMP)
 # The README's main command: the map-mode sample bag played to a real localizer process over DDS (shipped
 # checkpoint) that localizes against a site map, scored against the bag's ground truth. The site (cloud +
 # keyframes) is built once from redkitchen frames 0-599 in ../shared (the bag's frames are 600-699).
+# --fast: each image waits for the node's result (on this CPU a registration with both sources takes longer than
+# the bag's 0.67 s between images; at --rate 1 the node would drop frames, as a live node drops stale images).
 DEMO_BAG  ?= bags/redkitchen_map
 DEMO_SITE ?= work/sites/redkitchen
 $(DEMO_SITE)/site.yaml: | $(STAMP)
 	$(VPY) -m ca_i2p_core.cli map build --out $(DEMO_SITE) --dataset 7scenes --root $(SHARED)/data/7scenes \
 		--scenes redkitchen --calibration community --frames 0:600 --force
 demo: $(STAMP) $(DEMO_SITE)/site.yaml
-	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --map $(DEMO_SITE) --json work/demo_replay.json
+	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --map $(DEMO_SITE) --fast --json work/demo_replay.json
 
 # Pairs of three rooms for the cross-scene protocol (docs/training.md): 7-Scenes redkitchen (train 0-499,
 # in-scene validation 600-699: a 100-frame gap), HoloLens 2 office (frames layout) and the Structure Sensor

@@ -244,6 +244,9 @@ class AppearanceConfig:
     reprojection_error_px: float = 3.0  # the PnP's inlier threshold when appearance matches take part (XFeat's
     # keypoints are precise to a pixel or two; at pnp.reprojection_error's 8 px, 8 of 30 HoloLens queries got a
     # pose 0.1-4 m off, at 3 px 2; docs/site_maps.md)
+    min_inliers: int = 50  # pnp.min_inliers and pnp.min_inlier_ratio when appearance matches take part: chance
+    min_inlier_ratio: float = 0.15  # consensus at 3 px reached 41-45 inliers (ratio 0.12-0.14) on apt0 / HoloLens
+    # query views, 0.7 m off; right poses had 56+ (ratio 0.18+)
     keyframes: int = 3  # best keyframes a query is matched against
     retrieval_candidates: int = 6  # global descriptor: this many ranked by it, then by mutual matches
     prior_candidates: int = 2  # with a prior: its nearest keyframes, tried beside the retrieved ones

@@ -337,7 +337,13 @@ class Registrar:
         c = _Correspondences.of(matches, looks, scale, self.cfg.pnp.verdict_score)
         cfg_pnp = self.cfg.pnp
         if looks is not None:
-            cfg_pnp = dataclasses.replace(cfg_pnp, reprojection_error=self.cfg.appearance.reprojection_error_px)
+            a = self.cfg.appearance
+            cfg_pnp = dataclasses.replace(
+                cfg_pnp,
+                reprojection_error=a.reprojection_error_px,
+                min_inliers=a.min_inliers,
+                min_inlier_ratio=a.min_inlier_ratio,
+            )
         groups = None if looks is None else c.source
         pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident, groups=groups)
         if checked is not None:
