@@ -67,18 +67,27 @@ class BagFrames:
         sync = ApproximateSync(self.image_topic, partners, self.slop_ns, queue_size=QUEUE, newest_only=False)
         tf = TransformBuffer(TF_CACHE_S)
         tf_topics = [t for t in TF_TOPICS if t in self.bag.topics and not self.pose_topic]
+        pending: list[dict] = []  # /tf poses: synced frames wait until the transforms reach their stamp
+        newest_tf = -1
         for m in self.bag.messages(sorted({self.image_topic, *partners, *tf_topics})):
             if m.topic in TF_TOPICS:
                 for t in m.msg.transforms:
-                    T = pose_to_matrix(t)
-                    tf.set(t.header.frame_id, t.child_frame_id, stamp_to_ns(t.header.stamp), T, m.topic == "/tf_static")
-                continue
-            if m.topic == self.image_topic:
-                self.stats["images"] += 1
-            for found in sync.add(m.topic, stamp_to_ns(m.msg.header.stamp), m.msg):
-                frame = self._frame(found, tf)
+                    stamp = stamp_to_ns(t.header.stamp)
+                    tf.set(t.header.frame_id, t.child_frame_id, stamp, pose_to_matrix(t), m.topic == "/tf_static")
+                    if m.topic == "/tf":
+                        newest_tf = max(newest_tf, stamp)
+            else:
+                if m.topic == self.image_topic:
+                    self.stats["images"] += 1
+                pending += sync.add(m.topic, stamp_to_ns(m.msg.header.stamp), m.msg)
+            while pending and (self.pose_topic or pending[0]["stamp_ns"] <= newest_tf):
+                frame = self._frame(pending.pop(0), tf)
                 if frame is not None:
                     yield frame
+        for found in pending + sync.flush():  # the recording's end: what the transforms can still place
+            frame = self._frame(found, tf)
+            if frame is not None:
+                yield frame
 
     def _frame(self, found: dict, tf: TransformBuffer) -> SiteFrame | None:
         image, info, depth = found[self.image_topic], found[self.info_topic], found[self.depth_topic]

@@ -260,3 +260,39 @@ def test_our_xfeat_network_equals_the_package_reference(apt0, xfeat):
     with torch.no_grad():
         for ours, theirs in zip(xfeat.net(x), reference(x), strict=True):
             assert torch.allclose(ours, theirs, atol=1e-5)
+
+
+def test_map_build_takes_the_camera_poses_from_tf(tmp_path, frames_root, apt0):
+    """A recording whose poses are on /tf (map -> the image's optical frame), as a SLAM system publishes them."""
+    from msg_tools.bag_reader import BagReader
+    from msg_tools.bag_writer import BagWriter
+    from msg_tools.poses import pose_to_matrix, transform_stamped
+    from msg_tools.topics import CAMERA_FRAME, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC
+    from msg_tools.typestore import make, stamp_to_ns
+
+    bag = tmp_path / "converted"
+    argv = ["bag", "convert", "--dataset", "frames", "--root", str(frames_root), "--scene", "bundlefusion-apt0"]
+    assert (
+        cli([*argv, "--frames", "0:6", "--stride", "1", "--mode", "map", "--with-depth", "--quiet", "--out", str(bag)])
+        == 0
+    )
+    recorded = tmp_path / "with_tf"
+    with BagReader(bag) as src, BagWriter(recorded, "none") as out:
+        types = {t.name: t.msgtype for t in src.topics.values()}
+        for topic in (IMAGE_TOPIC, INFO_TOPIC, DEPTH_TOPIC):
+            out.add_topic(topic, types[topic])
+        out.add_topic("/tf", "tf2_msgs/msg/TFMessage")
+        for m in src.messages([IMAGE_TOPIC, INFO_TOPIC, DEPTH_TOPIC, GT_TOPIC]):
+            if m.topic == GT_TOPIC:  # the pose as a transform on /tf instead of a PoseStamped
+                stamp = stamp_to_ns(m.msg.header.stamp)
+                tf = transform_stamped(pose_to_matrix(m.msg), "map", CAMERA_FRAME, stamp)
+                out.write("/tf", m.log_time_ns, make("tf2_msgs/msg/TFMessage", transforms=[tf]))
+            else:
+                out.write(m.topic, m.log_time_ns, m.msg)
+    site = tmp_path / "site"
+    assert cli(["map", "build", "--bag", str(recorded), "--map-frame", "map", "--out", str(site), "--quiet"]) == 0
+    manifest, keyframes = read_manifest(site)
+    assert manifest["counts"]["frames"] == 6  # each image waits for the transform at its stamp
+    truth = [apt0.frame(i).pose for i in range(6)]
+    for kf in keyframes:  # every keyframe's pose is its frame's ground truth, read back from /tf
+        assert min(np.abs(kf.T_map_cam - T).max() for T in truth) < 1e-4
