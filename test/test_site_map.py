@@ -197,13 +197,16 @@ def test_build_refuses_frames_it_cannot_use(apt0):
             check_frame(bad)
 
 
-def test_map_build_from_a_bag_that_bag_convert_wrote(tmp_path, frames_root, apt0):
-    bag = tmp_path / "apt0_bag"
+def _apt0_bag(out, frames_root, frames: str):
+    """The apt0 frames as `ca-i2p bag convert --with-depth` writes them (map mode, every frame)."""
     argv = ["bag", "convert", "--dataset", "frames", "--root", str(frames_root), "--scene", "bundlefusion-apt0"]
-    assert (
-        cli([*argv, "--frames", "0:12", "--stride", "1", "--mode", "map", "--with-depth", "--quiet", "--out", str(bag)])
-        == 0
-    )
+    argv += ["--frames", frames, "--stride", "1", "--mode", "map", "--with-depth", "--quiet", "--out", str(out)]
+    assert cli(argv) == 0
+    return out
+
+
+def test_map_build_from_a_bag_that_bag_convert_wrote(tmp_path, frames_root, apt0):
+    bag = _apt0_bag(tmp_path / "apt0_bag", frames_root, "0:12")
     out = tmp_path / "site"
     args = ["map", "build", "--bag", str(bag), "--pose-topic", "/ground_truth/pose", "--out", str(out), "--quiet"]
     assert cli(args) == 0
@@ -270,12 +273,7 @@ def test_map_build_takes_the_camera_poses_from_tf(tmp_path, frames_root, apt0):
     from msg_tools.topics import CAMERA_FRAME, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC
     from msg_tools.typestore import make, stamp_to_ns
 
-    bag = tmp_path / "converted"
-    argv = ["bag", "convert", "--dataset", "frames", "--root", str(frames_root), "--scene", "bundlefusion-apt0"]
-    assert (
-        cli([*argv, "--frames", "0:6", "--stride", "1", "--mode", "map", "--with-depth", "--quiet", "--out", str(bag)])
-        == 0
-    )
+    bag = _apt0_bag(tmp_path / "converted", frames_root, "0:6")
     recorded = tmp_path / "with_tf"
     with BagReader(bag) as src, BagWriter(recorded, "none") as out:
         types = {t.name: t.msgtype for t in src.topics.values()}
