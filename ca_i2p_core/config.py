@@ -256,8 +256,6 @@ class AppearanceConfig:
     prior_max_distance_m: float = 2.0  # with a prior: keyframes within this of the prior camera ...
     prior_max_angle_deg: float = 60.0  # ... whose optical axis is within this angle of the prior's
     prior_metres_per_degree: float = 0.02  # prior ranking: distance + this x angle (15 deg ~ 0.3 m)
-    network_max_points: int = 10000  # CA-I2P's point budget beside the appearance source (the keyframes' crop):
-    # the full 30k-point budget made the point backbone the slowest stage (0.2 s)
     crop_keyframes: int = 1  # CA-I2P's crop: the frusta of this many of the matched keyframes (best first) ...
     crop_margin: float = 0.1  # ... widened by this share of the image
     crop_max_range_m: float = 6.0  # ... up to this depth (the data's max_depth)

@@ -317,9 +317,6 @@ class Registrar:
             looks, points = self._appearance(
                 image, K, points if network else np.zeros((0, 3)), keyframes, checked, timings
             )
-            max_points = min(
-                max_points or self.cfg.appearance.network_max_points, self.cfg.appearance.network_max_points
-            )
         K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:

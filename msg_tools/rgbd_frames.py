@@ -4,8 +4,9 @@ its camera_info, a depth image registered to it, and the camera's pose from a Po
 Pairing is the node's (``ApproximateSync``, in order): each image with the nearest camera_info, depth and
 pose within ``slop_s``. Depth must be registered to the colour image: the same size and the same frame id
 (a depth camera's own image is refused, naming the topic). With ``--pose-topic`` the pose is the message's
-(its frame id becomes the site's frame); with ``/tf`` it is ``map_frame`` -> the image's frame id at the
-image's stamp, interpolated (no extrapolation). Nothing is read into memory beyond the frames in flight.
+(its frame id must be ``map_frame``); with ``/tf`` it is ``map_frame`` -> the image's frame id at the
+image's stamp, interpolated (no extrapolation). Only the frames in flight are held (with /tf, those waiting for
+their stamp's transform).
 """
 
 from __future__ import annotations
@@ -57,7 +58,6 @@ class BagFrames:
             self.bag.require("/tf", "tf2_msgs/msg/TFMessage")  # names what is missing
         self.slop_ns = int(slop_s * NS_PER_S)
         self.stats = {"images": 0, "frames": 0, "no pose": 0}
-        self.frame_id = map_frame  # the frame of the poses (a pose topic's frame id once one is read)
 
     def __len__(self) -> int:
         return self.bag.topics[self.image_topic].count
@@ -101,8 +101,12 @@ class BagFrames:
         rgb = to_rgb(*compressed_to_numpy(image)) if self.compressed else image_to_rgb(image)
         if self.pose_topic:
             pose = found[self.pose_topic]
+            if pose.header.frame_id != self.map_frame:
+                raise MessageError(
+                    f"{where}: the pose on {self.pose_topic} is in frame {pose.header.frame_id!r}; expected the "
+                    f"map frame {self.map_frame!r} (--map-frame)"
+                )
             T = pose_to_matrix(pose)
-            self.frame_id = str(pose.header.frame_id) or self.map_frame
         else:
             try:
                 T = tf.lookup(self.map_frame, image.header.frame_id, stamp)

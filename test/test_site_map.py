@@ -218,6 +218,8 @@ def test_map_build_from_a_bag_that_bag_convert_wrote(tmp_path, frames_root, apt0
     first = apt0.frame(0)
     assert np.allclose(keyframes[0].T_map_cam, first.pose, atol=1e-5)
     assert cli(["map", "build", "--bag", str(bag), "--out", str(out), "--quiet"]) == 2  # exists: --force
+    wrong_frame = [*args[:-3], "--map-frame", "world", "--out", str(tmp_path / "w"), "--quiet"]
+    assert cli(wrong_frame) == 2  # the poses are in 'map', not in the frame the site is said to be in
     assert cli(["map", "build", "--bag", str(bag), "--depth-topic", "/nope", "--out", str(tmp_path / "x")]) == 2
 
 

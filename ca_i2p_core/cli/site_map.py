@@ -42,7 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name, default in BAG_DEFAULTS.items():
         b.add_argument(f"--{name.replace('_', '-')}", default=default)
     b.add_argument("--pose-topic", help="PoseStamped topic of the camera's pose (default: /tf, map-frame -> camera)")
-    b.add_argument("--map-frame", default="map", help="the map frame of the /tf poses (default map)")
+    b.add_argument(
+        "--map-frame",
+        default="map",
+        help="the map frame: of the /tf poses, or the frame id --pose-topic's poses must carry (default map)",
+    )
     s = SiteConfig()
     b.add_argument("--keyframe-translation", type=float, default=s.keyframe_translation_m, help="metres")
     b.add_argument("--keyframe-rotation", type=float, default=s.keyframe_rotation_deg, help="degrees")
@@ -79,7 +83,7 @@ def _bag_input(args):
         args.bag, args.image_topic, args.info_topic, args.depth_topic, args.pose_topic, args.map_frame
     )
     topics = f"{args.image_topic}, {args.info_topic}, {args.depth_topic}, {args.pose_topic or '/tf'}"
-    return frames, len(frames), {"input": f"bag {args.bag} ({topics})"}, frames
+    return frames, len(frames), {"input": f"bag {args.bag} ({topics})"}
 
 
 def build(args) -> int:
@@ -89,7 +93,7 @@ def build(args) -> int:
     if args.dataset:
         frames, total, provenance, frame_id = _dataset_input(args, cfg)
     else:
-        frames, total, provenance, reader = _bag_input(args)
+        frames, total, provenance = _bag_input(args)
         frame_id = args.map_frame
     provenance["command"] = "ca-i2p map build " + " ".join(sys.argv[3:])
     manifest = build_site(
