@@ -161,7 +161,18 @@ site-eval: $(STAMP)
 	  $(VPY) tools/view_distance.py $(SE)/site_$$room $(SE)/$${room}_queries; \
 	  for prior in no-prior gt; do p=$$( [ $$prior = gt ] && echo "--initial-pose gt" || echo "--no-prior" ); \
 	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_ca_i2p_$$prior.json --plot $(SE)/$${room}_ca_i2p_$$prior.png || exit 1; \
-	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=appearance --json $(SE)/$${room}_appearance_$$prior.json --plot $(SE)/$${room}_appearance_$$prior.png || exit 1; \
-	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --json $(SE)/$${room}_both_$$prior.json --plot $(SE)/$${room}_both_$$prior.png || exit 1; \
+	    for src in appearance fallback both; do \
+	      $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=$$src --json $(SE)/$${room}_$${src}_$$prior.json --plot $(SE)/$${room}_$${src}_$$prior.png || exit 1; \
+	    done; \
 	  done; \
+	done
+
+# tracking with odometry, after site-eval: each room's queries replayed with the first prior from ground truth,
+# with gt-drift odometry and without -> work/site_eval/<room>_tracking_{odometry,time}.json
+.PHONY: odometry-eval
+odometry-eval: $(STAMP)
+	for room in $(SE_ROOMS); do \
+	  test -d $(SE)/site_$$room || { echo "run make site-eval first"; exit 1; }; \
+	  $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift --json $(SE)/$${room}_tracking_odometry.json --plot $(SE)/$${room}_tracking_odometry.png || exit 1; \
+	  $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json --plot $(SE)/$${room}_tracking_time.png || exit 1; \
 	done

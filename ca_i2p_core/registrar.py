@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from ca_i2p_core.appearance import SITE_SOURCES
 from ca_i2p_core.appearance.keyframes import AppearanceMatches, KeyframeSet
 from ca_i2p_core.appearance.source import appearance_matches, keyframe_crop
 from ca_i2p_core.appearance.xfeat import XFeat
@@ -261,7 +262,7 @@ class Registrar:
         inputs = None
         if len(points) >= self.cfg.pnp.min_correspondences:
             inputs = inputs_to(prepare_inputs(image, K, points, self.cfg), self.device)
-        timings["prepare"] = time.perf_counter() - start
+        timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - start
         return K, points, dropped, notes, inputs, scale
 
     def _fit_image(self, image: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple | None]:
@@ -292,7 +293,7 @@ class Registrar:
         prior: np.ndarray | None = None,
         prior_covariance: np.ndarray | None = None,
         keyframes: KeyframeSet | None = None,
-        network: bool = True,
+        sources: str = "fallback",
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
@@ -304,19 +305,33 @@ class Registrar:
         are in the given image's pixels.
 
         ``keyframes`` (a site map's, in the cloud's frame): pretrained appearance matches against the best
-        of them (near the prior, else by retrieval) join CA-I2P's in the one PnP, and CA-I2P matches only
-        the part of the cloud those keyframes see (``network`` False: the appearance matches alone, CA-I2P
-        does not run). Without keyframes nothing of this runs.
+        of them (near the prior, else by retrieval) go into the PnP, and CA-I2P matches only the part of the
+        cloud those keyframes see. ``sources`` (one of ``SITE_SOURCES``): "both" solves CA-I2P's and the
+        appearance matches together; "fallback" solves the appearance matches alone first and runs CA-I2P
+        (then both together) only when they give no pose; "appearance" never runs CA-I2P. Without
+        keyframes nothing of this runs.
         """
+        if sources not in SITE_SOURCES:
+            raise RegistrationInputError(f"sources: {sources!r}, expected one of {', '.join(SITE_SOURCES)}")
         start = time.perf_counter()
         timings: dict = {}
         checked = check_prior(prior, prior_covariance, self.cfg.prior)
+        if keyframes is None:
+            return self._solve(image, K, points, max_points, None, checked, timings, start)
+        looks = self._appearance(image, K, keyframes, checked, timings)
+        if sources != "both":
+            alone = self._solve(image, K, np.zeros((0, 3)), max_points, looks, checked, timings, start, False)
+            if alone.success or sources == "appearance":
+                return alone
+        points = self._crop(points, keyframes, looks, timings)
+        return self._solve(image, K, points, max_points, looks, checked, timings, start)
+
+    def _solve(
+        self, image, K, points, max_points, looks: AppearanceMatches | None, checked, timings, start, network=True
+    ) -> RegistrationResult:
+        """CA-I2P's matches of ``points`` (``network``) and ``looks`` (appearance matches, or None) in one
+        PnP, checked against the prior; stage times added to ``timings``."""
         mode = "global" if checked is None else "prior"
-        looks = None
-        if keyframes is not None:
-            looks, points = self._appearance(
-                image, K, points if network else np.zeros((0, 3)), keyframes, checked, timings
-            )
         K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:
@@ -345,7 +360,7 @@ class Registrar:
         pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident, groups=groups)
         if checked is not None:
             pnp = self._against_prior(pnp, *checked)
-        timings["pnp"] = time.perf_counter() - t0
+        timings["pnp"] = timings.get("pnp", 0.0) + time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
         return RegistrationResult(
             transform=pnp.transform,
@@ -366,15 +381,12 @@ class Registrar:
             reprojection_error_px=_median_error(c.pixels, c.points, K, pnp, scale),
             mode=mode,
             inliers_by_source=c.inliers_by_source(pnp.inliers) if looks is not None else {},
-            keyframes=[]
-            if looks is None or keyframes is None
-            else [keyframes.keyframes[k].name for k in looks.keyframes],
+            keyframes=[] if looks is None else list(looks.names),
         )
 
-    def _appearance(self, image, K, points, keyframes: KeyframeSet, checked, timings: dict):
-        """(AppearanceMatches of the image against the keyframes, the cloud cropped to what the matched
-        keyframes see); stage times ``appearance_features``, ``retrieval``, ``appearance_matching``,
-        ``keyframe_crop``."""
+    def _appearance(self, image, K, keyframes: KeyframeSet, checked, timings: dict) -> AppearanceMatches:
+        """The image's appearance matches against the keyframes; stage times ``appearance_features``,
+        ``retrieval``, ``appearance_matching``."""
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
@@ -382,11 +394,14 @@ class Registrar:
             raise RegistrationInputError(f"K: {err}") from err
         if self._xfeat is None:
             self._xfeat = XFeat(self.cfg.appearance, self.device)
-        looks = appearance_matches(self._xfeat, image, K, keyframes, checked, self.cfg.prior, timings)
-        t1 = time.perf_counter()
+        return appearance_matches(self._xfeat, image, K, keyframes, checked, self.cfg.prior, timings)
+
+    def _crop(self, points, keyframes: KeyframeSet, looks: AppearanceMatches, timings: dict) -> np.ndarray:
+        """The cloud cropped to what the matched keyframes see (stage ``keyframe_crop``), for CA-I2P."""
+        t0 = time.perf_counter()
         cropped = keyframe_crop(check_points(points), keyframes, looks.keyframes, self.cfg.appearance)
-        timings["keyframe_crop"] = time.perf_counter() - t1
-        return looks, cropped
+        timings["keyframe_crop"] = time.perf_counter() - t0
+        return cropped
 
     @torch.no_grad()
     def _network(self, inputs, points, checked: tuple | None, timings: dict) -> tuple[Matches | None, str]:
@@ -467,10 +482,6 @@ class Registrar:
         )
         o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
         return torch.minimum(o2d, o3d).numpy()
-
-
-def _names(keyframes: KeyframeSet | None, looks: AppearanceMatches | None) -> list[str]:
-    return [] if looks is None or keyframes is None else [keyframes.keyframes[k].name for k in looks.keyframes]
 
 
 SOURCES = ("ca_i2p", "appearance")  # RegistrationResult.inliers_by_source keys

@@ -165,7 +165,8 @@ def _rgb_of(image_msg) -> np.ndarray:
 
 
 # frames_received = localized + failed + dropped + unsynced + reset_discarded once idle (bad_input is part
-# of failed); frames_reset_discarded: queued or being registered when ~/reset or a new /initialpose came
+# of failed); frames_reset_discarded: queued or being registered when ~/reset or a new /initialpose came;
+# frames_refused_odometry (part of failed): a pose that disagreed with the odometry since the last fix
 STAT_KEYS = (
     "frames_received",
     "frames_localized",
@@ -173,6 +174,7 @@ STAT_KEYS = (
     "frames_dropped",
     "frames_bad_input",
     "frames_reset_discarded",
+    "frames_refused_odometry",
 )
 _NUMBER = re.compile(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?")
 
@@ -589,7 +591,19 @@ class LocalizerLogic:
         image, K = camera_image(_rgb_of(image_msg), cam, self.p.rectified)
         self._image_frame = str(image_msg.header.frame_id)
         frame = Frame(synced["stamp_ns"], image, K, cam.width, cam.height, points, cloud_frame, self._image_frame)
-        return frame, self._camera_frame(frame.camera_frame)
+        camera_frame = self._camera_frame(frame.camera_frame)
+        frame.odometry = self._odometry(camera_frame, frame.stamp_ns)
+        return frame, camera_frame
+
+    def _odometry(self, camera_frame: str, stamp_ns: int) -> np.ndarray | None:
+        """odom_frame -> the camera at the image stamp (odometry_prior), None where /tf does not have it: the
+        prior then grows with time. No waiting: odometry comes at a higher rate than images, or not at all."""
+        if not self.p.odometry_prior:
+            return None
+        try:
+            return self.tf.lookup(self.p.odom_frame, camera_frame, stamp_ns)
+        except TransformError:
+            return None
 
     def _camera_frame(self, image_frame: str) -> str:
         return self.p.camera_frame or image_frame or "camera_optical_frame"
@@ -639,6 +653,7 @@ class LocalizerLogic:
             if not out.bad_input:
                 self.stage_times.append(out.timings)
             self.stats["frames_bad_input"] += int(out.bad_input)
+            self.stats["frames_refused_odometry"] += int(out.kind == "odometry")
             if out.success:
                 self.stats["frames_localized"] += 1
                 self.last_success_time = time.monotonic()
@@ -781,6 +796,7 @@ class LocalizerLogic:
             "cloud_mode": self.p.cloud_mode,
             "prior": core.prior_source,
             "mode": out.mode if out else "none",  # how the last frame matched: prior (tracking) or global
+            "last_prior": out.prior if out else "none",  # the last frame's prior: odometry when /tf moved it
             **{k: str(v) for k, v in stats.items()},
             "frames_unsynced": str(self.sync.unsynced),
             "rate_hz": f"{rates['processed']:.2f}",

@@ -26,20 +26,23 @@ from pathlib import Path
 from ca_i2p_core.config import MetricConfig
 from ca_i2p_core.figures import trajectory_figure
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.scoring import Result, format_summary, score
+from ca_i2p_core.localization.scoring import Result, format_summary, score, tracking
+from msg_tools.bag_reader import BagReader
 from msg_tools.errors import BagDamagedError
 from msg_tools.replay import (
     NODE,
     InitialPose,
+    OdometrySpec,
     bag_layout,
     ground_truth,
     initial_pose_from_truth,
     loss_lines,
     replay_source,
     run_direct,
+    with_odometry_tf,
     write_record,
 )
-from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC
+from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC, TF_TOPIC
 
 # the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/
 _SOURCE_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds_profile.xml"
@@ -96,6 +99,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="register every frame globally (prior_matching:=false): the prior only crops the map; to "
         "compare with tracking on the same bag",
+    )
+    parser.add_argument(
+        "--odometry",
+        metavar="gt-drift[:TRANS_PCT:ROT_DEG_PER_M]",
+        help="give the node odometry (odom -> camera on /tf) made from the ground truth with a seeded random-walk "
+        "drift, as a wheel odometry would (default 2 %% of the distance and 1 deg per metre); the summary then "
+        "scores the pose held between fixes as last fix + odometry",
     )
     parser.add_argument(
         "--timeout", type=float, default=120.0, help="seconds to wait for the node to start, and for one frame's result"
@@ -308,6 +318,7 @@ def _params_from_args(args, layout: dict, truth_frame: str = "") -> dict:
 
 def run(args) -> int:
     bag_path = Path(args.bag)
+    scratch = tempfile.TemporaryDirectory(prefix="ca_i2p_replay_")  # --odometry over DDS: the bag with its /tf
     try:
         if args.record and Path(args.record).exists():
             raise ReplayError(f"--record {args.record}: exists already; remove it or choose another path")
@@ -324,11 +335,13 @@ def run(args) -> int:
         initial = None
         if args.initial_pose == "gt":
             initial = initial_pose_from_truth(truth, args.initial_sigma_m, args.initial_sigma_deg)
+        odometry = OdometrySpec.parse(args.odometry).odometry(truth) if args.odometry else None
         if args.direct:
-            results, played, failed, outcomes = run_direct(source.path, layout, params, initial)
+            results, played, failed, outcomes = run_direct(source.path, layout, params, initial, odometry)
             recorded, how, diag = [], "direct (no DDS)", {}
         else:
-            results, played, failed, recorded, diag = run_dds(source.path, layout, node_params, args, initial)
+            bag, layout, node_params = _with_odometry(source.path, layout, node_params, odometry, scratch.name)
+            results, played, failed, recorded, diag = run_dds(bag, layout, node_params, args, initial)
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
     except BagDamagedError as err:  # exit 2: the bag's bytes are not what was recorded
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)
@@ -337,12 +350,22 @@ def run(args) -> int:
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)
         return 1
     summary = score(results, truth, played, failed, MetricConfig(), [o.timings for o in outcomes if o.success])
+    summary["tracking"] = tracking(results, truth, odometry, MetricConfig())
+    refused = [o for o in outcomes if o.kind == "odometry"] if args.direct else diag.get("frames_refused_odometry")
+    if odometry:
+        summary["tracking"]["refused_by_odometry"] = len(refused) if isinstance(refused, list) else int(refused or 0)
+    # the prior the last frame was registered with ("odometry" when /tf moved it)
+    summary["tracking"]["last_prior"] = outcomes[-1].prior if outcomes else diag.get("last_prior", "")
     if diag:
         summary["stages_s"] = stage_times_of(diag)
     if source.loss:
         summary["bag_loss"] = source.loss
     how += "".join(
-        [", initial pose: ground truth" if initial is not None else "", ", --no-prior" if args.no_prior else ""]
+        [
+            ", initial pose: ground truth" if initial is not None else "",
+            ", --no-prior" if args.no_prior else "",
+            f", odometry {args.odometry}" if odometry else "",
+        ]
     )
     where = f"site {Path(args.map).name}, " if args.map else ""
     title = f"ca-i2p replay {bag_path.name} ({where}{layout['cloud_mode']} mode, {how})"
@@ -364,6 +387,19 @@ def run(args) -> int:
     )
     print(f"trajectory plot: {figure}")
     return 0
+
+
+def _with_odometry(bag, layout: dict, node_params: dict, odometry: dict | None, scratch: str):
+    """(bag, layout, node parameters) to play over DDS: with ``odometry`` a copy of the bag with odom -> camera
+    on /tf, played too, and the camera as the node's base frame, so tf_mode auto publishes map -> odom (REP-105)
+    and no frame gets two parents."""
+    if not odometry:
+        return bag, layout, node_params
+    with BagReader(bag) as reader:
+        camera_frame = str(next(reader.messages([IMAGE_TOPIC])).msg.header.frame_id)
+    params = LocalizerParams.from_strings(node_params)
+    copy = with_odometry_tf(bag, odometry, params.odom_frame, scratch)
+    return copy, {**layout, "topics": [*layout["topics"], TF_TOPIC]}, {**node_params, "base_frame": camera_frame}
 
 
 def map_points(path) -> object:

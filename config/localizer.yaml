@@ -34,10 +34,21 @@
     # use the prior pose (last pose, /initialpose) in matching: correspondences are gated around it and a pose
     # that disagrees with it is refused; false = every frame is registered globally (the prior only crops the map)
     prior_matching: true
-    # a last pose's position spread grows by this much per second until the next frame (m/s)
+    # without odometry: a last pose's position spread grows by this much per second until the next frame (m/s)
     prior_growth_m_s: 0.5
     # the same for its rotation (deg/s)
     prior_growth_deg_s: 30.0
+    # when odom_frame -> the camera is on /tf: the prior for an image is the last pose moved by the odometry since
+    # it, its spread grown by odom_alpha1..4 (amcl's model); a pose that disagrees with it is refused
+    odometry_prior: true
+    # odometry noise (amcl's alpha1): rotation variance per rad^2 of rotation
+    odom_alpha1: 0.2
+    # odometry noise (amcl's alpha2): rotation variance (rad^2) per m^2 of translation
+    odom_alpha2: 0.2
+    # odometry noise (amcl's alpha3): translation variance per m^2 of translation
+    odom_alpha3: 0.2
+    # odometry noise (amcl's alpha4): translation variance (m^2) per rad^2 of rotation
+    odom_alpha4: 0.2
     # a pose whose PnP inliers have a median reprojection error above this (pixels) is not published (the
     # inlier threshold is 8 px; right poses on the sample bags: 4.6-5.3 px); 0 = no check
     max_reprojection_error_px: 6.0
@@ -45,9 +56,10 @@
     # keyframes) loaded at configure, in frame map_frame (empty: the site's frame, else 'map'); a map on 'points'
     # replaces it; empty = wait for the map on 'points'
     map_path: ''
-    # site maps: both = CA-I2P on the keyframes' crop and the keyframe appearance matches in one PnP; appearance
-    # = the keyframe matches alone (CA-I2P does not run: about a third of the time)
-    site_sources: both
+    # site maps: fallback = the keyframe appearance matches alone, and only when they give no pose CA-I2P on the
+    # keyframes' crop with them in one PnP; both = always the two together (about 2.5x the time); appearance =
+    # the keyframe matches alone (CA-I2P never runs)
+    site_sources: fallback
     # map mode: cell size of the map's spatial index (a frame's crop tests only the cells it can see)
     map_voxel_m: 0.5
     # map mode: finest grid of the map's downsample searched without a prior; coarsened in sqrt(2) steps
@@ -80,7 +92,7 @@
     camera_frame: ''
     # robot base frame (tf_mode map_base, map_odom and auto)
     base_frame: base_link
-    # odometry frame (tf_mode map_odom and auto)
+    # odometry frame (tf_mode map_odom and auto, odometry_prior)
     odom_frame: odom
     # the image is already rectified (image_rect): use camera_info's P as the intrinsics, no undistortion
     rectified: false

@@ -19,14 +19,14 @@ from ca_i2p_core.localization.scoring import Result, Truth
 from msg_tools.bag_reader import BagReader, lost_text
 from msg_tools.errors import BagTruncatedError, MissingTopicError
 from msg_tools.sync import SampleSync
-from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC
+from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC, TF_TOPIC
 
 NODE = "/ca_i2p_localizer"
 RECORD_TYPES = {
     f"{NODE}/pose": "geometry_msgs/msg/PoseStamped",
     f"{NODE}/status": "std_msgs/msg/String",
     f"{NODE}/pose_with_covariance": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "/tf": "tf2_msgs/msg/TFMessage",
+    TF_TOPIC: "tf2_msgs/msg/TFMessage",
     GT_TOPIC: "geometry_msgs/msg/PoseStamped",
 }
 
@@ -134,11 +134,75 @@ def initial_pose_from_truth(truth: dict[int, Truth], sigma_m: float, sigma_deg: 
     return InitialPose(first.T_cloud_cam, first.cloud_frame, np.diag(spread))
 
 
+@dataclass(frozen=True)
+class OdometrySpec:
+    """``--odometry gt-drift[:TRANS_PCT:ROT_DEG_PER_M]``: odometry made from the ground truth with a seeded
+    random-walk drift (``localization.odometry.drifting_odometry``)."""
+
+    drift_pct: float = 2.0
+    drift_deg_per_m: float = 1.0
+    seed: int = 0
+
+    @classmethod
+    def parse(cls, text: str) -> OdometrySpec:
+        name, *numbers = text.split(":")
+        if name != "gt-drift" or len(numbers) not in (0, 2):
+            raise ValueError(f"--odometry {text!r}: expected gt-drift or gt-drift:TRANS_PCT:ROT_DEG_PER_M")
+        try:
+            values = [float(n) for n in numbers]
+        except ValueError:
+            raise ValueError(f"--odometry {text!r}: TRANS_PCT and ROT_DEG_PER_M must be numbers") from None
+        if not all(np.isfinite(v) and v >= 0 for v in values):
+            raise ValueError(f"--odometry {text!r}: TRANS_PCT and ROT_DEG_PER_M must be finite and >= 0")
+        return cls(values[0], values[1]) if values else cls()
+
+    def odometry(self, truth: dict[int, Truth]) -> dict[int, np.ndarray]:
+        """stamp -> T_odom_cam for every frame with ground truth."""
+        from ca_i2p_core.localization.odometry import drifting_odometry
+
+        stamps = sorted(truth)
+        poses = drifting_odometry(
+            [truth[s].T_cloud_cam for s in stamps], self.drift_pct, self.drift_deg_per_m, self.seed
+        )
+        return dict(zip(stamps, poses, strict=True))
+
+
+def with_odometry_tf(bag_path, odometry: dict[int, np.ndarray], odom_frame: str, out_dir) -> Path:
+    """A copy of the bag with /tf holding odom_frame -> the image's frame at each image stamp (written just
+    before the image, as a robot's odometry is on /tf before its camera's frame), for the node over DDS."""
+    from msg_tools.bag_writer import BagWriter, qos
+    from msg_tools.poses import transform_stamped
+    from msg_tools.typestore import make
+
+    path = Path(out_dir) / f"{Path(bag_path).name}_odometry"
+    with BagReader(bag_path) as bag, BagWriter(path, "none") as out:
+        tfs = {}  # image log time -> its TFMessage
+        for m in bag.messages([IMAGE_TOPIC]):
+            stamp = int(m.msg.header.stamp.sec) * 1_000_000_000 + int(m.msg.header.stamp.nanosec)
+            if stamp in odometry:
+                tf = transform_stamped(odometry[stamp], odom_frame, m.msg.header.frame_id, stamp)
+                tfs[m.log_time_ns] = make("tf2_msgs/msg/TFMessage", transforms=[tf])
+        topics = [t for t in bag.topics.values() if t.msgtype]
+        for t in topics:
+            out.add_topic(t.name, t.msgtype, t.offered_qos[0] if t.offered_qos else None)
+        out.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", qos())
+        for m in bag.messages([t.name for t in topics], decode=False):
+            if m.topic == IMAGE_TOPIC and m.log_time_ns in tfs:
+                out.write(TF_TOPIC, m.log_time_ns - 1, tfs[m.log_time_ns])
+            out.write(m.topic, m.log_time_ns, m.msg)
+    return path
+
+
 def run_direct(
-    bag_path, layout: dict, params: LocalizerParams, initial: InitialPose | None = None
+    bag_path,
+    layout: dict,
+    params: LocalizerParams,
+    initial: InitialPose | None = None,
+    odometry: dict[int, np.ndarray] | None = None,
 ) -> tuple[dict, int, int, list]:
     """The node's processing on every synchronized frame of the bag, in order, in this process, with
-    ``initial`` set before the first frame. Returns (results by stamp, frames played, frames failed, outcomes)."""
+    ``initial`` set before the first frame and ``odometry`` (stamp -> T_odom_cam) as the node reads it from
+    /tf. Returns (results by stamp, frames played, frames failed, outcomes)."""
     from ca_i2p_core.localization.tracker import Frame, LocalizerCore, camera_image
     from ca_i2p_core.registrar import Registrar
 
@@ -162,6 +226,7 @@ def run_direct(
             s.camera.height,
             None if s.from_map or layout.get("site") else np.asarray(s.points, dtype=np.float64),
             s.cloud_frame,
+            odometry=None if odometry is None else odometry.get(s.stamp_ns),
         )
         start = time.perf_counter()
         out = core.process(frame)

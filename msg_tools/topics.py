@@ -8,6 +8,7 @@ DEPTH_TOPIC = "/camera/depth/image_raw"  # 16UC1 millimetres aligned with the co
 CLOUD_TOPIC = "/cloud/points"  # --mode pairs: each image's own fragment, same stamp
 MAP_TOPIC = "/map/points"  # --mode map: one map, reliable + transient-local
 GT_TOPIC = "/ground_truth/pose"  # camera optical frame in the cloud's frame
+TF_TOPIC = "/tf"  # replay --odometry: odom -> the camera at each image stamp
 
 CAMERA_FRAME = "camera_color_optical_frame"
 MAP_FRAME = "map"

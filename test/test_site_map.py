@@ -17,7 +17,7 @@ from ca_i2p_core.cloud_io import read_cloud
 from ca_i2p_core.config import AppearanceConfig, DataConfig, get_config
 from ca_i2p_core.data.frames_layout import FramesSequence
 from ca_i2p_core.pose.pnp import solve_pnp
-from ca_i2p_core.registrar import Registrar
+from ca_i2p_core.registrar import Registrar, RegistrationInputError
 from ca_i2p_core.site.build import SiteFrame, build_site, check_frame, dataset_frames
 from ca_i2p_core.site.format import SiteError, read_manifest
 from ca_i2p_core.site.load import keyframe_depth, load_site
@@ -113,6 +113,54 @@ def test_fused_registration_of_a_room_the_network_never_saw(site, apt0, shipped)
         assert dt < 0.05 and dr < 2.0, (q, dt, dr)
         assert res.inliers_by_source["appearance"] >= 40 and res.keyframes
         assert res.num_inliers == sum(res.inliers_by_source.values())
+
+
+def test_fallback_runs_ca_i2p_only_when_the_appearance_matches_give_no_pose(site, apt0, shipped, frames_root):
+    frame = apt0.frame(QUERIES[0])
+    fallback = shipped.register(frame.color, frame.K, site.points, keyframes=site.keyframes)
+    alone = shipped.register(frame.color, frame.K, site.points, keyframes=site.keyframes, sources="appearance")
+    both = shipped.register(frame.color, frame.K, site.points, keyframes=site.keyframes, sources="both")
+    assert fallback.success and "image_backbone" not in fallback.timings
+    np.testing.assert_array_equal(fallback.transform, alone.transform)
+    assert "image_backbone" in both.timings and both.num_correspondences > alone.num_correspondences
+    # an image of another room: the appearance matches give no pose, so CA-I2P runs
+    office = FramesSequence(frames_root, "hololens", "seq-000", DataConfig()).frame(40)
+    missed = shipped.register(office.color, office.K, site.points, keyframes=site.keyframes)
+    assert "image_backbone" in missed.timings and missed.timings["pnp"] > 0
+    with pytest.raises(RegistrationInputError, match="sources: 'all', expected one of fallback, both, appearance"):
+        shipped.register(frame.color, frame.K, site.points, keyframes=site.keyframes, sources="all")
+
+
+@pytest.mark.parametrize("prior_matching", [True, False])
+def test_a_fix_that_contradicts_the_odometry_is_refused_and_counted(site, apt0, shipped, prior_matching):
+    """The camera's true motion from QUERIES[0] to QUERIES[2], and an odometry that claims 1 m more sideways:
+    the keyframes still give the true pose, which disagrees with the odometry, so it is not published (by the
+    registrar's prior test with prior matching, by the tracker's own without). The noise model is a good
+    odometry's (10 % of the distance), not amcl's loose default."""
+    from ca_i2p_core.localization.params import LocalizerParams
+    from ca_i2p_core.localization.tracker import Frame, LocalizerCore
+
+    alphas = {f"odom_alpha{i}": 0.01 for i in range(1, 5)}
+    core = LocalizerCore(shipped, LocalizerParams(cloud_mode="map", prior_matching=prior_matching, **alphas))
+    core.load_map_file(site.path)
+    first, second = apt0.frame(QUERIES[0]), apt0.frame(QUERIES[2])
+    odometry = [np.eye(4), geo.invert(first.pose) @ second.pose]  # T_odom_cam, odom = the first camera
+    lateral = geo.make_pose(np.eye(3), [1.0, 0.0, 0.0])
+
+    def frame(f, stamp, T_odom_cam):
+        return Frame(stamp, f.color, f.K, f.color.shape[1], f.color.shape[0], odometry=T_odom_cam)
+
+    def fix_first():
+        core.set_initial_pose(first.pose, core.map_frame, np.diag([0.05**2] * 3 + [np.radians(3) ** 2] * 3))
+        assert core.process(frame(first, 10**9, odometry[0])).success
+
+    fix_first()
+    right = core.process(frame(second, 2 * 10**9, odometry[1]))
+    assert right.success and right.prior == "odometry", right.reason
+    fix_first()
+    wrong = core.process(frame(second, 2 * 10**9, odometry[1] @ lateral))
+    assert not wrong.success and wrong.prior == "odometry" and wrong.kind == "odometry", wrong.reason
+    assert "odometry" in wrong.reason
 
 
 def test_with_a_prior_the_keyframes_near_it_are_matched(site, apt0, shipped):
@@ -242,7 +290,14 @@ def test_bench_times_the_appearance_stages_against_a_site(site, capsys):
     args = ["bench", "--no-progress", "--max-pairs", "2", "--site", str(site.path)]
     assert cli([*args, "--pairs", str(BENCH / "metadata" / "apt0.pkl"), "--data-root", str(BENCH / "data")]) == 0
     out = capsys.readouterr().out
-    for stage in ("appearance_features", "retrieval", "appearance_matching", "site-both/usac", "site-appearance"):
+    for stage in (
+        "appearance_features",
+        "retrieval",
+        "appearance_matching",
+        "site-both/usac",
+        "site-fallback",
+        "site-appearance",
+    ):
         assert stage in out
     assert "RR not scored" in out
 

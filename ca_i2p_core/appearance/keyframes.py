@@ -43,6 +43,7 @@ class AppearanceMatches:
     keyframes: list  # indices of the keyframes matched, best first
     per_keyframe: list  # matches of each of them
     how: str  # "prior" (keyframes near the prior) or "retrieval" (global descriptor)
+    names: list  # the matched keyframes' names (Keyframe.name), best first
 
     def __len__(self) -> int:
         return len(self.pixels)
@@ -179,4 +180,5 @@ class KeyframeSet:
             [f[1] for f in best],
             [f[0] for f in best],
             how,
+            [self.keyframes[f[1]].name for f in best],
         )

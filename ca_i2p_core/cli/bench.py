@@ -156,19 +156,20 @@ def _peak_memory_mb(device) -> float:
 
 
 def site_variants(registrars: dict, site_path: str) -> tuple[dict, Any]:
-    """With a site: the first variant's registrar, registering against the site with both sources and with the
-    appearance source alone ("site-both/<solver>", "site-appearance/<solver>"), and the loaded site."""
+    """With a site: the first variant's registrar, registering against the site with each of ``SITE_SOURCES``
+    ("site-fallback/<solver>", "site-both/<solver>", "site-appearance/<solver>"), and the loaded site."""
+    from ca_i2p_core.appearance import SITE_SOURCES
     from ca_i2p_core.site.load import load_site
 
     name, registrar = next(iter(registrars.items()))
     site = load_site(site_path, registrar.cfg.appearance)
     solver = name.split("/", 1)[1]
-    return {f"site-both/{solver}": (registrar, True), f"site-appearance/{solver}": (registrar, False)}, site
+    return {f"site-{sources}/{solver}": (registrar, sources) for sources in SITE_SOURCES}, site
 
 
 def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, progress: bool = True, site=None) -> dict:
     """Per variant: wall time and stage timings of every timed registration, and each pair's last result.
-    With ``site`` the variants are (registrar, network) pairs registering against the site's keyframes."""
+    With ``site`` the variants are (registrar, sources) pairs registering against the site's keyframes."""
     import torch
 
     from ca_i2p_core.metrics import evaluate_pair
@@ -181,7 +182,7 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
         if site is None:
             res = variant.register(pair.image, pair.K, pair.points)
         else:
-            res = variant[0].register(pair.image, pair.K, site.points, keyframes=site.keyframes, network=variant[1])
+            res = variant[0].register(pair.image, pair.K, site.points, keyframes=site.keyframes, sources=variant[1])
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
         return time.perf_counter() - start, res

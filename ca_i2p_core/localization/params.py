@@ -10,14 +10,19 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from ca_i2p_core.appearance import SITE_SOURCES
+
 CLOUD_MODES = ("scan", "map")
-SITE_SOURCES = ("both", "appearance")
 # read every frame, so a change takes effect at the next one; everything else is read once at configure
 RUNTIME_PARAMETERS = (
     "min_inliers",
     "max_reprojection_error_px",
     "prior_growth_m_s",
     "prior_growth_deg_s",
+    "odom_alpha1",
+    "odom_alpha2",
+    "odom_alpha3",
+    "odom_alpha4",
     "max_speed_m_s",
     "max_turn_rate_deg_s",
     "jump_margin_m",
@@ -39,6 +44,10 @@ POSITIVE = (
 )
 NON_NEGATIVE = (
     "prior_growth_m_s",
+    "odom_alpha1",
+    "odom_alpha2",
+    "odom_alpha3",
+    "odom_alpha4",
     "prior_growth_deg_s",
     "max_reprojection_error_px",
     "max_speed_m_s",
@@ -112,9 +121,19 @@ class LocalizerParams:
         "crops the map)",
     )
     prior_growth_m_s: float = _p(
-        0.5, "a last pose's position spread grows by this much per second until the next frame (m/s)"
+        0.5,
+        "without odometry: a last pose's position spread grows by this much per second until the next frame (m/s)",
     )
     prior_growth_deg_s: float = _p(30.0, "the same for its rotation (deg/s)")
+    odometry_prior: bool = _p(
+        True,
+        "when odom_frame -> the camera is on /tf: the prior for an image is the last pose moved by the odometry "
+        "since it, its spread grown by odom_alpha1..4 (amcl's model); a pose that disagrees with it is refused",
+    )
+    odom_alpha1: float = _p(0.2, "odometry noise (amcl's alpha1): rotation variance per rad^2 of rotation")
+    odom_alpha2: float = _p(0.2, "odometry noise (amcl's alpha2): rotation variance (rad^2) per m^2 of translation")
+    odom_alpha3: float = _p(0.2, "odometry noise (amcl's alpha3): translation variance per m^2 of translation")
+    odom_alpha4: float = _p(0.2, "odometry noise (amcl's alpha4): translation variance (m^2) per rad^2 of rotation")
     max_reprojection_error_px: float = _p(
         6.0,
         "a pose whose PnP inliers have a median reprojection error above this (pixels) is not published "
@@ -127,9 +146,10 @@ class LocalizerParams:
         "'points' replaces it; empty = wait for the map on 'points'",
     )
     site_sources: str = _p(
-        "both",
-        "site maps: both = CA-I2P on the keyframes' crop and the keyframe appearance matches in one PnP; "
-        "appearance = the keyframe matches alone (CA-I2P does not run: about a third of the time)",
+        "fallback",
+        "site maps: fallback = the keyframe appearance matches alone, and only when they give no pose CA-I2P on "
+        "the keyframes' crop with them in one PnP; both = always the two together (about 2.5x the time); "
+        "appearance = the keyframe matches alone (CA-I2P never runs)",
         SITE_SOURCES,
     )
     map_voxel_m: float = _p(
@@ -164,7 +184,7 @@ class LocalizerParams:
     map_frame: str = _p("", "frame of published poses and TF; empty = the point cloud's frame_id")
     camera_frame: str = _p("", "camera optical frame; empty = the image's frame_id")
     base_frame: str = _p("base_link", "robot base frame (tf_mode map_base, map_odom and auto)")
-    odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom and auto)")
+    odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom and auto, odometry_prior)")
     rectified: bool = _p(
         False,
         "the image is already rectified (image_rect): use camera_info's P as the intrinsics, no undistortion",

@@ -1,5 +1,8 @@
 """Scoring a localizer run against ground truth (``ca-i2p replay``), without bags or DDS.
 
+``tracking`` adds what a robot sees: fixes and the pose it holds between them (moved by odometry when
+there is one) within ``metric.wrong_pose_m``, time to the first fix, the longest time without one.
+
 A frame counts as registered when the RMSE of its cloud under the estimated vs the true pose is below
 ``metric.rr_rmse``; RRE / RTE are averaged over registered frames. Frame accounting: every image played
 is processed (a pose came back), failed (processed, no pose) or dropped (never processed: superseded by
@@ -80,6 +83,46 @@ def score(
     }
 
 
+def tracking(
+    results: dict[int, Result],
+    truth: dict[int, Truth],
+    odometry: dict[int, np.ndarray] | None = None,
+    cfg: MetricConfig | None = None,
+) -> dict:
+    """How a robot fares on the frames with ground truth, in time order: fixes within ``wrong_pose_m``, the
+    pose it holds at every frame (the fix, else the last fix moved by ``odometry`` (stamp -> T_odom_cam), else
+    the last fix as it is) within ``wrong_pose_m``, time to the first fix and the longest time without one."""
+    cfg = cfg or MetricConfig()
+    stamps = sorted(truth)
+    if not stamps:
+        return {}
+    within = held_within = 0
+    fix = None  # (stamp, T_cloud_cam) of the last fix
+    fixes = []
+    for s in stamps:
+        r = results.get(s)
+        if r is not None and r.T_cloud_cam is not None:
+            fix = (s, r.T_cloud_cam)
+            fixes.append(s)
+        held = None if fix is None else fix[1]
+        if fix is not None and fix[0] != s and odometry and fix[0] in odometry and s in odometry:
+            held = fix[1] @ geo.invert(odometry[fix[0]]) @ odometry[s]
+        true_centre = truth[s].T_cloud_cam[:3, 3]
+        within += bool(
+            fix is not None and fix[0] == s and np.linalg.norm(fix[1][:3, 3] - true_centre) <= cfg.wrong_pose_m
+        )
+        held_within += bool(held is not None and np.linalg.norm(held[:3, 3] - true_centre) <= cfg.wrong_pose_m)
+    edges = [stamps[0], *fixes, stamps[-1]]
+    return {
+        "within_m": cfg.wrong_pose_m,
+        "fixes_within_pct": 100.0 * within / len(stamps),
+        "held_within_pct": 100.0 * held_within / len(stamps),
+        "time_to_first_fix_s": (fixes[0] - stamps[0]) / 1e9 if fixes else None,
+        "longest_without_fix_s": max(b - a for a, b in zip(edges[:-1], edges[1:], strict=True)) / 1e9,
+        "odometry": bool(odometry),
+    }
+
+
 def _num(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
@@ -96,6 +139,18 @@ def format_summary(s: dict, title: str) -> str:
         f"{s['wrong_pose_limits'][0]:g} m or {s['wrong_pose_limits'][1]:g} deg",
         f"  latency  median {_num(lat['median'], '.3f')} s   p90 {_num(lat['p90'], '.3f')} s",
     ]
+    t = s.get("tracking")
+    if t:
+        first = "never" if t["time_to_first_fix_s"] is None else f"{t['time_to_first_fix_s']:.1f} s"
+        held = "last fix + odometry" if t["odometry"] else "last fix"
+        lines.append(
+            f"  tracking fixes within {t['within_m']:g} m {t['fixes_within_pct']:.1f} %   pose held within "
+            f"{t['within_m']:g} m {t['held_within_pct']:.1f} % ({held})"
+        )
+        lines.append(
+            f"           first fix after {first}   longest without a fix {t['longest_without_fix_s']:.1f} s"
+            + (f"   refused by odometry {t['refused_by_odometry']}" if "refused_by_odometry" in t else "")
+        )
     if s.get("stages_s"):
         lines.append(
             "  stages   "

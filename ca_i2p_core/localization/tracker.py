@@ -25,7 +25,10 @@ from ca_i2p_core import geometry as geo
 from ca_i2p_core.appearance.keyframes import KeyframeSet
 from ca_i2p_core.localization.covariance import camera_pose_covariance, registration_covariance
 from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
+from ca_i2p_core.localization.odometry import OdometryNoise, propagate
 from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.pose.prior import mahalanobis, max_mahalanobis
+from ca_i2p_core.registrar import PRIOR_REASON
 from ca_i2p_core.site.format import is_site
 from ca_i2p_core.site.load import load_site
 
@@ -47,6 +50,7 @@ class Frame:
     points: np.ndarray | None = None  # scan mode: (N, 3) in cloud_frame; map mode: None (the stored map)
     cloud_frame: str = ""
     camera_frame: str = ""
+    odometry: np.ndarray | None = None  # (4, 4) T_odom_cam at the stamp (odom_frame -> camera on /tf), if known
 
 
 @dataclass
@@ -60,11 +64,11 @@ class Outcome:
     cloud_frame: str = ""
     num_inliers: int = 0
     num_correspondences: int = 0
-    prior: str = "none"  # none | last_pose | initialpose
+    prior: str = "none"  # none | last_pose | odometry (the last pose moved by odometry) | initialpose
     mode: str = "global"  # how the registration matched: "prior" (gated by the prior) or "global"
     points_used: int = 0
     bad_input: bool = False
-    kind: str = ""  # what failed, for throttling: the error's class, "registration", "gate", "discarded"
+    kind: str = ""  # what failed, for throttling: the error's class, "registration", "gate", "odometry", "discarded"
     discarded: bool = False  # registered across a reset / new initial pose: the result belongs to the old state
     inliers_by_source: dict = field(default_factory=dict)  # site maps: {"ca_i2p": n, "appearance": m}
     keyframes: list = field(default_factory=list)  # site maps: the keyframes matched, best first
@@ -133,6 +137,7 @@ class LocalizerCore:
         self.prior_frame = ""
         self.prior_stamp_ns = 0  # stamp of the frame the last_pose prior came from
         self.prior_covariance: np.ndarray | None = None  # 6x6 of the prior camera pose in its frame
+        self.prior_odometry: np.ndarray | None = None  # T_odom_cam at the last pose's stamp (None: unknown)
         self.failures = 0
         self.map_index: MapIndex | None = None
         self.map_frame = ""
@@ -193,7 +198,7 @@ class LocalizerCore:
         with self._lock:
             self._generation += 1
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
-            self.prior_covariance = covariance
+            self.prior_covariance, self.prior_odometry = covariance, None
             self.failures = 0
 
     def _jump(self, T_cam_cloud: np.ndarray, stamp_ns: int, cloud_frame: str) -> str:
@@ -235,18 +240,20 @@ class LocalizerCore:
         with self._lock:
             self._generation += 1
             self.state, self.prior, self.prior_source, self.prior_frame = NOT_INITIALIZED, None, "none", ""
-            self.prior_covariance = None
+            self.prior_covariance = self.prior_odometry = None
             self.failures = 0
 
     # --- one frame (worker thread) ------------------------------------------------------------------
     def _prior(self, frame: Frame, cloud_frame: str) -> tuple[np.ndarray | None, np.ndarray | None, str]:
         """(T_cam_cloud prior, its covariance in the registrar's convention, source) for this frame, or
         (None, None, "none"): no prior, one in another frame, or too many failures in a row (global search).
-        A last pose's covariance grows with the time since it (prior_growth_*): the camera has moved."""
+        A last pose is moved by the odometry since it when both stamps have one (``odometry``: its spread grows
+        by the odometry noise model), else its spread grows with the time since it (prior_growth_*)."""
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
             cov, stamp, failures = self.prior_covariance, self.prior_stamp_ns, self.failures
+            odometry = self.prior_odometry
         if prior is None or prior_frame not in ("", cloud_frame) or failures >= p.map_global_after_failures:
             return None, None, "none"
         if cov is None or not np.any(cov):  # unknown (many tools send zeros): the initial pose's default spread
@@ -254,11 +261,34 @@ class LocalizerCore:
             cov = np.diag([p.initial_pose_position_sigma_m**2] * 3 + [sigma_rad**2] * 3)
         floors = [p.covariance_floor_position_m2] * 3 + [p.covariance_floor_rotation_rad2] * 3
         cov = cov + np.diag(floors)  # never an exact prior
+        if source == "last_pose" and p.odometry_prior and odometry is not None and frame.odometry is not None:
+            noise = OdometryNoise(p.odom_alpha1, p.odom_alpha2, p.odom_alpha3, p.odom_alpha4)
+            T_cloud_cam, cov = propagate(geo.invert(prior), cov, odometry, frame.odometry, noise)
+            return geo.invert(T_cloud_cam), registration_covariance(T_cloud_cam, cov), "odometry"
         if source == "last_pose":
             dt = abs(frame.stamp_ns - stamp) / 1e9
             growth = [(p.prior_growth_m_s * dt) ** 2] * 3 + [np.deg2rad(p.prior_growth_deg_s * dt) ** 2] * 3
             cov = cov + np.diag(growth)
         return prior, registration_covariance(geo.invert(prior), cov), source
+
+    def _agrees_with_odometry(self, out: Outcome, result, predicted: tuple, good: bool) -> bool:
+        """Whether a fix may be published given the odometry's prediction (``predicted``: T_cam_cloud and its
+        registrar covariance); a pose beyond the prior's Mahalanobis gate, or one the registrar refused for
+        that, is an odometry refusal (``out.kind`` "odometry"), counted apart from the other failures."""
+        refused = not result.success and str(result.reason).startswith(f"{PRIOR_REASON}: the PnP pose disagrees")
+        if good:
+            distance = mahalanobis(result.transform, predicted[0], predicted[1], result.covariance)
+            limit = max_mahalanobis(self.registrar.cfg.prior)
+            if distance > limit:
+                refused = True
+                out.reason = (
+                    f"the pose disagrees with the odometry since the last fix (Mahalanobis distance "
+                    f"{distance:.1f} > {limit:.1f}); not published"
+                )
+        if refused:
+            out.kind = "odometry"
+            out.reason = out.reason if out.reason.startswith("the pose disagrees") else f"odometry: {out.reason}"
+        return good and not refused
 
     def _inputs(self, frame: Frame, prior: np.ndarray | None, source: str) -> tuple[np.ndarray | None, str]:
         """The cloud to register against and its frame (scan mode: the frame's own points, None for a
@@ -288,6 +318,7 @@ class LocalizerCore:
             validate_frame(frame, self.params)
             cloud_frame = self.map_frame if p.cloud_mode == "map" else frame.cloud_frame
             prior, prior_cov, source = self._prior(frame, cloud_frame)
+            predicted = (prior, prior_cov) if source == "odometry" else None
             points, cloud_frame = self._inputs(frame, prior, source)
             if not p.prior_matching:  # the prior only crops the map; matching is global
                 prior = prior_cov = None
@@ -299,7 +330,7 @@ class LocalizerCore:
                 max_points=p.max_points,
                 prior=prior,
                 prior_covariance=prior_cov,
-                **({"keyframes": keyframes, "network": p.site_sources == "both"} if keyframes is not None else {}),
+                **({"keyframes": keyframes, "sources": p.site_sources} if keyframes is not None else {}),
             )
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
             return Outcome(
@@ -344,6 +375,8 @@ class LocalizerCore:
                 T_cam_cloud = geo.validate_pose(result.transform, atol=1e-3, what="registered pose")
             except geo.GeometryError as err:
                 good, out.reason, out.kind = False, str(err), "gate"
+        if predicted is not None:
+            good = self._agrees_with_odometry(out, result, predicted, good)
         with self._lock:
             jump = self._jump(T_cam_cloud, frame.stamp_ns, cloud_frame) if good else ""
             if generation != self._generation:
@@ -355,7 +388,7 @@ class LocalizerCore:
             elif good:
                 self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
-                self.prior_stamp_ns = frame.stamp_ns
+                self.prior_stamp_ns, self.prior_odometry = frame.stamp_ns, frame.odometry
                 out.success, out.state = True, TRACKING
                 out.T_cloud_cam = geo.invert(T_cam_cloud)
                 out.covariance = camera_pose_covariance(

@@ -97,7 +97,8 @@ def evaluate_records(
         if keyframes is None:
             result = registrar.register(pair.image, pair.K, pair.points)
         else:
-            result = registrar.register(pair.image, pair.K, pair.points, keyframes=keyframes)
+            # both sources on every pair: IR / FMR / PIR score CA-I2P's matches too, not only when the keyframes fail
+            result = registrar.register(pair.image, pair.K, pair.points, keyframes=keyframes, sources="both")
         latency = time.perf_counter() - start
         # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
         overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
