@@ -41,7 +41,7 @@ from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model.inputs import inputs_to, prepare_inputs
 from ca_i2p_core.ops.timing import StageTimer
 from ca_i2p_core.pose.pnp import PnPResult, solve_pnp
-from ca_i2p_core.pose.prior import Gate, mahalanobis, max_mahalanobis, prior_gate
+from ca_i2p_core.pose.prior import Gate, covariance_problem, mahalanobis, max_mahalanobis, prior_gate
 
 SUBSAMPLE_SEED = 0
 # RegistrationResult.timings keys of a registration that reached PnP, in pipeline order (seconds)
@@ -158,14 +158,9 @@ def check_prior(prior, prior_covariance, cfg_prior) -> tuple[np.ndarray, np.ndar
         validate_pose(T, what="prior")
     except GeometryError as err:
         raise RegistrationInputError(str(err)) from err
-    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
-        raise RegistrationInputError(f"prior_covariance: expected a finite 6x6 matrix, got shape {cov.shape}")
-    tol = cfg_prior.covariance_tolerance * float(np.abs(cov).max())
-    if np.abs(cov - cov.T).max() > tol:
-        raise RegistrationInputError(f"prior_covariance: not symmetric (|C - C^T| = {np.abs(cov - cov.T).max():.3g})")
-    lowest = float(np.linalg.eigvalsh(cov).min())
-    if lowest < -tol:
-        raise RegistrationInputError(f"prior_covariance: not positive semi-definite (eigenvalue {lowest:.3g})")
+    problem = covariance_problem(cov, cfg_prior.covariance_tolerance)
+    if problem:
+        raise RegistrationInputError(f"prior_covariance: {problem}")
     return T, cov
 
 

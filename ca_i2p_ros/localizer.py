@@ -530,8 +530,8 @@ class LocalizerLogic:
                     return
                 T, cov = camera_prior(T, cov, self._base_to_camera(bare_ok=from_parameters))
             self.core.set_initial_pose(T, frame, cov)
-        except (ValueError, TransformError) as err:
-            self._warn("initialpose", f"{source} ignored: {err}")
+        except (ValueError, TransformError) as err:  # throttled per reason: each different bad pose is logged
+            self._warn(f"initialpose:{_NUMBER.sub('#', str(err))}", f"{source} ignored: {err}")
             return
         spread = f" (position sigma {np.sqrt(np.max(np.diag(cov)[:3])):.3f} m)" if np.any(cov) else ""
         self.get_logger().info(f"initial pose set: camera at {np.round(T[:3, 3], 3).tolist()} in {frame!r}{spread}")

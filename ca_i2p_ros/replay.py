@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ca_i2p_core.cli.numbers import non_negative_float, positive_float
 from ca_i2p_core.config import MetricConfig
 from ca_i2p_core.figures import trajectory_figure
 from ca_i2p_core.localization.params import LocalizerParams
@@ -72,7 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--record, else <bag name>_trajectories.png)",
     )
     pace = parser.add_mutually_exclusive_group()
-    pace.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    pace.add_argument("--rate", type=positive_float, default=1.0, help="playback speed factor (default 1.0)")
     pace.add_argument("--fast", action="store_true", help="pace playback by the node's results: nothing dropped")
     parser.add_argument(
         "--direct",
@@ -92,8 +93,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="gt: send the first frame's ground-truth pose as /initialpose before playback, as an operator "
         "would in RViz (default none: the node starts without a prior)",
     )
-    parser.add_argument("--initial-sigma-m", type=float, default=0.1, help="--initial-pose: position spread (m)")
-    parser.add_argument("--initial-sigma-deg", type=float, default=5.0, help="--initial-pose: rotation spread (deg)")
+    parser.add_argument(
+        "--initial-sigma-m", type=non_negative_float, default=0.1, help="--initial-pose: position spread (m)"
+    )
+    parser.add_argument(
+        "--initial-sigma-deg", type=non_negative_float, default=5.0, help="--initial-pose: rotation spread (deg)"
+    )
     parser.add_argument(
         "--no-prior",
         action="store_true",
@@ -108,7 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "scores the pose held between fixes as last fix + odometry",
     )
     parser.add_argument(
-        "--timeout", type=float, default=120.0, help="seconds to wait for the node to start, and for one frame's result"
+        "--timeout",
+        type=positive_float,
+        default=120.0,
+        help="seconds to wait for the node to start, and for one frame's result",
     )
     parser.add_argument(
         "--param",

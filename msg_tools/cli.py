@@ -6,12 +6,12 @@ import argparse
 import sys
 from datetime import UTC, datetime
 
+from ca_i2p_core.cli.numbers import positive_float, positive_int
 from ca_i2p_core.config import BagConfig
 from ca_i2p_core.data.build_pairs import parse_frame_ranges
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
-from msg_tools.errors import BagError
 from msg_tools.typestore import NS_PER_S
 
 
@@ -23,10 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--metadata", help="pairs metadata .pkl (--dataset pairs)")
     c.add_argument("--out", required=True, help="bag directory to create")
     c.add_argument("--frames", help="A:B[,C:D...] frame ranges [A, B), ... (one record range A:B for --dataset pairs)")
-    c.add_argument("--stride", type=int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)")
+    c.add_argument(
+        "--stride", type=positive_int, help="an image every K frames (default: 25 in pairs mode, 1 in map mode)"
+    )
     c.add_argument(
         "--frame-rate",
-        type=float,
+        type=positive_float,
         default=BagConfig.frame_rate,
         help=f"Hz the frame indices are stamped at (default {BagConfig.frame_rate:g}, video; keyframe datasets "
         "such as apt0, 0.1-0.5 m apart, want about 1)",
@@ -49,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     c.add_argument(
         "--depth-scale",
-        type=float,
+        type=positive_float,
         default=None,
         help="frames layout: depth PNG units a metre (default 1000, millimetres)",
     )
@@ -114,7 +116,8 @@ def run(args) -> int:
         if args.bag_command == "info":
             with BagReader(args.bag) as bag:
                 print(info_text(bag))
-            return 0
+                # exit 2 on a damaged or truncated bag: a script checking a recording must not take it as good
+                return 2 if bag.damage or bag.truncated else 0
         opts = ConvertOptions(
             dataset=args.dataset,
             root=args.root,
@@ -131,8 +134,6 @@ def run(args) -> int:
             calibration=args.calibration,
             depth_scale=args.depth_scale,
         )
-        if not args.frame_rate > 0:
-            raise BagError(f"--frame-rate must be > 0, got {args.frame_rate}")
         summary = convert(opts, BagConfig(frame_rate=args.frame_rate), progress=not args.quiet)
     except ValueError as err:  # BagError, DataError, MessageError: all name what is wrong
         print(f"ca-i2p bag {args.bag_command}: error: {err}", file=sys.stderr)

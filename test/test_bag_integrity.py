@@ -177,19 +177,19 @@ def test_damage_in_the_summary_is_caught_by_the_summary_crc(bag):
         contents(bag)
 
 
-def test_bag_info_says_what_is_damaged_or_truncated(bag, capsys):
+def test_bag_info_says_what_is_damaged_or_truncated_and_exits_2(bag, capsys):
     mcap = mcap_of(bag)
     assert ca_i2p(["bag", "info", str(bag)]) == 0
     out = capsys.readouterr().out
     assert "Checksums:         two.mcap: 2 chunk CRCs match, 0 not recorded; data section CRC matches" in out
     assert "DAMAGED" not in out
     offset = flip_in_chunk_data(mcap, 1)
-    assert ca_i2p(["bag", "info", str(bag)]) == 0
+    assert ca_i2p(["bag", "info", str(bag)]) == 2  # a script checking a recording sees the damage
     out = capsys.readouterr().out
     assert f"DAMAGED:           {mcap}: bag damaged at byte {offset}: " in out and "Traceback" not in out
     assert "data section CRC MISMATCH" in out and "Count: 2" in out  # the counts the summary records
     mcap.write_bytes(mcap.read_bytes()[: offset + 1000])  # now cut inside the damaged chunk too
-    assert ca_i2p(["bag", "info", str(bag)]) == 0
+    assert ca_i2p(["bag", "info", str(bag)]) == 2
     out = capsys.readouterr().out
     assert "TRUNCATED:         " in out and "after 4 complete messages: the .mcap is truncated" in out
     assert "data section CRC not checked (the file ends early)" in out and "Messages:          4" in out

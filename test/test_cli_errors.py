@@ -105,3 +105,22 @@ def test_register_json_to_an_unwritable_path(tmp_path):
         "register", "--image", str(IMAGE), "--intrinsics", str(K_FILE), "--cloud", str(CLOUD), "--json", str(out)
     )
     _refused(run, str(out), "cannot write")
+
+
+@pytest.mark.parametrize(
+    "args, option, expected",
+    [
+        (["replay", "bag", "--rate", "0"], "--rate", "'0': expected a finite number > 0"),
+        (["replay", "bag", "--rate", "nan"], "--rate", "'nan': expected a finite number > 0"),
+        (["replay", "bag", "--rate", "inf"], "--rate", "'inf': expected a finite number > 0"),
+        (["replay", "bag", "--initial-sigma-m", "-1"], "--initial-sigma-m", "expected a finite number >= 0"),
+        (["replay", "bag", "--timeout", "0"], "--timeout", "expected a finite number > 0"),
+        (["bench", "--runs", "abc"], "--runs", "'abc': expected an integer > 0"),
+        (["eval", "--max-pairs", "-3"], "--max-pairs", "expected an integer >= 0"),
+        (["bag", "convert", "--out", "x", "--frame-rate", "-1"], "--frame-rate", "expected a finite number > 0"),
+        (["map", "build", "--out", "x", "--keyframe-rotation", "nan"], "--keyframe-rotation", "finite number > 0"),
+        (["train", "--lr", "0"], "--lr", "expected a finite number > 0"),
+    ],
+)
+def test_numeric_options_out_of_range_are_refused_by_the_parser(args, option, expected):
+    _refused(_cli(*args), f"argument {option}: ", expected)

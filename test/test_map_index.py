@@ -5,6 +5,8 @@ file, and LocalizerCore swaps a new map in atomically."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -197,7 +199,7 @@ def test_map_file_errors_name_the_file_and_keep_the_old_map(tmp_path, real_map):
         (tmp_path / "missing.pcd", "does not exist"),
         (empty_pcd, "POINTS 0; expected at least one point"),
         (empty_ply, "0 vertices; expected at least one point"),
-        (nan_pcd, "none of its 4 points is finite"),
+        (nan_pcd, "0 usable points of 4 spanning 0 m; expected a map of at least 100 finite points"),
         (tmp_path / "map.las", r"unknown extension '\.las'; expected \.npy, \.ply or \.pcd"),
     ]
     for path, reason in cases:
@@ -205,6 +207,78 @@ def test_map_file_errors_name_the_file_and_keep_the_old_map(tmp_path, real_map):
             core.load_map_file(path)
         assert str(path) in str(err.value)
         assert len(_map(core).points) == len(points)  # the old map stays
+
+
+PLY_XYZ = "property float x\nproperty float y\nproperty float z\nend_header\n"
+PCD_HEAD = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+
+
+def _hostile_files(tmp_path, points) -> list:
+    """(file, what the error must say) for broken map files, written here byte by byte."""
+    body = points[:1000].astype("<f4").tobytes()
+    files = {
+        "empty.npy": b"",
+        "text.ply": b"ply\nformat ascii 1.0\nelement vertex\n" + PLY_XYZ.encode(),
+        "noformat.ply": b"ply\nelement vertex 3\n" + PLY_XYZ.encode() + b"0 0 0\n" * 3,
+        "noname.ply": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float\nend_header\n",
+        "huge.ply": f"ply\nformat binary_little_endian 1.0\nelement vertex {10**15}\n{PLY_XYZ}".encode() + body,
+        "huge_ascii.pcd": f"{PCD_HEAD}POINTS {10**12}\nDATA ascii\n0 0 0\n".encode(),
+        "points.pcd": f"{PCD_HEAD}POINTS many\nDATA binary\n".encode() + body,
+        "size.pcd": b"FIELDS x y z\nSIZE 4 four 4\nTYPE F F F\nPOINTS 1\nDATA binary\n" + body[:12],
+        "negative.pcd": f"{PCD_HEAD}POINTS -5\nDATA binary\n".encode() + body,
+        "few.pcd": f"{PCD_HEAD}POINTS 10\nDATA binary\n".encode() + body[: 10 * 12],
+        "speck.pcd": f"{PCD_HEAD}POINTS 500\nDATA binary\n".encode() + np.full((500, 3), 1.0, "<f4").tobytes(),
+    }
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    np.save(tmp_path / "strings.npy", np.array([["a", "b", "c"]] * 4))
+    (tmp_path / "folder.ply").mkdir()
+    return [
+        (tmp_path / "empty.npy", "not a plain .npy array"),
+        (tmp_path / "strings.npy", "a .npy of <U1; expected numbers"),
+        (tmp_path / "text.ply", "'element vertex' is incomplete; expected"),
+        (tmp_path / "noformat.ply", "PLY format None; expected ascii or binary"),
+        (tmp_path / "noname.ply", "'property float' is incomplete"),
+        (tmp_path / "huge.ply", f"declares {10**15} vertices of 12 bytes .* the file holds 12000 bytes"),
+        (tmp_path / "huge_ascii.pcd", f"declares {10**12} ascii points"),
+        (tmp_path / "points.pcd", "POINTS 'many' is not an integer"),
+        (tmp_path / "size.pcd", "SIZE 'four' is not an integer"),
+        (tmp_path / "negative.pcd", "POINTS is -5; expected a count >= 0"),
+        (tmp_path / "few.pcd", "10 usable points of 10 spanning .* expected a map of at least 100"),
+        (tmp_path / "speck.pcd", "500 usable points of 500 spanning 0 m"),
+        (tmp_path / "folder.ply", "is a directory; expected a .npy, .ply or .pcd file"),
+    ]
+
+
+def test_broken_map_files_are_refused_before_anything_is_allocated(tmp_path, real_map):
+    core, _ = _core()
+    core.set_map(real_map[0], "map")
+    for path, reason in _hostile_files(tmp_path, real_map[0]):
+        with pytest.raises(ValueError, match=reason) as err:
+            core.load_map_file(path)
+        assert str(path) in str(err.value)
+        assert len(_map(core).points) == len(real_map[0])  # the old map stays
+
+
+def test_a_stray_point_is_dropped_and_a_big_file_is_read_only_as_far_as_its_header_says(tmp_path, real_map):
+    points = real_map[0][:1000].astype(np.float32).astype(np.float64)
+    stray = np.vstack([points, [[1e30, 0.0, 0.0]]])
+    _write_pcd(tmp_path / "stray.pcd", stray, "binary")
+    core, _ = _core()
+    stats = core.load_map_file(tmp_path / "stray.pcd")
+    assert (stats.points, stats.dropped) == (1000, 1)
+    # a valid 1000-point header in front of a 2 GB (sparse) file: only the declared bytes are read
+    big = tmp_path / "big.pcd"
+    _write_pcd(big, points, "binary")
+    with open(big, "r+b") as f:
+        f.truncate(2**31)
+    code = (
+        "import resource, sys; from ca_i2p_core.localization.map_index import read_map; "
+        f"p, _ = read_map({str(big)!r}); print(len(p), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    count, peak_mib = map(int, run.stdout.split())
+    assert count == 1000 and peak_mib < 1000, run.stderr
 
 
 def test_global_fallback_is_the_same_cloud_every_frame(real_map):

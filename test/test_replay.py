@@ -20,6 +20,7 @@ KEYS = {
     "rr_rmse_m",
     "wrong_poses",
     "wrong_pose_limits",
+    "tracking",
     "RRE",
     "RTE",
     "latency_s",

@@ -158,6 +158,42 @@ def test_a_prior_1m_off_fails_clearly_then_global_registration_recovers(registra
     assert out.success and np.linalg.norm(out.T_cloud_cam[:3, 3] - s.T_cloud_cam[:3, 3]) < 0.15, out.reason
 
 
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        (lambda T, C: (T, C - np.diag([0.0] * 5 + [1.0])), "initial pose covariance: not positive semi-definite"),
+        (lambda T, C: (T, C + np.triu(np.full((6, 6), 1e-3), 1)), "initial pose covariance: not symmetric"),
+        (lambda T, C: (T, np.full((6, 6), np.nan)), "initial pose covariance: expected a finite 6x6 matrix"),
+        (lambda T, C: (T + np.diag([0.0, 0.0, 0.0, np.nan]), C), "initial pose"),
+        (lambda T, C: (geo.make_pose(T[:3, :3], T[:3, 3] + [1000.0, 0, 0]), C), "m outside the map"),
+    ],
+    ids=["not_psd", "asymmetric", "nan_covariance", "nan_pose", "1km_away"],
+)
+def test_a_bad_initial_pose_is_refused_and_localization_goes_on(registrar, samples, change, reason):
+    core = _core(registrar, samples)
+    s = samples[0]
+    T, cov = change(s.T_cloud_cam.copy(), np.diag([0.05**2] * 3 + [np.deg2rad(3) ** 2] * 3))
+    with pytest.raises(ValueError, match=reason):
+        core.set_initial_pose(T, s.cloud_frame, cov)
+    assert core.prior is None
+    out = core.process(_frame(s))
+    assert out.success, out.reason
+
+
+def test_a_prior_that_crops_nothing_is_dropped_after_the_failures_it_causes(registrar, samples):
+    """A prior 1 km away set before the map came (so not refused): every frame fails on the empty crop, as
+    bad input; after map_global_after_failures of them the node searches globally and localizes."""
+    core = LocalizerCore(registrar, LocalizerParams(cloud_mode="map", map_global_after_failures=2))
+    s = samples[0]
+    core.set_initial_pose(geo.make_pose(s.T_cloud_cam[:3, :3], s.T_cloud_cam[:3, 3] + [1000.0, 0, 0]), s.cloud_frame)
+    core.set_map(np.asarray(s.points, dtype=np.float64), s.cloud_frame)
+    for _ in range(2):
+        out = core.process(_frame(s))
+        assert not out.success and out.bad_input and "no map point lies in the camera frustum" in out.reason
+    out = core.process(_frame(s))
+    assert out.success and out.prior == "none", out.reason
+
+
 def test_without_prior_matching_every_frame_matches_globally(registrar, samples):
     core = _core(registrar, samples, prior_matching=False)
     modes = [core.process(_frame(t)).mode for t in samples]

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from ca_i2p_core.cli.numbers import count, positive_int
 from ca_i2p_core.config import ABLATIONS, PRESETS, Config
 from ca_i2p_core.metrics.report import median_p90
 
@@ -69,7 +70,7 @@ def add_arguments(p) -> None:
         default=None,
         help="folder the records' paths are relative to (default with the shipped pairs: their data/)",
     )
-    p.add_argument("--max-pairs", type=int, default=0, help="at most N pairs a file, evenly spread (0 = all)")
+    p.add_argument("--max-pairs", type=count, default=0, help="at most N pairs a file, evenly spread (0 = all)")
     p.add_argument(
         "--solver",
         nargs="+",
@@ -84,9 +85,9 @@ def add_arguments(p) -> None:
         help="override an inference setting (matching, gos, pnp, metric), as in ca-i2p eval",
     )
     p.add_argument("--device", default="cpu")
-    p.add_argument("--runs", type=int, default=1, help="timed registrations per pair and variant")
-    p.add_argument("--warmup", type=int, default=1, help="untimed registrations of the first pair per variant")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--runs", type=positive_int, default=1, help="timed registrations per pair and variant")
+    p.add_argument("--warmup", type=count, default=1, help="untimed registrations of the first pair per variant")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: torch's choice)")
     p.add_argument("--json", default=None)
     p.add_argument("--no-progress", action="store_true")
 

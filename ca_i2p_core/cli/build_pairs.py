@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ca_i2p_core.cli.numbers import non_negative_float, positive_float, positive_int
 from ca_i2p_core.config import DataConfig
 from ca_i2p_core.data.build_pairs import DATASETS, BuildOptions, build, format_summary, parse_frames
 from ca_i2p_core.data.frames import DataError
@@ -31,16 +32,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split", default="all", help="train / test (7-Scenes), train / val / test (RGB-D V2), or all (default)"
     )
     parser.add_argument("--frames", default=None, help="A:B, use only frames A <= i < B for images and fragments")
-    parser.add_argument("--frames-per-fragment", type=int, default=d.fragment_frames)
-    parser.add_argument("--image-stride", type=int, default=d.image_stride)
+    parser.add_argument("--frames-per-fragment", type=positive_int, default=d.fragment_frames)
+    parser.add_argument("--image-stride", type=positive_int, default=d.image_stride)
     parser.add_argument(
         "--min-overlap",
-        type=float,
+        type=non_negative_float,
         default=None,
         help=f"default {d.min_overlap_7scenes} (7-Scenes) / {d.min_overlap_rgbdv2} (RGB-D V2) / "
         f"{d.min_overlap_frames} (frames)",
     )
-    parser.add_argument("--voxel-size", type=float, default=d.fragment_voxel, help="fragment grid, metres")
+    parser.add_argument("--voxel-size", type=positive_float, default=d.fragment_voxel, help="fragment grid, metres")
     parser.add_argument(
         "--calibration",
         default="none",
@@ -49,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--depth-scale",
-        type=float,
+        type=positive_float,
         default=None,
         help=f"frames layout: depth PNG units a metre (default {d.frames_depth_scale:g}, millimetres)",
     )

@@ -16,6 +16,8 @@ import re
 import sys
 from pathlib import Path
 
+from ca_i2p_core.cli.numbers import count, positive_int
+
 
 def add_arguments(p) -> None:
     p.add_argument("--checkpoint", default=None, help="checkpoint .pt (default: the shipped compact M8)")
@@ -23,8 +25,8 @@ def add_arguments(p) -> None:
     p.add_argument("--metadata", required=True, help="pairs metadata .pkl")
     p.add_argument("--json", default=None, help="write the metrics JSON here")
     p.add_argument("--figures", default=None, help="write correspondence overlays and a feature t-SNE here")
-    p.add_argument("--max-figures", type=int, default=12, help="at most this many overlays (failures first)")
-    p.add_argument("--max-pairs", type=int, default=0, help="evaluate at most N pairs, evenly spread (0 = all)")
+    p.add_argument("--max-figures", type=count, default=12, help="at most this many overlays (failures first)")
+    p.add_argument("--max-pairs", type=count, default=0, help="evaluate at most N pairs, evenly spread (0 = all)")
     p.add_argument(
         "--set",
         action="append",
@@ -48,7 +50,7 @@ def add_arguments(p) -> None:
         "copied, are registered without",
     )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true")
 
 

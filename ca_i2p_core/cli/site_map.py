@@ -13,6 +13,7 @@ import argparse
 import importlib
 import sys
 
+from ca_i2p_core.cli.numbers import positive_float
 from ca_i2p_core.config import AppearanceConfig, DataConfig, SiteConfig
 from ca_i2p_core.data.build_pairs import DATASETS, BuildOptions, open_sources, parse_frame_ranges
 from ca_i2p_core.data.frames import DataError
@@ -48,8 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the map frame: of the /tf poses, or the frame id --pose-topic's poses must carry (default map)",
     )
     s = SiteConfig()
-    b.add_argument("--keyframe-translation", type=float, default=s.keyframe_translation_m, help="metres")
-    b.add_argument("--keyframe-rotation", type=float, default=s.keyframe_rotation_deg, help="degrees")
+    b.add_argument("--keyframe-translation", type=positive_float, default=s.keyframe_translation_m, help="metres")
+    b.add_argument("--keyframe-rotation", type=positive_float, default=s.keyframe_rotation_deg, help="degrees")
     b.add_argument("--force", action="store_true", help="replace an existing site folder")
     b.add_argument("--quiet", action="store_true", help="no progress bars")
     i = sub.add_parser("info", help="what a site map holds")

@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from ca_i2p_core.cli.numbers import count, positive_float, positive_int
 from ca_i2p_core.config import ABLATIONS, PRESETS, TRAINING_SECTIONS, apply_overrides, get_config
 
 
@@ -51,8 +52,8 @@ def add_arguments(p) -> None:
         help="draw training pairs uniformly (default: every scene equally often)",
     )
     p.add_argument("--out", required=True, help="run directory (checkpoints, CSV logs, curves.png)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs (default: the config's train.epochs)")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps in total")
+    p.add_argument("--epochs", type=positive_int, default=None, help="epochs (default: the config's train.epochs)")
+    p.add_argument("--max-steps", type=count, default=None, help="stop after this many optimizer steps in total")
     p.add_argument(
         "--resume",
         action="store_true",
@@ -91,15 +92,17 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision (default: on for CUDA only)"
     )
-    p.add_argument("--num-workers", type=int, default=1, help="DataLoader workers preparing point pyramids")
-    p.add_argument("--val-every", type=int, default=0, help="validate every N steps (0: at epoch ends only)")
-    p.add_argument("--val-pairs", type=int, default=30, help="cap on validation pairs (evenly spread; 0 = all)")
-    p.add_argument("--save-every", type=int, default=50, help="write OUT/last.pt every N steps")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's train.seed)")
-    p.add_argument("--lr", type=float, default=None, help="learning rate (default: the config's train.lr)")
+    p.add_argument("--num-workers", type=count, default=1, help="DataLoader workers preparing point pyramids")
+    p.add_argument("--val-every", type=count, default=0, help="validate every N steps (0: at epoch ends only)")
+    p.add_argument(
+        "--val-pairs", type=count, default=30, help="cap on validation pairs (evenly spread; 0 = all)"
+    )
+    p.add_argument("--save-every", type=positive_int, default=50, help="write OUT/last.pt every N steps")
+    p.add_argument("--seed", type=count, default=None, help="seed (default: the config's train.seed)")
+    p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default: the config's train.lr)")
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=None,
         help="torch threads of the main process (CPU default: cores per process minus --num-workers)",
     )

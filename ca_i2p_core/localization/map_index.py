@@ -36,7 +36,7 @@ class MapStats:
 
     source: str  # the file, or "" for a map given as points
     points: int  # points indexed
-    dropped: int  # non-finite points left out (file maps; a message's are dropped when it is converted)
+    dropped: int  # non-finite and stray points left out (file maps; a message's are dropped when it is converted)
     cells: int  # occupied voxel cells
     global_points: int  # points of the global fallback's downsample
     nbytes: int  # memory the index holds
@@ -46,7 +46,7 @@ class MapStats:
 
     def summary(self) -> str:
         where = f" from {self.source}" if self.source else ""
-        dropped = f" ({self.dropped} non-finite dropped)" if self.dropped else ""
+        dropped = f" ({self.dropped} non-finite or stray points dropped)" if self.dropped else ""
         site = f", {self.keyframes} keyframes" if self.keyframes else ""
         return (
             f"map{where}: {self.points} points{dropped}{site}, {self.cells} cells, global fallback "
@@ -184,13 +184,27 @@ def _global_downsample(points: np.ndarray, starts: np.ndarray, cell: float, fine
     return down
 
 
+# what a map file must be to localize in: enough points for a PnP and more than a speck; a point this far
+# from the map's median is a stray value (a 1e30 in a float field), dropped rather than let it size the grid
+MIN_MAP_POINTS = 100
+MIN_MAP_EXTENT_M = 0.5
+MAP_OUTLIER_M = 1.0e4
+
+
 def read_map(path) -> tuple[np.ndarray, int]:
-    """A map file (.pcd ascii / binary, .ply, .npy) as its finite (N, 3) float64 points and the number of
-    non-finite ones left out (organized clouds hold NaN). Raises CloudFormatError naming the file."""
+    """A map file (.pcd ascii / binary, .ply, .npy) as its finite (N, 3) float64 points and the number left
+    out: non-finite ones (organized clouds hold NaN) and strays more than MAP_OUTLIER_M from the median. Raises
+    CloudFormatError naming the file: unreadable, or degenerate (too few points, too small an extent)."""
     points = read_cloud(path)
     finite = np.isfinite(points).all(axis=1)
-    if not finite.any():
+    keep = finite.copy()
+    if finite.any():
+        keep[finite] = np.abs(points[finite] - np.median(points[finite], axis=0)).max(axis=1) <= MAP_OUTLIER_M
+    kept = points[keep] if not keep.all() else points
+    extent = float(np.linalg.norm(np.ptp(kept, axis=0))) if len(kept) else 0.0
+    if len(kept) < MIN_MAP_POINTS or extent < MIN_MAP_EXTENT_M:
         raise CloudFormatError(
-            f"map file {Path(path)}: none of its {len(points)} points is finite; expected a map with points"
+            f"map file {Path(path)}: {len(kept)} usable points of {len(points)} spanning {extent:.3g} m; expected "
+            f"a map of at least {MIN_MAP_POINTS} finite points spanning at least {MIN_MAP_EXTENT_M} m"
         )
-    return points[finite] if not finite.all() else points, int((~finite).sum())
+    return kept, int((~keep).sum())

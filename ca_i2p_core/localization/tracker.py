@@ -23,11 +23,12 @@ import numpy as np
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.appearance.keyframes import KeyframeSet
+from ca_i2p_core.config import PriorConfig
 from ca_i2p_core.localization.covariance import camera_pose_covariance, registration_covariance
 from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
 from ca_i2p_core.localization.odometry import OdometryNoise, propagate
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.pose.prior import mahalanobis, max_mahalanobis
+from ca_i2p_core.pose.prior import covariance_problem, mahalanobis, max_mahalanobis
 from ca_i2p_core.registrar import PRIOR_REASON
 from ca_i2p_core.site.format import is_site
 from ca_i2p_core.site.load import load_site
@@ -192,14 +193,31 @@ class LocalizerCore:
         T = geo.validate_pose(T_cloud_cam, atol=1e-3, what="initial pose")
         if covariance is not None:
             covariance = np.asarray(covariance, dtype=np.float64)
-            if covariance.shape != (6, 6) or not np.all(np.isfinite(covariance)):
-                what = f"shape {covariance.shape}" if covariance.shape != (6, 6) else "non-finite entries"
-                raise FrameError(f"initial pose covariance: expected a finite 6x6 matrix, got {what}")
+            problem = covariance_problem(covariance, PriorConfig().covariance_tolerance)
+            if problem:
+                raise FrameError(f"initial pose covariance: {problem}")
+        self._check_inside_map(T)
         with self._lock:
             self._generation += 1
             self.prior, self.prior_source, self.prior_frame = geo.invert(T), "initialpose", frame_id
             self.prior_covariance, self.prior_odometry = covariance, None
             self.failures = 0
+
+    def _check_inside_map(self, T_cloud_cam: np.ndarray) -> None:
+        """Map mode: refuse an initial pose whose camera is farther than ``map_max_range_m`` outside the map's
+        bounds (it would crop nothing, and every frame would fail until a reset)."""
+        index = self.map_index
+        if self.params.cloud_mode != "map" or index is None:
+            return
+        low, high = index.points.min(axis=0), index.points.max(axis=0)
+        centre = T_cloud_cam[:3, 3]
+        outside = float(np.linalg.norm(np.maximum(0.0, np.maximum(low - centre, centre - high))))
+        if outside > self.params.map_max_range_m:
+            raise FrameError(
+                f"initial pose: the camera at {np.round(centre, 2).tolist()} is {outside:.1f} m outside the map "
+                f"(bounds {np.round(low, 1).tolist()} to {np.round(high, 1).tolist()}); expected a pose within "
+                f"map_max_range_m {self.params.map_max_range_m:g} of it, in the map frame"
+            )
 
     def _jump(self, T_cam_cloud: np.ndarray, stamp_ns: int, cloud_frame: str) -> str:
         """Why the pose is implausible after the last one while tracking (called under the lock), or ""."""
@@ -333,6 +351,9 @@ class LocalizerCore:
                 **({"keyframes": keyframes, "sources": p.site_sources} if keyframes is not None else {}),
             )
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
+            with self._lock:  # a failure under a prior counts, whatever caused it: the prior is a hint, never a lock
+                if self.prior is not None and generation == self._generation:
+                    self.failures += 1
             return Outcome(
                 frame.stamp_ns,
                 False,

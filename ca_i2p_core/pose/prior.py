@@ -107,6 +107,22 @@ def point_gate(
     return keep
 
 
+def covariance_problem(cov: np.ndarray, tolerance: float) -> str:
+    """What keeps ``cov`` from being a pose covariance (finite, symmetric, positive semi-definite 6x6, within
+    ``tolerance`` x its largest entry), or "" when nothing does."""
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+        what = f"shape {cov.shape}" if cov.shape != (6, 6) else "non-finite entries"
+        return f"expected a finite 6x6 matrix, got {what}"
+    tol = tolerance * float(np.abs(cov).max())
+    if np.abs(cov - cov.T).max() > tol:
+        return f"not symmetric (|C - C^T| = {np.abs(cov - cov.T).max():.3g})"
+    lowest = float(np.linalg.eigvalsh(cov).min())
+    if lowest < -tol:
+        return f"not positive semi-definite (eigenvalue {lowest:.3g})"
+    return ""
+
+
 def pose_error(T: np.ndarray, prior: np.ndarray) -> np.ndarray:
     """delta (6,) with T = [Exp(delta[3:]) | delta[:3]] @ prior (the module's convention)."""
     D = T @ invert(prior)
