@@ -94,9 +94,7 @@ def add_arguments(p) -> None:
     )
     p.add_argument("--num-workers", type=count, default=1, help="DataLoader workers preparing point pyramids")
     p.add_argument("--val-every", type=count, default=0, help="validate every N steps (0: at epoch ends only)")
-    p.add_argument(
-        "--val-pairs", type=count, default=30, help="cap on validation pairs (evenly spread; 0 = all)"
-    )
+    p.add_argument("--val-pairs", type=count, default=30, help="cap on validation pairs (evenly spread; 0 = all)")
     p.add_argument("--save-every", type=positive_int, default=50, help="write OUT/last.pt every N steps")
     p.add_argument("--seed", type=count, default=None, help="seed (default: the config's train.seed)")
     p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default: the config's train.lr)")
