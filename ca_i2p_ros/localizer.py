@@ -34,8 +34,9 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -211,13 +212,35 @@ class LocalizerLogic:
         self._warned: dict[str, float] = {}
         self.last_image_time: float | None = None  # monotonic, for input_timeout_s
         self.last_image_stamp: int | None = None  # header stamp of the last image, for time jumps
-        docs, runtime, limits = LocalizerParams.docs(), LocalizerParams.runtime(), LocalizerParams.constraints()
+        self._unsynced_seen = 0  # sync.unsynced at the last diagnostics (images dropped unpaired since)
+        self._parameter_errors: list[str] = []  # overrides refused at declaration: configure fails naming them
         for name, default in LocalizerParams.defaults().items():
-            descriptor = ParameterDescriptor(
-                description=docs[name], read_only=name not in runtime, additional_constraints=limits.get(name, "")
-            )
-            self.declare_parameter(name, default, descriptor)
+            self._declare(name, default)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _declare(self, name: str, default) -> None:
+        """One parameter with its description, range (ros2 param describe) and dynamic typing, so an int given
+        for a double reaches LocalizerParams, which takes it as that double (and refuses other types by name).
+        An override rclpy refuses (out of range, NaN) is recorded and the default declared: configure then
+        fails with the reason instead of the process ending in a traceback."""
+        runtime, limits = LocalizerParams.runtime(), LocalizerParams.constraints()
+        descriptor = ParameterDescriptor(
+            description=LocalizerParams.docs()[name],
+            read_only=name not in runtime,
+            additional_constraints=limits.get(name, ""),
+            dynamic_typing=True,
+        )
+        if name in LocalizerParams.ranges():
+            low, high = LocalizerParams.ranges()[name]
+            if isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
+            else:
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        try:
+            self.declare_parameter(name, default, descriptor)
+        except (InvalidParameterValueException, InvalidParameterTypeException) as err:
+            self._parameter_errors.append(f"parameter {name}: {err}")
+            self.declare_parameter(name, default, descriptor, ignore_override=True)
 
     def _on_set_parameters(self, changes) -> SetParametersResult:
         """The runtime parameters (LocalizerParams.runtime()) change the running core at its next frame;
@@ -234,6 +257,8 @@ class LocalizerLogic:
         return SetParametersResult(successful=True)
 
     def _read_parameters(self) -> LocalizerParams:
+        if self._parameter_errors:
+            raise ValueError("; ".join(self._parameter_errors))
         return LocalizerParams.from_ros({name: self.get_parameter(name).value for name in LocalizerParams.defaults()})
 
     def _count(self, *keys: str) -> None:
@@ -269,6 +294,7 @@ class LocalizerLogic:
             self.latencies.clear()
             self.stage_times.clear()
             self.last_outcome, self.last_success_time = None, None
+        self._unsynced_seen = 0
         self.sync = ApproximateSync(
             "image",
             ["camera_info"] + (["points"] if p.cloud_mode == "scan" else []),
@@ -835,6 +861,19 @@ class LocalizerLogic:
                 values["search"] = f"no prior: registering against the whole map ({size})"
         return values
 
+    def _unpaired(self) -> str:
+        """Why images are dropped unpaired since the last diagnostics (a partner topic stamped beyond
+        sync_slop_s of them), warned about per topic; "" while they pair."""
+        unsynced, last = self.sync.unsynced, self._unsynced_seen
+        self._unsynced_seen = unsynced
+        far = {t: g for t, g in self.sync.gaps_ns().items() if g is None or g > self.sync.slop_ns}
+        if unsynced <= last or not far:
+            return ""
+        gaps = ", ".join(f"{t} {'none queued' if g is None else f'{g / NS_PER_S:.3f} s away'}" for t, g in far.items())
+        text = f"images do not pair (sync_slop_s {self.p.sync_slop_s:g}): nearest {gaps}"
+        self._warn(f"unpaired:{','.join(far)}", f"{unsynced - last} images dropped: {text}")
+        return text
+
     def _input_age(self) -> float | None:
         return None if self.last_image_time is None else time.monotonic() - self.last_image_time
 
@@ -855,6 +894,9 @@ class LocalizerLogic:
             level, message = DiagnosticStatus.STALE, f"{message}; no image for {age:.1f} s"
         if not self.active:  # a deactivated lifecycle node: configured, subscribed to nothing
             level, message = DiagnosticStatus.WARN, f"inactive (lifecycle): no input is processed; {message}"
+        unpaired = self._unpaired()
+        if unpaired and level in (DiagnosticStatus.OK, DiagnosticStatus.WARN):
+            level, message = DiagnosticStatus.WARN, f"{message}; {unpaired}"
         stopped = [STOPPED[w.name] for w in self._workers if not w.is_alive()]
         if stopped:
             level, message = DiagnosticStatus.ERROR, "; ".join(stopped)

@@ -213,7 +213,7 @@ def test_yaml_lists_every_parameter_with_its_default():
 def test_bad_parameter_values_are_named():
     with pytest.raises(ValueError, match="tf_mode: 'odom' is not one of"):
         LocalizerParams(tf_mode="odom").validate()
-    with pytest.raises(ValueError, match="sync_queue_size: must be > 0"):
+    with pytest.raises(ValueError, match="sync_queue_size: must be >= 1 and <= 10000, got 0"):
         LocalizerParams(sync_queue_size=0).validate()
     with pytest.raises(ValueError, match="covariance_floor"):
         LocalizerParams(covariance_floor_position_m2=0.0).validate()
@@ -265,7 +265,32 @@ def test_parameters_use_their_ros_names():
     with pytest.raises(ValueError, match="initial_pose.sigma_xy: must be >= 0"):
         LocalizerParams.from_ros({"initial_pose.sigma_xy": -1.0})
     limits = LocalizerParams.constraints()
-    assert limits["tf_mode"].startswith("one of ['auto'") and limits["sync_queue_size"] == "> 0"
+    assert limits["tf_mode"].startswith("one of ['auto'") and limits["sync_queue_size"] == ">= 1 and <= 10000"
+    assert limits["tf_publish_rate"] == "> 0 and <= 10000"
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"prior_growth_m_s": float("inf")}, "prior_growth_m_s: must be >= 0 and <= 1000, got inf"),
+        ({"prior_growth_m_s": 1e308}, "prior_growth_m_s: must be >= 0 and <= 1000"),
+        ({"covariance_floor_position_m2": 1e308}, "covariance_floor_position_m2: must be > 0 and <= 1e\\+06"),
+        ({"initial_pose.x": float("nan")}, "initial_pose.x: must be >= -1e\\+06 and <= 1e\\+06, got nan"),
+        ({"initial_pose.sigma_yaw": 1.0e200}, "initial_pose.sigma_yaw: must be >= 0 and <= 100"),
+        ({"min_inliers": "abc"}, "min_inliers: expected a int, got 'abc' \\(str\\)"),
+        ({"min_inliers": 2.5}, "min_inliers: expected a int, got 2.5"),
+    ],
+)
+def test_every_number_has_a_finite_range_and_types_are_checked(values, message):
+    with pytest.raises(ValueError, match=message):
+        LocalizerParams.from_ros(values)
+
+
+def test_an_int_where_a_double_is_expected_is_that_double():
+    p = LocalizerParams.from_ros({"initial_pose.x": 1, "prior_growth_m_s": 2})
+    assert p.initial_pose_x == 1.0 and isinstance(p.initial_pose_x, float) and p.prior_growth_m_s == 2.0
+    numbers = {n for n, v in LocalizerParams.defaults().items() if type(v) in (int, float)}
+    assert set(LocalizerParams.ranges()) == numbers
 
 
 def test_registration_covariance_inverts_the_published_one():

@@ -11,6 +11,7 @@ that never had camera_info gives, has a node of its own.
 from __future__ import annotations
 
 import copy
+import re
 import time
 
 import numpy as np
@@ -233,6 +234,24 @@ def test_images_without_camera_info_are_reported(fresh):
     # the two oldest fell out of the 10-image queue unpaired; the other ten wait; none was registered
     assert _counts(diag) == dict.fromkeys(COUNTERS, 0) | {"frames_received": 12, "frames_unsynced": 2}, diag
     assert diag["state"] == "not_initialized" and diag["last_stamp_ns"] == "0", diag
+    assert not env["got"]["pose"]
+
+
+def test_camera_info_stamped_far_from_its_images_is_warned_about(fresh):
+    """camera_info 5 s off its images: nothing pairs; the node says so in its log and in /diagnostics (WARN)."""
+    env = fresh
+    mark = env["node"].mark()
+    stamp0 = _next_stamp(env)
+    for k in range(14):  # more than sync_queue_size (10): images fall out of the queue unpaired
+        msgs = _restamped(env["frames"][0], stamp0 + k * S // 10)
+        msgs[INFO] = _restamped({INFO: env["frames"][0][INFO]}, stamp0 + k * S // 10 - 5 * S)[INFO]
+        _publish(env, msgs)
+    diag = _diag(env, lambda d: "images do not pair" in d["_message"], "diagnostics saying the images do not pair")
+    # 5 s, or 4.9 s when an image's camera_info came before it and the status went out in between
+    away = r"nearest camera_info (5\.0|4\.9)00 s away"
+    assert re.search(away, diag["_message"]) and diag["state"] == "not_initialized", diag
+    log = env["node"].log_since(mark)
+    assert re.search(r"images dropped: images do not pair \(sync_slop_s 0\.02\): " + away, log), log
     assert not env["got"]["pose"]
 
 

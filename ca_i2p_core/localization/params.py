@@ -32,41 +32,60 @@ RUNTIME_PARAMETERS = (
     "covariance_floor_rotation_rad2",
     "input_timeout_s",
 )
+# every number's range (field name -> (lowest, highest), inclusive), in validate and in the node's parameter
+# descriptors (ros2 param describe, rqt_reconfigure); the bounds are far beyond any sensible setting and keep
+# out what would overflow or never localize (inf growth, a 1e200 sigma, an initial pose 1000 km away)
+RANGES = {
+    "sync_slop_s": (0.0, 10.0),
+    "sync_queue_size": (1, 10_000),
+    "min_inliers": (0, 1_000_000),
+    "max_points": (0, 100_000_000),
+    "max_cloud_points": (1, 1_000_000_000),
+    "map_max_range_m": (0.0, 10_000.0),
+    "map_frustum_margin": (0.0, 10.0),
+    "map_global_after_failures": (0, 1_000_000),
+    "prior_growth_m_s": (0.0, 1000.0),
+    "prior_growth_deg_s": (0.0, 36_000.0),
+    "odom_alpha1": (0.0, 100.0),
+    "odom_alpha2": (0.0, 100.0),
+    "odom_alpha3": (0.0, 100.0),
+    "odom_alpha4": (0.0, 100.0),
+    "max_reprojection_error_px": (0.0, 10_000.0),
+    "map_voxel_m": (0.0, 1000.0),
+    "map_global_voxel_m": (0.0, 1000.0),
+    "max_speed_m_s": (0.0, 10_000.0),
+    "max_turn_rate_deg_s": (0.0, 360_000.0),
+    "jump_margin_m": (0.0, 10_000.0),
+    "jump_margin_deg": (0.0, 360.0),
+    "covariance_floor_position_m2": (0.0, 1.0e6),
+    "covariance_floor_rotation_rad2": (0.0, 100.0),
+    "tf_publish_rate": (0.0, 10_000.0),
+    "transform_tolerance_s": (0.0, 3600.0),
+    "initial_pose_x": (-1.0e6, 1.0e6),
+    "initial_pose_y": (-1.0e6, 1.0e6),
+    "initial_pose_z": (-1.0e6, 1.0e6),
+    "initial_pose_yaw": (-100.0, 100.0),
+    "initial_pose_position_sigma_m": (0.0, 1.0e4),
+    "initial_pose_yaw_sigma_rad": (0.0, 100.0),
+    "tf_timeout_s": (0.0, 3600.0),
+    "tf_cache_s": (0.0, 86_400.0),
+    "path_max_poses": (1, 10_000_000),
+    "diagnostics_period_s": (0.0, 3600.0),
+    "max_future_stamp_s": (0.0, 86_400.0),
+    "time_jump_back_s": (0.0, 86_400.0),
+    "input_timeout_s": (0.0, 86_400.0),
+}
+# of them, the ones that must be above their lowest value (a rate, a period, a cell size)
 POSITIVE = (
     "tf_publish_rate",
     "max_future_stamp_s",
-    "sync_queue_size",
     "map_max_range_m",
     "map_voxel_m",
     "map_global_voxel_m",
     "tf_cache_s",
     "diagnostics_period_s",
-)
-NON_NEGATIVE = (
-    "prior_growth_m_s",
-    "odom_alpha1",
-    "odom_alpha2",
-    "odom_alpha3",
-    "odom_alpha4",
-    "prior_growth_deg_s",
-    "max_reprojection_error_px",
-    "max_speed_m_s",
-    "max_turn_rate_deg_s",
-    "jump_margin_m",
-    "jump_margin_deg",
-    "transform_tolerance_s",
-    "input_timeout_s",
-    "sync_slop_s",
-    "min_inliers",
-    "max_points",
-    "max_cloud_points",
-    "map_frustum_margin",
-    "map_global_after_failures",
     "covariance_floor_position_m2",
     "covariance_floor_rotation_rad2",
-    "tf_timeout_s",
-    "initial_pose_position_sigma_m",
-    "initial_pose_yaw_sigma_rad",
 )
 IMAGE_TRANSPORTS = ("raw", "compressed")
 TF_MODES = ("auto", "map_camera", "map_base", "map_odom", "none")
@@ -227,24 +246,23 @@ class LocalizerParams:
             value, choices = getattr(self, f.name), f.metadata["choices"]
             if choices and value not in choices:
                 raise ValueError(f"parameter {_ros_name(f)}: {value!r} is not one of {list(choices)}")
-        for name in POSITIVE:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"parameter {_ros_name(fields[name])}: must be > 0, got {getattr(self, name)}")
-        for name in NON_NEGATIVE:
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"parameter {_ros_name(fields[name])}: must be >= 0, got {getattr(self, name)}")
-        if self.covariance_floor_position_m2 <= 0 or self.covariance_floor_rotation_rad2 <= 0:
-            raise ValueError("parameters covariance_floor_*: must be > 0 so that no covariance is all zero")
+        for name, (low, high) in RANGES.items():
+            value = getattr(self, name)
+            inside = low < value <= high if name in POSITIVE else low <= value <= high  # False for NaN
+            if not inside:
+                raise ValueError(f"parameter {_ros_name(fields[name])}: must be {_constraint(name)}, got {value}")
         return self
 
     @classmethod
     def from_ros(cls, values: dict) -> LocalizerParams:
         """Validated parameters from ROS names (``initial_pose.x``) -> typed values."""
-        fields = {_ros_name(f): f.name for f in dataclasses.fields(cls)}
+        fields = {_ros_name(f): f for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - set(fields))
         if unknown:
             raise ValueError(f"unknown parameters {unknown}; expected names of {list(fields)}")
-        return cls(**{fields[name]: value for name, value in values.items()}).validate()
+        return cls(
+            **{fields[name].name: _typed(name, fields[name], value) for name, value in values.items()}
+        ).validate()
 
     def replace_ros(self, values: dict) -> LocalizerParams:
         """A validated copy with some parameters (ROS names) changed."""
@@ -292,10 +310,31 @@ class LocalizerParams:
         for f in dataclasses.fields(cls):
             if f.metadata["choices"]:
                 out[_ros_name(f)] = f"one of {list(f.metadata['choices'])}"
-            elif f.name in POSITIVE or f.name in NON_NEGATIVE:
-                out[_ros_name(f)] = "> 0" if f.name in POSITIVE else ">= 0"
+            elif f.name in RANGES:
+                out[_ros_name(f)] = _constraint(f.name)
         return out
+
+    @classmethod
+    def ranges(cls) -> dict:
+        """ROS name -> (lowest, highest) of every number (the descriptors' floating_point / integer range)."""
+        return {_ros_name(f): RANGES[f.name] for f in dataclasses.fields(cls) if f.name in RANGES}
 
 
 def _ros_name(f: dataclasses.Field) -> str:
     return f.metadata["name"] or f.name
+
+
+def _constraint(name: str) -> str:
+    low, high = RANGES[name]
+    return f"{'>' if name in POSITIVE else '>='} {low:g} and <= {high:g}"
+
+
+def _typed(name: str, f: dataclasses.Field, value):
+    """``value`` as the field's type: an int where a double is expected is that double (a launch file's
+    ``x: 1``); anything else of the wrong type is refused naming the parameter."""
+    kind = type(f.default)
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if type(value) is not kind:
+        raise ValueError(f"parameter {name}: expected a {kind.__name__}, got {value!r} ({type(value).__name__})")
+    return value

@@ -109,6 +109,16 @@ class ApproximateSync:
             self.missing[gone[0]] += 1
         return done
 
+    def gaps_ns(self) -> dict:
+        """Per partner topic: how far (ns) its nearest queued message is from the newest queued image, None
+        where it has none; {} without a queued image (diagnostics: inputs that never pair)."""
+        with self._lock:
+            anchors = self._queues[self.anchor]
+            if not anchors:
+                return {}
+            stamp = anchors[-1][0]
+            return {t: min((abs(s - stamp) for s, _ in self._queues[t]), default=None) for t in self.others}
+
     def pending(self, topic: str) -> int:
         with self._lock:
             return len(self._queues[topic])
