@@ -105,7 +105,7 @@ def test_installed_executable_starts_and_serves_its_parameters(install):
         refused = set_one("cloud_mode", "scan")  # read at configure: read-only
         assert not refused.successful and "read-only" in refused.reason, refused
         invalid = set_one("min_inliers", -3)  # a runtime parameter, but not a valid value
-        assert not invalid.successful and "min_inliers: must be >= 0" in invalid.reason, invalid
+        assert not invalid.successful and "min_inliers out of range" in invalid.reason, invalid  # the descriptor range
         assert set_one("min_inliers", 70).successful
         values = _call(peer, node, get, GetParameters.Request(names=["cloud_mode", "min_inliers"])).values
         assert [values[0].string_value, values[1].integer_value] == ["map", 70]
