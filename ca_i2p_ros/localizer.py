@@ -550,7 +550,7 @@ class LocalizerLogic:
             expected = self.p.map_frame or self.core.map_frame
             if expected and frame and frame != expected:
                 raise FrameError(f"its frame {frame!r} is not the map frame {expected!r}")
-            if from_parameters or self._tf_mode() != "map_camera":
+            if from_parameters or self._tf_mode() not in ("map_camera", "map_root"):  # else the camera's pose
                 if not (self.p.camera_frame or self._image_frame):
                     self._pending_initial_pose = item  # applied with the first frame, once its frame is known
                     return
@@ -748,16 +748,16 @@ class LocalizerLogic:
                 time.sleep(0.005)
 
     def _tf_mode(self) -> str:
-        """tf_mode, with auto resolved: map_odom once odom -> base is known, else map_camera (REP-105 for a
-        robot with odometry, a plain map -> camera for a bare camera)."""
+        """tf_mode, with auto resolved by the root of the camera's TF tree (REP-105, never a second parent):
+        map_odom when it is odom_frame, map_base when base_frame, map_camera when the camera has no parent,
+        else map_root (map -> that root, e.g. a driver's camera_link above its optical frame)."""
         p = self.p
         if p.tf_mode != "auto":
             return p.tf_mode
-        try:
-            self.tf.lookup(p.odom_frame, p.base_frame, 0)
-        except TransformError:
-            return "map_camera"
-        return "map_odom"
+        root = self.tf.root(self._camera_frame(self._image_frame))
+        return {p.odom_frame: "map_odom", p.base_frame: "map_base"}.get(
+            root, "map_camera" if root == self._camera_frame(self._image_frame) else "map_root"
+        )
 
     def _publish_tf(self, out: Outcome, map_frame: str, camera_frame: str) -> None:
         if "tf" not in self._pubs:
@@ -766,6 +766,12 @@ class LocalizerLogic:
         try:
             if mode == "map_camera":
                 T, child = T_map_cam, camera_frame
+            elif mode == "map_root":
+                child = self.tf.root(camera_frame)
+                if child == map_frame:  # someone else already publishes the map's tree: a loop, not a pose
+                    self._warn("tf_root", f"tf_mode auto: {camera_frame!r} is already under {map_frame!r}; no /tf")
+                    return
+                T = T_map_cam @ geo.invert(self._lookup_waiting(child, camera_frame, out.stamp_ns))
             else:
                 T_base_cam = self._lookup_waiting(p.base_frame, camera_frame, out.stamp_ns)
                 T, child = T_map_cam @ geo.invert(T_base_cam), p.base_frame

@@ -78,9 +78,11 @@
     covariance_floor_position_m2: 0.0001
     # smallest published variance of roll, pitch, yaw (rad^2)
     covariance_floor_rotation_rad2: 0.0001
-    # what goes on /tf: auto (map_odom once odom -> base is on /tf, else map_camera), map_camera (map ->
-    # camera, for a bare camera), map_base (map -> base; needs base -> camera), map_odom (REP-105 map -> odom,
-    # republished at tf_publish_rate; needs odom -> base at the image stamp), none
+    # what goes on /tf: auto (map -> the root of the camera's TF tree, so no frame gets a second parent:
+    # map_odom when that is odom_frame, map_base when base_frame, map -> e.g. camera_link above a driver's optical
+    # frame, map_camera for a camera without TF), map_camera (map -> camera, for a bare camera), map_base (map ->
+    # base; needs base -> camera), map_odom (REP-105 map -> odom, republished at tf_publish_rate; needs odom ->
+    # base at the image stamp), none
     tf_mode: auto
     # map_odom: map -> odom is republished at this rate (Hz), as amcl does
     tf_publish_rate: 10.0

@@ -602,6 +602,41 @@ def test_auto_tf_mode_republishes_map_to_odom_future_dated(tmp_path):
         _stop(env)
 
 
+def test_auto_tf_mode_never_gives_the_optical_frame_a_second_parent(tmp_path):
+    """A camera driver's static camera_link -> optical frame and no odometry: tf_mode auto publishes
+    map -> camera_link (the root of the camera's tree), never map -> the optical frame."""
+    shipped_checkpoint()
+    from scipy.spatial.transform import Rotation
+
+    from ca_i2p_core import geometry as geo
+    from ca_i2p_ros import qos
+    from ca_i2p_ros.localizer import TFMessage
+    from msg_tools.poses import pose_to_matrix, transform_stamped
+
+    env = _start(tmp_path, tf_mode="auto") | {"frames": bag_frames("redkitchen_pairs")[:1]}
+    try:
+        n, peer = env["peer"].node, env["peer"]
+        tfs: list = []
+        n.create_subscription(TFMessage, "/tf", tfs.append, qos.TF)
+        static = n.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC)
+        wait_until(lambda: static.get_subscription_count() > 0, 30, "the node's /tf_static", peer.spin)
+        camera = env["frames"][0][IMAGE].header.frame_id
+        T_link_optical = geo.make_pose(
+            Rotation.from_euler("xyz", [-90, 0, -90], degrees=True).as_matrix(), [0, 0.02, 0]
+        )
+        static.publish(TFMessage(transforms=[transform_stamped(T_link_optical, "camera_link", camera, 0, "rclpy")]))
+        stamp = _next_stamp(env)
+        _publish(env, _restamped(env["frames"][0], stamp))
+        pose = _pose(env, stamp, timeout=60)
+        wait_until(lambda: tfs, 10, "the node's /tf", peer.spin, env["node"].proc)
+        children = {t.child_frame_id for m in tfs for t in m.transforms}
+        assert children == {"camera_link"}, children  # the optical frame keeps its one parent, camera_link
+        T_map_link = pose_to_matrix(tfs[-1].transforms[0])
+        np.testing.assert_allclose(T_map_link @ T_link_optical, pose_to_matrix(pose), atol=1e-4)
+    finally:
+        _stop(env)
+
+
 def test_stamps_going_back_clear_the_tracking_state(fresh):
     """A bag played again (stamps 5 s back): the TF buffer and the tracker are cleared with a warning, as
     tf2 does on a time jump, and the frame is processed from not_initialized (issue 12, time)."""

@@ -108,6 +108,12 @@ class TransformBuffer:
                 raise TransformError(f"the TF tree has a loop through {frame!r}")
         return chain
 
+    def root(self, frame: str) -> str:
+        """The topmost ancestor of ``frame`` (``frame`` itself when nothing names it as a child): the one frame
+        a map -> ... transform may be published to without giving any frame a second parent."""
+        with self._lock:
+            return self._chain(frame)[-1]
+
     def lookup(self, target: str, source: str, stamp_ns: int = 0) -> np.ndarray:
         """``T_target_source`` at ``stamp_ns`` (0 = latest of each edge)."""
         if target == source:
