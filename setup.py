@@ -38,7 +38,6 @@ setup(
         "PyYAML",
         "rosbags",
         "zstandard",
-        "mcap",
     ],
     zip_safe=False,
     maintainer="ca-i2p-ros developers",

@@ -107,9 +107,8 @@ THIRD_PARTY = {
     "cv2": ("opencv-python-headless", "python3-opencv"),
     "matplotlib": ("matplotlib", "python3-matplotlib"),
     "sklearn": ("scikit-learn", "python3-sklearn"),
-    "rosbags": ("rosbags", "python3-rosbags-pip"),
-    "zstandard": ("zstandard", "python3-zstandard"),
-    "mcap": ("mcap", None),
+    "rosbags": ("rosbags", None),  # rosdistro has no key for rosbags or zstandard (test_rosdep.py)
+    "zstandard": ("zstandard", None),
     "yaml": ("PyYAML", "python3-yaml"),
 }
 
@@ -134,3 +133,5 @@ def test_every_run_time_import_is_declared():
         pip_name, key = THIRD_PARTY[name]
         assert pip_name in requires, f"{name} is imported but {pip_name} is not in setup.py install_requires"
         assert key is None or key in depends, f"{name} is imported but {key} is not an exec_depend in package.xml"
+    imported = {THIRD_PARTY[name][0] for name in roots - ROS_ROOTS}
+    assert requires <= imported, f"install_requires that no shipped module imports: {sorted(requires - imported)}"
