@@ -23,6 +23,7 @@ Counters, rates, latencies and the last outcome are shared by the threads under 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 import sys
 import threading
@@ -378,11 +379,20 @@ class LocalizerLogic:
         )
         if p.set_initial_pose:  # amcl's parameters: applied once per activation, on the worker
             self._work_queue.put("initial_pose", (initial_pose_message(p), PARAMETERS))
-        if p.tf_mode in ("map_base", "map_odom", "auto"):
+        needs = [  # what reads /tf: the TF modes with a base or odometry, the odometry prior, a scan's map_frame
+            what
+            for what, on in (
+                (f"tf_mode {p.tf_mode}", p.tf_mode in ("map_base", "map_odom", "auto")),
+                ("odometry_prior", p.odometry_prior),
+                ("map_frame in scan mode", p.cloud_mode == "scan" and bool(p.map_frame)),
+            )
+            if on
+        ]
+        if needs:
             if TFMessage is None:
                 self._warn(
                     "tf2_msgs_in",
-                    f"tf_mode {p.tf_mode} needs /tf, but tf2_msgs is missing: publishing poses only",
+                    f"{', '.join(needs)}: need /tf, but tf2_msgs is missing: publishing poses only",
                     once=True,
                 )
             else:
@@ -659,7 +669,7 @@ class LocalizerLogic:
             if self._pending_initial_pose is not None:  # it waited for the camera frame of an image
                 pending, self._pending_initial_pose = self._pending_initial_pose, None
                 self._set_initial_pose(pending)
-            outcome = self.core.process(frame)
+            outcome = self._into_map_frame(self.core.process(frame))
         except ValueError as err:  # MessageError, FrameError
             outcome = Outcome(stamp, False, str(err), self.core.state, bad_input=True, kind=type(err).__name__)
         except Exception as err:  # anything else from one frame: that frame fails, the node goes on
@@ -670,6 +680,25 @@ class LocalizerLogic:
             self._publish_outcome(outcome, camera_frame, synced)
         else:  # deactivated while it was registered: never published
             self._count("frames_dropped")
+
+    def _into_map_frame(self, out: Outcome) -> Outcome:
+        """Scan mode with a map_frame other than the scan's frame: the pose (and its covariance) moved through
+        TF, map_frame -> the scan's frame at the image stamp, so it is in the frame it is published in;
+        without that transform the frame gets no pose (a relabelled one would be wrong)."""
+        p = self.p
+        if not out.success or p.cloud_mode != "scan" or not p.map_frame or out.cloud_frame in ("", p.map_frame):
+            return out
+        try:
+            T_map_cloud = self._lookup_waiting(p.map_frame, out.cloud_frame, out.stamp_ns)
+        except TransformError as err:
+            reason = f"map_frame {p.map_frame!r}: no transform from the scan's frame {out.cloud_frame!r}: {err}"
+            return dataclasses.replace(out, success=False, reason=reason, kind="tf", T_cloud_cam=None)
+        M = np.zeros((6, 6))
+        M[:3, :3] = M[3:, 3:] = T_map_cloud[:3, :3]  # position and rotation perturbation turn alike
+        cov = None if out.covariance is None else M @ out.covariance @ M.T
+        return dataclasses.replace(
+            out, T_cloud_cam=T_map_cloud @ out.T_cloud_cam, covariance=cov, cloud_frame=p.map_frame
+        )
 
     def _publish_outcome(self, out: Outcome, camera_frame: str, synced: dict) -> None:
         latency = (self.get_clock().now().nanoseconds - out.stamp_ns) / NS_PER_S

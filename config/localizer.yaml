@@ -88,7 +88,8 @@
     tf_publish_rate: 10.0
     # map_odom: the republished map -> odom is stamped this far in the future (amcl's transform_tolerance)
     transform_tolerance_s: 1.0
-    # frame of published poses and TF; empty = the point cloud's frame_id
+    # frame of published poses and TF; empty = the point cloud's frame_id; in scan mode another frame than the
+    # scan's is reached through TF (map_frame -> the scan's frame at the image stamp)
     map_frame: ''
     # camera optical frame; empty = the image's frame_id
     camera_frame: ''

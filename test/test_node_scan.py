@@ -637,6 +637,48 @@ def test_auto_tf_mode_never_gives_the_optical_frame_a_second_parent(tmp_path):
         _stop(env)
 
 
+def test_scan_mode_poses_are_moved_into_the_map_frame_they_claim(tmp_path):
+    """map_frame site in scan mode (the sample scans are in world): the pose is T_site_world (static /tf) times
+    the pose in the scan's frame, published in site; before that transform exists, no pose (a relabelled one
+    would be wrong)."""
+    shipped_checkpoint()
+    from scipy.spatial.transform import Rotation
+
+    from ca_i2p_core import geometry as geo
+    from ca_i2p_ros import qos
+    from ca_i2p_ros.localizer import TFMessage
+    from msg_tools.poses import pose_to_matrix, transform_stamped
+
+    env = _start(tmp_path, map_frame="site", tf_mode="none") | {"frames": bag_frames("redkitchen_pairs")[:1]}
+    try:
+        n, peer = env["peer"].node, env["peer"]
+        frame = env["frames"][0]
+        scan_frame = frame[CLOUD].header.frame_id
+        mark = env["node"].mark()
+        stamp = _next_stamp(env)
+        _publish(env, _restamped(frame, stamp))
+        wait_until(
+            lambda: "map_frame 'site': no transform from the scan's frame 'world'" in env["node"].log_since(mark),
+            60,
+            "the warning that the scan's frame is not in TF",
+            peer.spin,
+            env["node"].proc,
+        )
+        assert not env["got"]["pose"]
+        static = n.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC)
+        wait_until(lambda: static.get_subscription_count() > 0, 30, "the node's /tf_static", peer.spin)
+        T_site_world = geo.make_pose(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [10.0, -3.0, 0.5])
+        static.publish(TFMessage(transforms=[transform_stamped(T_site_world, "site", scan_frame, 0, "rclpy")]))
+        stamp = _next_stamp(env)
+        _publish(env, _restamped(frame, stamp))
+        pose = _pose(env, stamp, timeout=60)
+        truth = T_site_world @ pose_to_matrix(frame["/ground_truth/pose"].pose)
+        assert pose.header.frame_id == "site" and scan_frame == "world"
+        assert np.linalg.norm(pose_to_matrix(pose)[:3, 3] - truth[:3, 3]) < 0.15
+    finally:
+        _stop(env)
+
+
 def test_stamps_going_back_clear_the_tracking_state(fresh):
     """A bag played again (stamps 5 s back): the TF buffer and the tracker are cleared with a warning, as
     tf2 does on a time jump, and the frame is processed from not_initialized (issue 12, time)."""

@@ -202,7 +202,11 @@ class LocalizerParams:
     transform_tolerance_s: float = _p(
         1.0, "map_odom: the republished map -> odom is stamped this far in the future (amcl's transform_tolerance)"
     )
-    map_frame: str = _p("", "frame of published poses and TF; empty = the point cloud's frame_id")
+    map_frame: str = _p(
+        "",
+        "frame of published poses and TF; empty = the point cloud's frame_id; in scan mode another frame than the "
+        "scan's is reached through TF (map_frame -> the scan's frame at the image stamp)",
+    )
     camera_frame: str = _p("", "camera optical frame; empty = the image's frame_id")
     base_frame: str = _p("base_link", "robot base frame (tf_mode map_base, map_odom and auto)")
     odom_frame: str = _p("odom", "odometry frame (tf_mode map_odom and auto, odometry_prior)")
