@@ -5,8 +5,10 @@
 
 Arguments override config/localizer.yaml (every parameter with its default). ``lifecycle:=true``
 starts the managed node (configure loads the model, activate subscribes), to be driven by a lifecycle
-manager or ``ros2 lifecycle set``. The Fast DDS profile for large images is exported for this launch
-(set ``fastdds_profile:=''`` to keep the environment's); the camera driver needs it too.
+manager or ``ros2 lifecycle set``; with ``autostart:=true`` the launch configures it and, once it is
+inactive, activates it. The node has no bond: with nav2_lifecycle_manager set ``bond_timeout: 0.0`` for it.
+The Fast DDS profile for large images is exported for this launch (set ``fastdds_profile:=''`` to keep the
+environment's); the camera driver needs it too.
 """
 
 import os
@@ -46,9 +48,29 @@ def _node(context):
         remappings=remaps,
         output="screen",
     )
-    if get("lifecycle").lower() == "true":
-        return [LifecycleNode(arguments=["--lifecycle"], **common)]
-    return [Node(**common)]
+    if get("lifecycle").lower() != "true":
+        return [Node(**common)]
+    node = LifecycleNode(arguments=["--lifecycle"], **common)
+    if get("autostart").lower() != "true":
+        return [node]
+    return [node, *_autostart(node)]
+
+
+def _autostart(node) -> list:
+    """configure now, activate once the node reached inactive (what nav2's lifecycle manager does, without a bond)."""
+    from launch.actions import EmitEvent, RegisterEventHandler
+    from launch.events import matches_action
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from lifecycle_msgs.msg import Transition
+
+    def change(transition: int) -> EmitEvent:
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node), transition_id=transition))
+
+    activate = OnStateTransition(
+        target_lifecycle_node=node, goal_state="inactive", entities=[change(Transition.TRANSITION_ACTIVATE)]
+    )
+    return [RegisterEventHandler(activate), change(Transition.TRANSITION_CONFIGURE)]
 
 
 def _profile(context):
@@ -58,11 +80,26 @@ def _profile(context):
 
 def generate_launch_description():
     args = [
-        DeclareLaunchArgument("params_file", default_value=os.path.join(SHARE, "config", "localizer.yaml")),
-        DeclareLaunchArgument("fastdds_profile", default_value=os.path.join(SHARE, "config", "fastdds_profile.xml")),
-        DeclareLaunchArgument("namespace", default_value=""),
-        DeclareLaunchArgument("lifecycle", default_value="false"),
-        DeclareLaunchArgument("use_sim_time", default_value="false"),
+        DeclareLaunchArgument(
+            "params_file",
+            default_value=os.path.join(SHARE, "config", "localizer.yaml"),
+            description="ROS parameters file (every parameter with its default: config/localizer.yaml)",
+        ),
+        DeclareLaunchArgument(
+            "fastdds_profile",
+            default_value=os.path.join(SHARE, "config", "fastdds_profile.xml"),
+            description="Fast DDS profile exported for this launch (large images); '' keeps the environment's",
+        ),
+        DeclareLaunchArgument("namespace", default_value="", description="namespace of the node"),
+        DeclareLaunchArgument(
+            "lifecycle", default_value="false", description="true: the managed node (configure, activate, ...)"
+        ),
+        DeclareLaunchArgument(
+            "autostart",
+            default_value="false",
+            description="with lifecycle:=true: configure and activate it at launch (no lifecycle manager needed)",
+        ),
+        DeclareLaunchArgument("use_sim_time", default_value="false", description="true: follow /clock (bag replay)"),
         DeclareLaunchArgument("image", default_value="", description="remap of the image topic"),
         DeclareLaunchArgument("camera_info", default_value="", description="remap of the camera_info topic"),
         DeclareLaunchArgument("points", default_value="", description="remap of the point cloud topic"),
