@@ -217,7 +217,8 @@ class LocalizerLogic:
         self._parameter_errors: list[str] = []  # overrides refused at declaration: configure fails naming them
         for name, default in LocalizerParams.defaults().items():
             self._declare(name, default)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
     def _declare(self, name: str, default) -> None:
         """One parameter with its description, range (ros2 param describe) and dynamic typing, so an int given
@@ -243,19 +244,24 @@ class LocalizerLogic:
             self._parameter_errors.append(f"parameter {name}: {err}")
             self.declare_parameter(name, default, descriptor, ignore_override=True)
 
-    def _on_set_parameters(self, changes) -> SetParametersResult:
-        """The runtime parameters (LocalizerParams.runtime()) change the running core at its next frame;
-        a value that does not validate is refused with the reason (read-only ones rclpy refuses itself)."""
+    def _check_parameters(self, changes) -> SetParametersResult:
+        """A runtime change (LocalizerParams.runtime()) is accepted only if the parameters still validate
+        (read-only ones rclpy refuses itself); nothing changes here: _apply_parameters does, once it is set."""
         if self.p is None:
             return SetParametersResult(successful=True)
         try:
-            new = self.p.replace_ros({c.name: c.value for c in changes})
+            self.p.replace_ros({c.name: c.value for c in changes})
         except (TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
-        self.p = new
-        if self.core is not None:
-            self.core.params = new
         return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changes) -> None:
+        """The accepted change reaches the running core at its next frame."""
+        if self.p is None:
+            return
+        self.p = self.p.replace_ros({c.name: c.value for c in changes})
+        if self.core is not None:
+            self.core.params = self.p
 
     def _read_parameters(self) -> LocalizerParams:
         if self._parameter_errors:
