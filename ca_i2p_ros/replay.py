@@ -234,8 +234,11 @@ def _send_initial_pose(col: _Collector, initial: InitialPose, timeout: float, pr
 
 
 def run_dds(
-    bag_path, layout: dict, node_params: dict, args, initial: InitialPose | None = None
+    bag_path, layout: dict, node_params: dict, args, initial: InitialPose | None = None, paired: set | None = None
 ) -> tuple[dict, int, int, list, dict]:
+    """Play the bag to a node process. ``paired``: the stamps of the images that pair with their partners
+    (the ground truth's frames); the others (a truncated bag's last image without its camera_info) never
+    give a result, so the replay does not wait for one."""
     env = dds_environment()
     os.environ.update(
         {
@@ -268,6 +271,8 @@ def run_dds(
         expected = [col.status_count]
 
         def after_frame(stamp: int) -> None:
+            if paired is not None and stamp not in paired:
+                return
             expected[0] += 1
             col.wait(
                 lambda: col.status_count >= expected[0], args.timeout, f"the result of the frame stamped {stamp}", proc
@@ -279,13 +284,15 @@ def run_dds(
         played = col.player.play(
             rate=args.rate, after_group=after_frame if args.fast else None, spin=col.spin, on_image=sent
         )
-        last = played.image_stamps[-1] if played.image_stamps else 0
-        col.wait(
-            lambda: col.diag.get("last_stamp_ns") == str(last) or last in col.poses,
-            args.timeout,
-            "the localizer to finish the last frame",
-            proc,
-        )
+        waited = [s for s in played.image_stamps if paired is None or s in paired]
+        if waited:
+            last = waited[-1]
+            col.wait(
+                lambda: col.diag.get("last_stamp_ns") == str(last) or last in col.poses,
+                args.timeout,
+                "the localizer to finish the last frame",
+                proc,
+            )
         settle = time.monotonic() + 2.5  # one more diagnostics message after the last result
         seen = dict(col.diag)
         while time.monotonic() < settle and col.diag == seen:
@@ -349,7 +356,7 @@ def run(args) -> int:
             recorded, how, diag = [], "direct (no DDS)", {}
         else:
             bag, layout, node_params = _with_odometry(source.path, layout, node_params, odometry, scratch.name)
-            results, played, failed, recorded, diag = run_dds(bag, layout, node_params, args, initial)
+            results, played, failed, recorded, diag = run_dds(bag, layout, node_params, args, initial, set(truth))
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
     except BagDamagedError as err:  # exit 2: the bag's bytes are not what was recorded
         print(f"ca-i2p replay: error: {err}", file=sys.stderr)

@@ -234,3 +234,26 @@ def test_replay_stops_on_a_damaged_bag_and_scores_the_intact_frames_with_skip_da
     loss = json.loads(out.read_text())["bag_loss"]
     assert loss["chunks_skipped"] == 1 and loss["messages_lost"] == 4
     assert loss["damage"][0].startswith(f"{mcap}: bag damaged at byte {offset}: ")
+
+
+def test_a_replay_over_dds_does_not_wait_for_an_image_that_lost_its_partners(tmp_path):
+    """A recording cut after an image but before its cloud (what a truncated bag leaves): over DDS the node
+    never gets a pair for that image, and the replay must not wait --timeout for its result (it did, exit 1)."""
+    from _dds import dds_env, new_domain
+
+    path = tmp_path / "cut"
+    with BagReader(SHIPPED) as src, BagWriter(path, "zstd") as out:
+        for topic in TOPICS:
+            info = src.topics[topic]
+            out.add_topic(topic, info.msgtype, info.offered_qos[0])
+        stamps = sorted({m.log_time_ns for m in src.messages([IMAGE_TOPIC], decode=False)})[:2]
+        by_stamp = {(m.topic, m.log_time_ns): m.msg for m in src.messages(list(TOPICS), decode=False)}
+        for t in stamps:
+            for topic in TOPICS:
+                if not (t == stamps[1] and topic == CLOUD_TOPIC):  # the second image's cloud is lost
+                    out.write(topic, t, by_stamp[topic, t])
+    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(path), "--fast", "--timeout", "40"]
+    cmd += ["--plot", str(tmp_path / "plot.png")]
+    run = subprocess.run(cmd, env=dds_env(new_domain()), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
+    assert "frames   played 2  processed 1" in run.stdout, run.stdout
