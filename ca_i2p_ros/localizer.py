@@ -215,29 +215,30 @@ class LocalizerLogic:
         self.last_image_stamp: int | None = None  # header stamp of the last image, for time jumps
         self._unsynced_seen = 0  # sync.unsynced at the last diagnostics (images dropped unpaired since)
         self._parameter_errors: list[str] = []  # overrides refused at declaration: configure fails naming them
+        docs, runtime = LocalizerParams.docs(), LocalizerParams.runtime()
+        limits, ranges = LocalizerParams.constraints(), LocalizerParams.ranges()
         for name, default in LocalizerParams.defaults().items():
-            self._declare(name, default)
+            descriptor = ParameterDescriptor(
+                description=docs[name],
+                read_only=name not in runtime,
+                additional_constraints=limits.get(name, ""),
+                dynamic_typing=True,
+            )
+            if name in ranges:
+                low, high = ranges[name]
+                if isinstance(default, float):
+                    descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
+                else:
+                    descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+            self._declare(name, default, descriptor)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
-    def _declare(self, name: str, default) -> None:
-        """One parameter with its description, range (ros2 param describe) and dynamic typing, so an int given
-        for a double reaches LocalizerParams, which takes it as that double (and refuses other types by name).
-        An override rclpy refuses (out of range, NaN) is recorded and the default declared: configure then
-        fails with the reason instead of the process ending in a traceback."""
-        runtime, limits = LocalizerParams.runtime(), LocalizerParams.constraints()
-        descriptor = ParameterDescriptor(
-            description=LocalizerParams.docs()[name],
-            read_only=name not in runtime,
-            additional_constraints=limits.get(name, ""),
-            dynamic_typing=True,
-        )
-        if name in LocalizerParams.ranges():
-            low, high = LocalizerParams.ranges()[name]
-            if isinstance(default, float):
-                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
-            else:
-                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    def _declare(self, name: str, default, descriptor: ParameterDescriptor) -> None:
+        """One parameter; its descriptor carries the description, the range (ros2 param describe) and dynamic
+        typing, so an int given for a double reaches LocalizerParams, which takes it as that double (and refuses
+        other types by name). An override rclpy refuses (out of range, NaN) is recorded and the default
+        declared: configure then fails with the reason instead of the process ending in a traceback."""
         try:
             self.declare_parameter(name, default, descriptor)
         except (InvalidParameterValueException, InvalidParameterTypeException) as err:
@@ -639,11 +640,12 @@ class LocalizerLogic:
 
     def _odometry(self, camera_frame: str, stamp_ns: int) -> np.ndarray | None:
         """odom_frame -> the camera at the image stamp (odometry_prior), None where /tf does not have it: the
-        prior then grows with time. No waiting: odometry comes at a higher rate than images, or not at all."""
-        if not self.p.odometry_prior:
+        prior then grows with time. Waits up to tf_timeout_s only once odom_frame is on /tf (its transform for
+        this stamp may come just after the image, on another topic); a camera without odometry never waits."""
+        if not self.p.odometry_prior or self.p.odom_frame not in self.tf.frames():
             return None
         try:
-            return self.tf.lookup(self.p.odom_frame, camera_frame, stamp_ns)
+            return self._lookup_waiting(self.p.odom_frame, camera_frame, stamp_ns)
         except TransformError:
             return None
 

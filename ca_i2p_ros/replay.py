@@ -355,7 +355,7 @@ def run(args) -> int:
             results, played, failed, outcomes = run_direct(source.path, layout, params, initial, odometry)
             recorded, how, diag = [], "direct (no DDS)", {}
         else:
-            bag, layout, node_params = _with_odometry(source.path, layout, node_params, odometry, scratch.name)
+            bag, layout, node_params = _with_odometry(source.path, layout, node_params, odometry, params, scratch.name)
             results, played, failed, recorded, diag = run_dds(bag, layout, node_params, args, initial, set(truth))
             outcomes, how = [], "over DDS, " + ("--fast" if args.fast else f"rate {args.rate:g}")
     except BagDamagedError as err:  # exit 2: the bag's bytes are not what was recorded
@@ -404,7 +404,7 @@ def run(args) -> int:
     return 0
 
 
-def _with_odometry(bag, layout: dict, node_params: dict, odometry: dict | None, scratch: str):
+def _with_odometry(bag, layout: dict, node_params: dict, odometry: dict | None, params: LocalizerParams, scratch: str):
     """(bag, layout, node parameters) to play over DDS: with ``odometry`` a copy of the bag with odom -> camera
     on /tf, played too, and the camera as the node's base frame, so tf_mode auto publishes map -> odom (REP-105)
     and no frame gets two parents."""
@@ -412,7 +412,6 @@ def _with_odometry(bag, layout: dict, node_params: dict, odometry: dict | None, 
         return bag, layout, node_params
     with BagReader(bag) as reader:
         camera_frame = str(next(reader.messages([IMAGE_TOPIC])).msg.header.frame_id)
-    params = LocalizerParams.from_strings(node_params)
     copy = with_odometry_tf(bag, odometry, params.odom_frame, scratch)
     return copy, {**layout, "topics": [*layout["topics"], TF_TOPIC]}, {**node_params, "base_frame": camera_frame}
 

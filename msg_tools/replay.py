@@ -58,13 +58,20 @@ def replay_source(bag_path, skip_damaged: bool = False) -> ReplaySource:
 def _copy_messages(bag: BagReader, path: Path) -> None:
     from msg_tools.bag_writer import BagWriter
 
-    topics = {t.name: t for t in bag.topics.values() if t.msgtype}  # a topic without its channel cannot be read
     with BagWriter(path, "none") as out:
-        for t in topics.values():
-            out.add_topic(t.name, t.msgtype, t.offered_qos[0] if t.offered_qos else None)
+        topics = _add_topics(bag, out)
         with contextlib.suppress(BagTruncatedError):  # a truncated bag: every message before the cut
-            for m in bag.messages(list(topics), decode=False):
+            for m in bag.messages(topics, decode=False):
                 out.write(m.topic, m.log_time_ns, m.msg)
+
+
+def _add_topics(bag: BagReader, out) -> list[str]:
+    """The bag's readable topics added to ``out`` with their types and QoS (a topic without its channel
+    cannot be read); their names."""
+    topics = [t for t in bag.topics.values() if t.msgtype]
+    for t in topics:
+        out.add_topic(t.name, t.msgtype, t.offered_qos[0] if t.offered_qos else None)
+    return [t.name for t in topics]
 
 
 def loss_lines(loss: dict) -> list[str]:
@@ -172,21 +179,19 @@ def with_odometry_tf(bag_path, odometry: dict[int, np.ndarray], odom_frame: str,
     before the image, as a robot's odometry is on /tf before its camera's frame), for the node over DDS."""
     from msg_tools.bag_writer import BagWriter, qos
     from msg_tools.poses import transform_stamped
-    from msg_tools.typestore import make
+    from msg_tools.typestore import make, stamp_to_ns
 
     path = Path(out_dir) / f"{Path(bag_path).name}_odometry"
     with BagReader(bag_path) as bag, BagWriter(path, "none") as out:
         tfs = {}  # image log time -> its TFMessage
         for m in bag.messages([IMAGE_TOPIC]):
-            stamp = int(m.msg.header.stamp.sec) * 1_000_000_000 + int(m.msg.header.stamp.nanosec)
+            stamp = stamp_to_ns(m.msg.header.stamp)
             if stamp in odometry:
                 tf = transform_stamped(odometry[stamp], odom_frame, m.msg.header.frame_id, stamp)
                 tfs[m.log_time_ns] = make("tf2_msgs/msg/TFMessage", transforms=[tf])
-        topics = [t for t in bag.topics.values() if t.msgtype]
-        for t in topics:
-            out.add_topic(t.name, t.msgtype, t.offered_qos[0] if t.offered_qos else None)
+        topics = _add_topics(bag, out)
         out.add_topic(TF_TOPIC, "tf2_msgs/msg/TFMessage", qos())
-        for m in bag.messages([t.name for t in topics], decode=False):
+        for m in bag.messages(topics, decode=False):
             if m.topic == IMAGE_TOPIC and m.log_time_ns in tfs:
                 out.write(TF_TOPIC, m.log_time_ns - 1, tfs[m.log_time_ns])
             out.write(m.topic, m.log_time_ns, m.msg)
