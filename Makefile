@@ -41,17 +41,17 @@ lint: $(STAMP) $(LINT_STAMP)
 DEMO_BAG  ?= bags/redkitchen_map
 DEMO_SITE ?= work/sites/redkitchen
 $(DEMO_SITE)/site.yaml: | $(STAMP)
-	$(VPY) -m ca_i2p_core.cli map build --out $(DEMO_SITE) --dataset 7scenes --root $(SHARED)/data/7scenes \
+	$(VPY) -m ca_i2p map build --out $(DEMO_SITE) --dataset 7scenes --root $(SHARED)/data/7scenes \
 		--scenes redkitchen --calibration community --frames 0:600 --force
 demo: $(STAMP) $(DEMO_SITE)/site.yaml
-	$(VPY) -m ca_i2p_core.cli replay $(DEMO_BAG) --map $(DEMO_SITE) --fast --json work/demo_replay.json
+	$(VPY) -m ca_i2p replay $(DEMO_BAG) --map $(DEMO_SITE) --fast --json work/demo_replay.json
 
 # Pairs of three rooms for the cross-scene protocol (docs/training.md): 7-Scenes redkitchen (train 0-499,
 # in-scene validation 600-699: a 100-frame gap), HoloLens 2 office (frames layout) and the Structure Sensor
 # apartment (frames layout). A run trains on some rooms and is validated on one it never sees.
 XS       ?= work/pairs_xscene
 XS_META  := $(XS)/metadata
-XS_BUILD := $(VPY) -m ca_i2p_core.cli build-pairs --quiet --out $(XS)
+XS_BUILD := $(VPY) -m ca_i2p build-pairs --quiet --out $(XS)
 XS_7S    := $(XS_BUILD) --dataset 7scenes --root $(SHARED)/data/7scenes --scenes redkitchen --calibration community \
 	--frames-per-fragment 25 --image-stride 5
 
@@ -91,9 +91,9 @@ RUN         ?= runs/community_$(ablation)
 TRAIN_BASE  ?= --val-every 500 --val-pairs 40 --num-workers 0 --threads 1
 STAGE1_ARGS ?= --max-steps 3500 --lr 5e-4
 TRAIN_ARGS  ?= --max-steps 4500 --lr 3e-4
-BUILD_7S    := $(VPY) -m ca_i2p_core.cli build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
+BUILD_7S    := $(VPY) -m ca_i2p build-pairs --dataset 7scenes --root $(SHARED)/data/7scenes \
 	--scenes redkitchen --frames-per-fragment 25 --image-stride 5 --quiet
-TRAIN       := $(VPY) -m ca_i2p_core.cli train --config compact --ablation $(ABLATION) --resume $(TRAIN_BASE)
+TRAIN       := $(VPY) -m ca_i2p train --config compact --ablation $(ABLATION) --resume $(TRAIN_BASE)
 
 $(PAIRS1)/metadata/%.pkl: | $(STAMP)
 	$(BUILD_7S) --calibration none --out $(PAIRS1) --name $* --frames $(if $(filter train,$*),0:600,600:700)
@@ -124,14 +124,14 @@ train-xscene: $(STAMP) xscene-pairs
 # calibration `community` (as the shipped checkpoint).
 # Deterministic: rebuilding them gives the same bytes. `make demo` and the node tests read them.
 .PHONY: bags
-BAG_7S := $(VPY) -m ca_i2p_core.cli bag convert --dataset 7scenes --root $(SHARED)/data/7scenes \
+BAG_7S := $(VPY) -m ca_i2p bag convert --dataset 7scenes --root $(SHARED)/data/7scenes \
 	--scene redkitchen --sequence seq-01 --frames 600:700 --calibration community --with-depth --quiet --force
 
 bags: $(STAMP)
 	$(BAG_7S) --mode pairs --stride 25 --out bags/redkitchen_pairs
 	$(BAG_7S) --mode map --stride 20 --out bags/redkitchen_map
-	$(VPY) -m ca_i2p_core.cli bag info bags/redkitchen_pairs
-	$(VPY) -m ca_i2p_core.cli bag info bags/redkitchen_map
+	$(VPY) -m ca_i2p bag info bags/redkitchen_pairs
+	$(VPY) -m ca_i2p bag info bags/redkitchen_map
 
 clean-venv:
 	rm -rf $(VENV)
@@ -156,13 +156,13 @@ site-eval: $(STAMP)
 	for room in $(SE_ROOMS); do \
 	  case $$room in redkitchen) s="$(SE_SITE_redkitchen)"; q="$(SE_QUERY_redkitchen)";; \
 	    hololens) s="$(SE_SITE_hololens)"; q="$(SE_QUERY_hololens)";; apt0) s="$(SE_SITE_apt0)"; q="$(SE_QUERY_apt0)";; esac; \
-	  $(VPY) -m ca_i2p_core.cli map build --out $(SE)/site_$$room $$s --force --quiet || exit 1; \
-	  $(VPY) -m ca_i2p_core.cli bag convert $$q --mode map --with-depth --force --quiet --out $(SE)/$${room}_queries || exit 1; \
+	  $(VPY) -m ca_i2p map build --out $(SE)/site_$$room $$s --force --quiet || exit 1; \
+	  $(VPY) -m ca_i2p bag convert $$q --mode map --with-depth --force --quiet --out $(SE)/$${room}_queries || exit 1; \
 	  $(VPY) tools/view_distance.py $(SE)/site_$$room $(SE)/$${room}_queries; \
 	  for prior in no-prior gt; do p=$$( [ $$prior = gt ] && echo "--initial-pose gt" || echo "--no-prior" ); \
-	    $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_ca_i2p_$$prior.json --plot $(SE)/$${room}_ca_i2p_$$prior.png || exit 1; \
+	    $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_ca_i2p_$$prior.json --plot $(SE)/$${room}_ca_i2p_$$prior.png || exit 1; \
 	    for src in appearance fallback both; do \
-	      $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=$$src --json $(SE)/$${room}_$${src}_$$prior.json --plot $(SE)/$${room}_$${src}_$$prior.png || exit 1; \
+	      $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=$$src --json $(SE)/$${room}_$${src}_$$prior.json --plot $(SE)/$${room}_$${src}_$$prior.png || exit 1; \
 	    done; \
 	  done; \
 	done
@@ -175,7 +175,7 @@ ODO_TIGHT := --param odom_alpha1:=0.001 --param odom_alpha2:=0.0003 --param odom
 odometry-eval: $(STAMP)
 	for room in $(SE_ROOMS); do \
 	  test -d $(SE)/site_$$room || { echo "run make site-eval first"; exit 1; }; \
-	  $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift --json $(SE)/$${room}_tracking_odometry.json --plot $(SE)/$${room}_tracking_odometry.png || exit 1; \
-	  $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json --plot $(SE)/$${room}_tracking_time.png || exit 1; \
-	  $(VPY) -m ca_i2p_core.cli replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift $(ODO_TIGHT) --json $(SE)/$${room}_tracking_odometry_tight.json --plot $(SE)/$${room}_tracking_odometry_tight.png || exit 1; \
+	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift --json $(SE)/$${room}_tracking_odometry.json --plot $(SE)/$${room}_tracking_odometry.png || exit 1; \
+	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json --plot $(SE)/$${room}_tracking_time.png || exit 1; \
+	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift $(ODO_TIGHT) --json $(SE)/$${room}_tracking_odometry_tight.json --plot $(SE)/$${room}_tracking_odometry_tight.png || exit 1; \
 	done

@@ -9,7 +9,7 @@ PACKAGE = "ca_i2p_ros"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["ca_i2p_core*", "ca_i2p_ros*", "msg_tools*"]),
+    packages=find_packages(include=["ca_i2p_core*", "msg_tools*", "ca_i2p_ros*", "ca_i2p", "ca_i2p.*"]),
     package_data={
         "ca_i2p_core": [
             "checkpoints/*.pt",
@@ -46,7 +46,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "ca-i2p = ca_i2p_core.cli:main",
+            "ca-i2p = ca_i2p.cli:main",
             "ca_i2p_localizer = ca_i2p_ros.localizer:main",
         ],
     },

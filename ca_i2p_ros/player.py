@@ -16,9 +16,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
+from ca_i2p_core.units import NS_PER_S
 from ca_i2p_ros import qos as node_qos
 from msg_tools.bag_reader import BagReader
-from msg_tools.typestore import NS_PER_S, message_class, time_msg
+from msg_tools.typestore import message_class, time_msg
 
 
 def header_stamp_ns(cdr: bytes) -> int:

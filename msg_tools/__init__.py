@@ -1,8 +1,9 @@
-"""numpy <-> ROS 2 messages, dataset -> rosbag2 MCAP bags, bag reading and synchronized samples.
+"""numpy <-> ROS 2 messages, dataset -> rosbag2 MCAP bags, bag reading and writing.
 
 Imports without rclpy: messages are built as rosbags' Jazzy dataclasses by default (``flavor="rclpy"``
 builds rclpy's classes), and every reader accepts either flavour by field name. See
-docs/architecture.md ("msg_tools") for the API and the bag layout.
+docs/architecture.md ("msg_tools") for the API and the bag layout. It needs nothing of the localizer:
+what pairs messages by stamp and scores a replay is the application package ``ca_i2p``.
 """
 
 from msg_tools.bag_reader import BagMessage, BagReader, TopicInfo
@@ -19,7 +20,6 @@ from msg_tools.poses import (
     pose_with_covariance_stamped,
     transform_stamped,
 )
-from msg_tools.sync import Sample, SampleSync
 
 __all__ = [
     "BagMessage",
@@ -50,6 +50,4 @@ __all__ = [
     "pose_to_matrix",
     "pose_with_covariance_stamped",
     "transform_stamped",
-    "Sample",
-    "SampleSync",
 ]

@@ -1,4 +1,4 @@
-"""Conversion speed table: ``python -m msg_tools.benchmark [--points 300000] [--repeat 20]``.
+"""Conversion speed table: ``ca-i2p bench messages [--points 300000] [--repeat 20]``.
 
 Times numpy -> message and message -> numpy for a PointCloud2 (xyz float32 + packed rgb), an rgb8
 Image and a 16UC1 depth Image, in both message flavours (rclpy only when it imports), and the CDR
@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from ca_i2p_core.cli.numbers import positive_int
 from msg_tools.images import image_to_numpy, numpy_to_image
 from msg_tools.pointcloud import cloud_to_numpy, numpy_to_cloud
 from msg_tools.typestore import deserialize, msgtype_of, serialize
@@ -27,11 +28,12 @@ def median_ms(fn, repeat: int) -> float:
     return 1000.0 * float(np.median(times))
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--points", type=int, default=300_000)
-    parser.add_argument("--repeat", type=int, default=20)
-    args = parser.parse_args(argv)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--points", type=positive_int, default=300_000)
+    parser.add_argument("--repeat", type=positive_int, default=20)
+
+
+def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(0)
     points = rng.uniform(-5, 5, (args.points, 3)).astype(np.float32)
     rgb = rng.integers(0, 256, (args.points, 3), dtype=np.uint8)
@@ -112,7 +114,3 @@ def main(argv=None) -> int:
     for name, flavor, ms in rows:
         print(f"{name:<{width}}  {flavor:<8}  {ms:9.2f}")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

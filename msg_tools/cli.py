@@ -9,10 +9,10 @@ from datetime import UTC, datetime
 from ca_i2p_core.cli.numbers import positive_float, positive_int
 from ca_i2p_core.config import BagConfig
 from ca_i2p_core.data.build_pairs import parse_frame_ranges
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import COMPRESSIONS
 from msg_tools.convert import DATASETS, MODES, ConvertOptions, convert
-from msg_tools.typestore import NS_PER_S
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -34,6 +34,7 @@ from ca_i2p_core.config import BagConfig, DataConfig
 from ca_i2p_core.data.attribution import attribution, attributions
 from ca_i2p_core.data.build_pairs import as_ranges, in_ranges
 from ca_i2p_core.data.pairs import read_metadata
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, make_camera_info
 from msg_tools.errors import BagError
@@ -53,7 +54,6 @@ from msg_tools.topics import (
     TOPIC_TYPES,
     WORLD_FRAME,
 )
-from msg_tools.typestore import NS_PER_S
 
 DATASETS = ("7scenes", "rgbdv2", "frames", "pairs")
 MODES = ("pairs", "map")

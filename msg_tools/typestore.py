@@ -16,7 +16,7 @@ import numpy as np
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
-from ca_i2p_core.localization.stamp_sync import NS_PER_S
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.errors import MessageError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

@@ -220,8 +220,8 @@ def stamp_ns(msg) -> int:
 
 @functools.cache
 def _truth(name: str) -> dict:
+    from ca_i2p.replay_source import bag_layout, ground_truth
     from ca_i2p_core.localization.params import LocalizerParams
-    from msg_tools.replay import bag_layout, ground_truth
 
     return ground_truth(BAGS / name, bag_layout(BAGS / name), LocalizerParams())
 

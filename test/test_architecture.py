@@ -1,6 +1,7 @@
 """The import graph: imports run one way (ops below model and matching, inference never reaching into
-training, the library never importing ROS), there is no cycle, and every module of the ROS package needs
-rclpy. Read from the source with ``ast``, lazy (function-level) imports included."""
+training, the library never importing ROS, the packages stacked ca_i2p_core < msg_tools < ca_i2p_ros <
+ca_i2p), there is no cycle, and every module of the ROS package needs rclpy. Read from the source with
+``ast``, lazy (function-level) imports and modules named in strings (importlib dispatch) included."""
 
 from __future__ import annotations
 
@@ -66,7 +67,7 @@ def test_library_imports_run_one_way():
             if t == "ca_i2p_core":
                 continue
             if not t.startswith("ca_i2p_core."):
-                wrong.append(f"{m} -> {t} (the library imports neither msg_tools nor the ROS package)")
+                wrong.append(f"{m} -> {t} (the library imports none of msg_tools, ca_i2p_ros, ca_i2p)")
                 continue
             a, b = stage(m), stage(t)
             if a == b:
@@ -74,6 +75,41 @@ def test_library_imports_run_one_way():
             if RANK[b] > RANK[a] or (a, b) in FORBIDDEN:
                 wrong.append(f"{m} -> {t} ({a} may not import {b})")
     assert not wrong, "imports that run back up:\n" + "\n".join(sorted(wrong))
+
+
+# the packages bottom to top: a module imports only its own package and those below it
+PACKAGE_ORDER = ("ca_i2p_core", "msg_tools", "ca_i2p_ros", "ca_i2p")
+# what message conversion may take from the library: no localization, model or registration
+MSG_TOOLS_USES = {"config", "geometry", "units", "data", "ca_i2p_core.cli.numbers"}
+
+
+def test_packages_import_only_downwards():
+    level = {p: i for i, p in enumerate(PACKAGE_ORDER)}
+    wrong = [
+        f"{m} -> {t}"
+        for m, targets in GRAPH.items()
+        for t in targets
+        if level[t.split(".")[0]] > level[m.split(".")[0]]
+    ]
+    assert not wrong, "imports that run up the package stack:\n" + "\n".join(sorted(wrong))
+
+
+def test_dynamic_imports_are_edges():
+    """The ``ca-i2p`` dispatcher names its subcommand modules in strings; the graph must see them, or an
+    upward importlib edge would pass unnoticed."""
+    assert {"ca_i2p.replay", "msg_tools.cli", "ca_i2p_core.cli.train"} <= GRAPH["ca_i2p.cli"]
+    assert {"ca_i2p_ros.bench_load", "msg_tools.benchmark"} <= GRAPH["ca_i2p.bench"]
+
+
+def test_message_conversion_needs_nothing_of_the_localizer():
+    wrong = [
+        f"{m} -> {t}"
+        for m, targets in GRAPH.items()
+        if m.startswith("msg_tools")
+        for t in targets
+        if t.startswith("ca_i2p_core.") and stage(t) not in MSG_TOOLS_USES and t not in MSG_TOOLS_USES
+    ]
+    assert not wrong, "msg_tools reaching above the library's data layer:\n" + "\n".join(sorted(wrong))
 
 
 def test_every_stage_has_a_rank():
@@ -86,7 +122,7 @@ def test_library_and_msg_tools_never_import_ros():
     for m in MODULES:
         if m.startswith(("ca_i2p_core", "msg_tools")):
             imported = imports(m, top_level_only=m.startswith("msg_tools"))
-            ros = {i for i in imported if i.split(".")[0] in ROS_ROOTS | {"ca_i2p_ros"}}
+            ros = {i for i in imported if i.split(".")[0] in ROS_ROOTS | {"ca_i2p_ros", "ca_i2p"}}
             assert not ros, f"{m} imports {sorted(ros)}"
 
 
@@ -124,7 +160,7 @@ def test_every_run_time_import_is_declared():
     requires = set(re.findall(r'^\s+"([A-Za-z0-9_.-]+)[=<>"]', block, re.M))
     depends = {e.text for e in ET.parse(root / "package.xml").getroot() if e.tag in ("exec_depend", "depend")}
     roots = {i.split(".")[0] for m in MODULES for i in imports(m)}
-    roots -= set(sys.stdlib_module_names) | {"ca_i2p_core", "msg_tools", "ca_i2p_ros"}
+    roots -= set(sys.stdlib_module_names) | set(PACKAGE_ORDER)
     ros = roots & ROS_ROOTS
     assert ros <= depends, f"ROS packages imported but not exec_depend in package.xml: {sorted(ros - depends)}"
     unknown = roots - ROS_ROOTS - set(THIRD_PARTY)

@@ -13,11 +13,13 @@ import pytest
 import yaml
 from scipy.spatial import cKDTree
 
+from ca_i2p.bag_samples import SampleSync
+from ca_i2p.cli import main as ca_i2p
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.cli import main as ca_i2p
 from ca_i2p_core.config import BagConfig
 from ca_i2p_core.data import SevenScenes
 from ca_i2p_core.data.build_pairs import BuildOptions, build
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_reader import BagReader
 from msg_tools.camera_info import camera_info_to_model
 from msg_tools.convert import ConvertOptions, convert
@@ -25,7 +27,6 @@ from msg_tools.errors import BagError
 from msg_tools.images import image_to_numpy
 from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix
-from msg_tools.sync import SampleSync
 from msg_tools.topics import (
     CAMERA_FRAME,
     CLOUD_TOPIC,
@@ -36,7 +37,7 @@ from msg_tools.topics import (
     MAP_TOPIC,
     TOPIC_TYPES,
 )
-from msg_tools.typestore import NS_PER_S, stamp_to_ns
+from msg_tools.typestore import stamp_to_ns
 
 CFG = BagConfig()
 

@@ -18,11 +18,11 @@ from _dds import BAGS
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError, StreamReader
 
-from ca_i2p_core.cli import main as ca_i2p
+from ca_i2p.cli import main as ca_i2p
+from ca_i2p.replay_source import loss_lines, replay_source
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import BagWriter
 from msg_tools.errors import BagDamagedError, BagTruncatedError
-from msg_tools.replay import loss_lines, replay_source
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC
 
 SHIPPED = BAGS / "redkitchen_pairs"
@@ -215,7 +215,7 @@ def _before_cut(bag: Path) -> list:
 
 
 def _replay(bag: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(bag), "--direct", "--plot", str(bag) + ".png"]
+    cmd = [sys.executable, "-m", "ca_i2p", "replay", str(bag), "--direct", "--plot", str(bag) + ".png"]
     return subprocess.run([*cmd, *extra], capture_output=True, text=True, timeout=300)
 
 
@@ -252,7 +252,7 @@ def test_a_replay_over_dds_does_not_wait_for_an_image_that_lost_its_partners(tmp
             for topic in TOPICS:
                 if not (t == stamps[1] and topic == CLOUD_TOPIC):  # the second image's cloud is lost
                     out.write(topic, t, by_stamp[topic, t])
-    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(path), "--fast", "--timeout", "40"]
+    cmd = [sys.executable, "-m", "ca_i2p", "replay", str(path), "--fast", "--timeout", "40"]
     cmd += ["--plot", str(tmp_path / "plot.png")]
     run = subprocess.run(cmd, env=dds_env(new_domain()), capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]

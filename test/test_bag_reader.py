@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader, ReaderError
 
+from ca_i2p.bag_samples import SampleSync
 from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_reader import BagReader
 from msg_tools.bag_writer import BagWriter, qos
 from msg_tools.camera_info import CameraModel, make_camera_info
@@ -17,9 +19,8 @@ from msg_tools.errors import BagTruncatedError, MessageError, MissingTopicError
 from msg_tools.images import image_to_numpy, numpy_to_image
 from msg_tools.pointcloud import numpy_to_cloud
 from msg_tools.poses import pose_stamped, pose_to_matrix
-from msg_tools.sync import SampleSync
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC, TOPIC_TYPES
-from msg_tools.typestore import NS_PER_S, TYPESTORE
+from msg_tools.typestore import TYPESTORE
 
 K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
 T0 = 1_700_000_000 * NS_PER_S

@@ -18,7 +18,7 @@ CLOUD = BENCH_PAIRS / "data" / "redkitchen" / "seq-01" / "cloud-000625-025f.npy"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ca_i2p_core.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "ca_i2p", *args], capture_output=True, text=True, timeout=300)
 
 
 def _refused(run: subprocess.CompletedProcess, *words: str) -> None:

@@ -8,8 +8,8 @@ import pytest
 import torch
 from _tiny_pairs import build_tiny_pairs
 
+from ca_i2p.cli import main as cli
 from ca_i2p_core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
-from ca_i2p_core.cli import main as cli
 from ca_i2p_core.config import get_config
 from ca_i2p_core.figures import mmd
 from ca_i2p_core.model import CAI2P

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from ca_i2p.cli import main
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.cli import main
 from ca_i2p_core.config import get_config
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data import load_pair, read_metadata

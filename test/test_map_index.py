@@ -14,10 +14,11 @@ import pytest
 from _dds import BAGS
 
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.frame import Frame, FrameError
+from ca_i2p_core.localization.localizer_core import MAP_FILE_FRAME, LocalizerCore
 from ca_i2p_core.localization.map_crop import frustum_mask
 from ca_i2p_core.localization.map_index import MapIndex
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.tracker import MAP_FILE_FRAME, Frame, FrameError, LocalizerCore
 from msg_tools.bag_reader import BagReader
 from msg_tools.pointcloud import cloud_to_numpy
 from msg_tools.poses import pose_to_matrix

@@ -10,11 +10,11 @@ from scipy.spatial.transform import Rotation
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.covariance import camera_pose_covariance, offset_pose_covariance
+from ca_i2p_core.localization.frame import Frame, FrameError, validate_frame
 from ca_i2p_core.localization.map_crop import crop_map, frustum_mask
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError, interpolate
-from ca_i2p_core.localization.tracker import Frame, FrameError, validate_frame
 
 S = 1_000_000_000
 
@@ -243,7 +243,7 @@ def test_camera_prior_moves_the_spread_by_the_lever_arm():
 
 
 def test_rectified_images_use_p_and_are_not_undistorted():
-    from ca_i2p_core.localization.tracker import camera_image
+    from ca_i2p_core.localization.frame import camera_image
     from msg_tools.camera_info import CameraModel
 
     K = geo.intrinsics(500, 500, 320, 240)

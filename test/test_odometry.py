@@ -9,9 +9,10 @@ import pytest
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import DataConfig
 from ca_i2p_core.data.frames_layout import FramesSequence
+from ca_i2p_core.localization.frame import Frame
+from ca_i2p_core.localization.localizer_core import LocalizerCore
 from ca_i2p_core.localization.odometry import OdometryNoise, drifting_odometry, motion, propagate
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.tracker import Frame, LocalizerCore
 
 FRAMES = range(0, 60, 4)  # apt0: a person walking through an apartment, 0.05-0.3 m between these frames
 

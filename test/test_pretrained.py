@@ -14,8 +14,8 @@ import torch
 from _model_pair import real_pair
 from _tiny_pairs import build_tiny_pairs
 
+from ca_i2p.cli import main as cli
 from ca_i2p_core.checkpoint import load_into_model, read_checkpoint
-from ca_i2p_core.cli import main as cli
 from ca_i2p_core.config import get_config
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.model import pretrained_encoders as pe

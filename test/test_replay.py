@@ -34,7 +34,7 @@ def _replay(tmp_path, name: str, *extra: str) -> dict:
     cmd = [
         sys.executable,
         "-m",
-        "ca_i2p_core.cli",
+        "ca_i2p",
         "replay",
         str(BAGS / "redkitchen_pairs"),
         "--json",
@@ -109,7 +109,7 @@ def test_replay_is_accurate_with_the_shipped_checkpoint(runs):
 
 def test_missing_bag_is_a_clear_error(tmp_path):
     run = subprocess.run(
-        [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(tmp_path / "nope"), "--direct"],
+        [sys.executable, "-m", "ca_i2p", "replay", str(tmp_path / "nope"), "--direct"],
         capture_output=True,
         text=True,
         timeout=120,

@@ -10,7 +10,7 @@ import sys
 import pytest
 from _dds import BAGS, dds_env, new_domain
 
-from ca_i2p_core.cli import main as cli
+from ca_i2p.cli import main as cli
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def site(tmp_path_factory, sevenscenes_root):
 
 def _replay(tmp_path, name: str, *extra: str) -> tuple[dict, str]:
     out = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(BAGS / "redkitchen_map"), "--json", str(out), *extra]
+    cmd = [sys.executable, "-m", "ca_i2p", "replay", str(BAGS / "redkitchen_map"), "--json", str(out), *extra]
     run = subprocess.run(cmd, env=dds_env(new_domain()), capture_output=True, text=True, timeout=400)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
     return json.loads(out.read_text()), run.stdout
@@ -58,7 +58,7 @@ def test_replay_against_the_site_cloud_alone_runs_ca_i2p_only(site, tmp_path):
 
 
 def test_replay_refuses_a_folder_that_is_not_a_site(tmp_path):
-    cmd = [sys.executable, "-m", "ca_i2p_core.cli", "replay", str(BAGS / "redkitchen_map"), "--map", str(tmp_path)]
+    cmd = [sys.executable, "-m", "ca_i2p", "replay", str(BAGS / "redkitchen_map"), "--map", str(tmp_path)]
     run = subprocess.run(cmd, env=dds_env(new_domain()), capture_output=True, text=True, timeout=120)
     assert run.returncode == 1 and str(tmp_path) in run.stderr and "Traceback" not in run.stderr
 
@@ -71,7 +71,7 @@ def test_replay_refuses_an_odometry_it_cannot_make(spec, message):
     cmd = [
         sys.executable,
         "-m",
-        "ca_i2p_core.cli",
+        "ca_i2p",
         "replay",
         str(BAGS / "redkitchen_map"),
         "--direct",

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ca_i2p.cli import main as cli
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.appearance.xfeat import XFeat
-from ca_i2p_core.cli import main as cli
 from ca_i2p_core.cloud_io import read_cloud
 from ca_i2p_core.config import AppearanceConfig, DataConfig, get_config
 from ca_i2p_core.data.frames_layout import FramesSequence
@@ -137,8 +137,9 @@ def test_a_fix_that_contradicts_the_odometry_is_refused_and_counted(site, apt0, 
     the keyframes still give the true pose, which disagrees with the odometry, so it is not published (by the
     registrar's prior test with prior matching, by the tracker's own without). The noise model is a good
     odometry's (10 % of the distance), not amcl's loose default."""
+    from ca_i2p_core.localization.frame import Frame
+    from ca_i2p_core.localization.localizer_core import LocalizerCore
     from ca_i2p_core.localization.params import LocalizerParams
-    from ca_i2p_core.localization.tracker import Frame, LocalizerCore
 
     alphas = {f"odom_alpha{i}": 0.01 for i in range(1, 5)}
     core = LocalizerCore(shipped, LocalizerParams(cloud_mode="map", prior_matching=prior_matching, **alphas))

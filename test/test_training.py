@@ -14,8 +14,8 @@ import pytest
 import torch
 from _tiny_pairs import build_tiny_pairs
 
+from ca_i2p.cli import main as cli
 from ca_i2p_core.checkpoint import load_checkpoint, read_checkpoint
-from ca_i2p_core.cli import main as cli
 from ca_i2p_core.training.log import CsvLog
 from ca_i2p_core.training.trainer import EpochSampler
 
@@ -156,7 +156,7 @@ def test_train_validate_resume_to_epoch_end(pairs, tmp_path):
 def test_sigint_saves_last_checkpoint_and_resume_continues(pairs, tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ca_i2p_core.cli", *_train_args(pairs, out, "--epochs", "50", "--save-every", "1000")],
+        [sys.executable, "-m", "ca_i2p", *_train_args(pairs, out, "--epochs", "50", "--save-every", "1000")],
         env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -223,7 +223,7 @@ def test_ddp_two_cpu_processes_gloo(pairs, tmp_path):
         "--nproc_per_node",
         "2",
         "-m",
-        "ca_i2p_core.cli",
+        "ca_i2p",
         *_train_args(pairs, out, "--max-steps", "2"),
     ]
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=240)

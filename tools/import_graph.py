@@ -13,11 +13,12 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("ca_i2p_core", "msg_tools", "ca_i2p_ros")
+PACKAGES = ("ca_i2p_core", "msg_tools", "ca_i2p_ros", "ca_i2p")
 # a library stage may import stages of its own rank or below (siblings must not form a cycle)
 RANK = {
     "config": 0,
     "geometry": 0,
+    "units": 0,
     "ops": 1,
     "cloud_io": 1,
     "data": 2,
@@ -44,9 +45,16 @@ def module_name(path: Path) -> str:
 MODULES = {module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
 
 
+def _names_a_module(node: ast.AST) -> bool:
+    """A dotted string constant that is a repository module (a bare package name is too often a label)."""
+    value = node.value if isinstance(node, ast.Constant) else None
+    return isinstance(value, str) and "." in value and value in MODULES
+
+
 def imports(module: str, top_level_only: bool = False) -> set[str]:
     """Every module ``module`` imports (or only those imported at import time), resolved to a module of this
-    repository where it is one."""
+    repository where it is one. A string constant that is the name of a repository module counts as an
+    import (dispatch tables for ``importlib.import_module``), so dynamic edges are checked like static ones."""
     path = MODULES[module]
     tree = ast.parse(path.read_text(), str(path))
     found = set()
@@ -61,6 +69,8 @@ def imports(module: str, top_level_only: bool = False) -> set[str]:
             for alias in node.names:
                 sub = f"{base}.{alias.name}"
                 found.add(sub if sub in MODULES else base)
+        elif not top_level_only and _names_a_module(node):
+            found.add(node.value)  # a module named in a string: importlib.import_module / __import__ edges
     return found
 
 
@@ -83,7 +93,7 @@ def draw(out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = {**{s: r for s, r in RANK.items()}, "msg_tools": 6, "ca_i2p_ros": 7}
+    rows = {**{s: r for s, r in RANK.items()}, "msg_tools": 6, "ca_i2p_ros": 7, "ca_i2p": 8}
     by_row: dict[int, list[str]] = {}
     for s, r in rows.items():
         by_row.setdefault(r, []).append(s)
@@ -106,7 +116,7 @@ def draw(out: Path) -> Path:
             color="white",
             bbox={"boxstyle": "round", "fc": color, "ec": "none"},
         )
-    ax.set_ylim(7.6, -0.6)
+    ax.set_ylim(8.6, -0.6)
     ax.set_xlim(0, 1)
     ax.axis("off")
     ax.set_title("imports between stages (arrow: A imports B); ca_i2p_core in blue, bottom rows import upper ones")

@@ -18,8 +18,6 @@ from __future__ import annotations
 import threading
 from collections import deque
 
-NS_PER_S = 1_000_000_000
-
 
 class ApproximateSync:
     def __init__(self, anchor: str, others: list[str], slop_ns: int, queue_size: int = 10, newest_only: bool = True):

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.localization.stamp_sync import NS_PER_S
+from ca_i2p_core.units import NS_PER_S
 
 
 class TransformError(LookupError):

@@ -5,7 +5,7 @@ stock Fast DDS, config/fastdds_profile.xml on the subscriber only, and the profi
 each with loopback-only discovery (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, as the tests run) and
 with the default discovery range. Prints a table of received / sent.
 
-    .venv/bin/python tools/bench_dds_images.py [--frames 300] [--rate 30]
+    ca-i2p bench dds-images [--frames 300] [--rate 30]
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from ca_i2p_core.cli.numbers import positive_float, positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "config" / "fastdds_profile.xml"
@@ -101,7 +103,7 @@ def run_setup(args, domain: int, sub_profile: bool, pub_profile: bool, localhost
     def env(with_profile):
         return dict(base, FASTRTPS_DEFAULT_PROFILES_FILE=str(PROFILE)) if with_profile else base
 
-    common = [sys.executable, __file__, "--frames", str(args.frames), "--rate", str(args.rate)]
+    common = [sys.executable, "-m", __name__, "--frames", str(args.frames), "--rate", str(args.rate)]
     sub = subprocess.Popen(common + ["--role", "sub"], env=env(sub_profile), stdout=subprocess.PIPE, text=True)
     pub = subprocess.Popen(common + ["--role", "pub"], env=env(pub_profile))
     out, _ = sub.communicate(timeout=args.frames / args.rate + 120)
@@ -111,12 +113,13 @@ def run_setup(args, domain: int, sub_profile: bool, pub_profile: bool, localhost
     return json.loads(out.strip().splitlines()[-1])
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=300)
-    parser.add_argument("--rate", type=float, default=30.0, help="images per second")
-    parser.add_argument("--role", choices=["sub", "pub"], help=argparse.SUPPRESS)
-    args = parser.parse_args()
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=positive_int, default=300)
+    parser.add_argument("--rate", type=positive_float, default=30.0, help="images per second")
+    parser.add_argument("--role", choices=["sub", "pub"], help=argparse.SUPPRESS)  # the two processes
+
+
+def run(args: argparse.Namespace) -> int:
     if args.role == "sub":
         subscriber(args)
         return 0
@@ -141,5 +144,7 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # a subscriber or publisher process started by run_setup
+    _parser = argparse.ArgumentParser()
+    add_arguments(_parser)
+    sys.exit(run(_parser.parse_args()))

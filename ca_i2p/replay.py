@@ -8,7 +8,7 @@ use_sim_time (the player publishes ``/clock``). Poses are matched to ``/ground_t
 and scored by ``ca_i2p_core.localization.scoring`` (RR, RRE, RTE, frame accounting, latency, per-stage
 times from the node's /diagnostics). ``--fast`` waits for the node's result after each frame, so nothing
 is dropped. ``--direct`` skips DDS and runs the node's processing on the bag's frames
-(``msg_tools.replay.run_direct``).
+(``ca_i2p.replay_source.run_direct``).
 """
 
 from __future__ import annotations
@@ -23,14 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ca_i2p_core.cli.numbers import non_negative_float, positive_float
-from ca_i2p_core.config import MetricConfig
-from ca_i2p_core.figures import trajectory_figure
-from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.scoring import Result, format_summary, score, tracking
-from msg_tools.bag_reader import BagReader
-from msg_tools.errors import BagDamagedError
-from msg_tools.replay import (
+from ca_i2p.replay_source import (
     NODE,
     InitialPose,
     OdometrySpec,
@@ -43,6 +36,13 @@ from msg_tools.replay import (
     with_odometry_tf,
     write_record,
 )
+from ca_i2p_core.cli.numbers import non_negative_float, positive_float
+from ca_i2p_core.config import MetricConfig
+from ca_i2p_core.figures import trajectory_figure
+from ca_i2p_core.localization.params import LocalizerParams
+from ca_i2p_core.localization.scoring import Result, format_summary, score, tracking
+from msg_tools.bag_reader import BagReader
+from msg_tools.errors import BagDamagedError
 from msg_tools.topics import IMAGE_TOPIC, INFO_TOPIC, TF_TOPIC
 
 # the Fast DDS profile: in the source tree (editable install), else where setup.py installs config/

@@ -15,15 +15,16 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from ca_i2p_core.localization.stamp_sync import NS_PER_S, ApproximateSync
+from ca_i2p.bag_samples import depth_metres
+from ca_i2p_core.localization.stamp_sync import ApproximateSync
 from ca_i2p_core.localization.tf_buffer import TransformBuffer, TransformError
 from ca_i2p_core.site.build import SiteFrame
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_reader import BagReader
 from msg_tools.camera_info import camera_info_to_model
 from msg_tools.errors import MessageError
 from msg_tools.images import compressed_to_numpy, image_to_rgb, to_rgb
 from msg_tools.poses import pose_to_matrix
-from msg_tools.sync import depth_metres
 from msg_tools.typestore import stamp_to_ns
 
 TF_TOPICS = ("/tf", "/tf_static")

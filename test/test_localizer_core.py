@@ -1,4 +1,4 @@
-"""The localizer's state machine (ca_i2p_core.localization.tracker) on the real map sample bag with the
+"""The localizer's state machine (ca_i2p_core.localization.localizer_core) on the real map sample bag with the
 shipped checkpoint, without ROS: tracking, lost, the global fallback after failures, reset, and the
 generation check that discards a frame registered across a reset."""
 
@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from _dds import BAGS, shipped_checkpoint
 
+from ca_i2p.bag_samples import SampleSync
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.localization.frame import Frame
+from ca_i2p_core.localization.localizer_core import LOST, NOT_INITIALIZED, TRACKING, LocalizerCore
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.tracker import LOST, NOT_INITIALIZED, TRACKING, Frame, LocalizerCore
 from ca_i2p_core.registrar import Registrar
-from msg_tools.sync import SampleSync
 
 
 @pytest.fixture(scope="module")

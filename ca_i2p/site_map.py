@@ -10,7 +10,6 @@ ca-i2p map info SITE [--verify]
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from ca_i2p_core.cli.numbers import positive_float
@@ -79,10 +78,9 @@ def _dataset_input(args, cfg: SiteConfig):
 
 
 def _bag_input(args):
-    reader = importlib.import_module("msg_tools.rgbd_frames")  # rosbags only when a bag is read
-    frames = reader.BagFrames(
-        args.bag, args.image_topic, args.info_topic, args.depth_topic, args.pose_topic, args.map_frame
-    )
+    from ca_i2p.bag_frames import BagFrames  # rosbags only when a bag is read
+
+    frames = BagFrames(args.bag, args.image_topic, args.info_topic, args.depth_topic, args.pose_topic, args.map_frame)
     topics = f"{args.image_topic}, {args.info_topic}, {args.depth_topic}, {args.pose_topic or '/tf'}"
     return frames, len(frames), {"input": f"bag {args.bag} ({topics})"}
 

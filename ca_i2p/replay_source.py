@@ -1,6 +1,6 @@
 """The bag side of ``ca-i2p replay``: the bag a run reads (a damaged or truncated bag's intact messages),
 what a bag holds, its ground truth, the node's processing run on its frames without DDS (``--direct``), and
-the record of a run. The DDS side is ``ca_i2p_ros.replay``."""
+the record of a run. The DDS side is ``ca_i2p.replay``."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ca_i2p.bag_samples import SampleSync
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.map_crop import frustum_mask
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.localization.scoring import Result, Truth
 from msg_tools.bag_reader import BagReader, lost_text
 from msg_tools.errors import BagTruncatedError, MissingTopicError
-from msg_tools.sync import SampleSync
 from msg_tools.topics import CLOUD_TOPIC, GT_TOPIC, IMAGE_TOPIC, INFO_TOPIC, MAP_TOPIC, TF_TOPIC
 
 NODE = "/ca_i2p_localizer"
@@ -208,7 +208,8 @@ def run_direct(
     """The node's processing on every synchronized frame of the bag, in order, in this process, with
     ``initial`` set before the first frame and ``odometry`` (stamp -> T_odom_cam) as the node reads it from
     /tf. Returns (results by stamp, frames played, frames failed, outcomes)."""
-    from ca_i2p_core.localization.tracker import Frame, LocalizerCore, camera_image
+    from ca_i2p_core.localization.frame import Frame, camera_image
+    from ca_i2p_core.localization.localizer_core import LocalizerCore
     from ca_i2p_core.registrar import Registrar
 
     core = LocalizerCore(Registrar.from_checkpoint(params.checkpoint or None, device=params.device), params)

@@ -1,4 +1,4 @@
-"""The localizer under sustained load: images at 30 Hz for 60 s over real DDS (issue 13).
+"""The localizer under sustained load: images at 30 Hz for 60 s over real DDS.
 
 Starts ``ca_i2p_localizer`` (scan mode, sensor-data QoS, the shipped checkpoint) as a process on its
 own ROS_DOMAIN_ID and plays the frames of bags/redkitchen_pairs to it in a loop, each image with its
@@ -8,7 +8,7 @@ once the node is idle, it checks the accounting identity
 
     frames_received = localized + failed + dropped + unsynced + reset_discarded
 
-    .venv/bin/python tools/bench_load.py [--rate 30] [--seconds 60] [--every 5]
+    ca-i2p bench load [--rate 30] [--seconds 60] [--every 5] [--bag bags/redkitchen_pairs]
 """
 
 from __future__ import annotations
@@ -23,6 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from ca_i2p_core.cli.numbers import positive_float
+from msg_tools.bag_reader import BagReader
+
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / "bags" / "redkitchen_pairs"
 IMAGE, INFO, CLOUD = "/camera/color/image_raw", "/camera/color/camera_info", "/cloud/points"
@@ -30,12 +33,10 @@ NODE = "/ca_i2p_localizer"
 COUNTS = ("frames_localized", "frames_failed", "frames_dropped", "frames_unsynced", "frames_reset_discarded")
 
 
-def frames() -> list[dict]:
+def frames(bag_path: str) -> list[dict]:
     """The bag's messages per image as CDR bytes: [{topic: bytes}] in time order."""
-    from msg_tools.bag_reader import BagReader
-
     groups: dict = {}
-    with BagReader(BAG) as bag:
+    with BagReader(bag_path) as bag:
         for m in bag.messages([IMAGE, INFO, CLOUD], decode=False):
             groups.setdefault(m.log_time_ns, {})[m.topic] = bytes(m.msg)
     return [groups[t] for t in sorted(groups) if len(groups[t]) == 3]
@@ -163,13 +164,15 @@ def settle(peer: Peer, proc: subprocess.Popen, timeout: float = 120.0) -> None:
         previous = counts
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rate", type=float, default=30.0, help="images per second")
-    parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--every", type=float, default=5.0, help="seconds between table rows")
-    args = parser.parse_args()
-    data = frames()
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate", type=positive_float, default=30.0, help="images per second")
+    parser.add_argument("--seconds", type=positive_float, default=60.0)
+    parser.add_argument("--every", type=positive_float, default=5.0, help="seconds between table rows")
+    parser.add_argument("--bag", default=str(BAG), help="a scan-mode bag of `ca-i2p bag convert` (default %(default)s)")
+
+
+def run(args: argparse.Namespace) -> int:
+    data = frames(args.bag)
     domain = 150 + os.getpid() % 50
     log = Path(tempfile.mkdtemp(prefix="bench_load_")) / "node.log"
     proc = start_node(domain, log)
@@ -194,7 +197,3 @@ def main() -> int:
         peer.close()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -8,7 +8,7 @@ The synthetic map is a building at a constant surface density (``--spacing``, on
 surface, ~1 cm noise): floor slabs, walls between rooms with door gaps, furniture-like boxes; a larger map
 is a larger floor plan with more floors, as a lidar map of a bigger site, so a camera sees a small part.
 
-    OMP_NUM_THREADS=1 .venv/bin/python tools/bench_map_crop.py [--sizes 30000 300000 3000000 10000000]
+    OMP_NUM_THREADS=1 ca-i2p bench map-crop [--sizes 30000 300000 3000000 10000000]
 """
 
 from __future__ import annotations
@@ -133,9 +133,9 @@ def _looking(centre: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
 
 
 # --- the real sample map ---------------------------------------------------------------------------------
-def sample_map(count: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """The sample bag's map and ``count`` poses: its ground-truth cameras moved by up to 0.3 m / 15 deg."""
-    with BagReader(SAMPLE_BAG) as bag:
+def sample_map(bag_path: str, count: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A map bag's map and ``count`` poses: its ground-truth cameras moved by up to 0.3 m / 15 deg."""
+    with BagReader(bag_path) as bag:
         points = next(cloud_to_numpy(m.msg).points for m in bag.messages([MAP_TOPIC]))
         truth = [pose_to_matrix(m.msg.pose) for m in bag.messages([GT_TOPIC])]
     rng = np.random.default_rng(seed)
@@ -224,18 +224,20 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[30_000, 300_000, 3_000_000, 10_000_000])
     ap.add_argument("--spacing", type=float, default=0.08, help="m: one point per spacing^2 of surface")
     ap.add_argument("--noise", type=float, default=0.01, help="m: standard deviation of the points' noise")
     ap.add_argument("--poses", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3, help="calls per pose (brute force on > 1M points: 1)")
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="localizer parameters")
-    args = ap.parse_args()
+    ap.add_argument("--bag", default=str(SAMPLE_BAG), help="a map-mode bag for the real case (default %(default)s)")
+
+
+def run(args: argparse.Namespace) -> int:
     params = LocalizerParams.from_strings(dict(kv.split("=", 1) for kv in args.set))
     rows = []
-    points, poses = sample_map(args.poses, seed=0)
+    points, poses = sample_map(args.bag, args.poses, seed=0)
     rows.append(measure("redkitchen (real)", points, poses, params, args.repeats))
     for n in args.sizes:
         points, layout = building(n, args.spacing, args.noise, seed=n)
@@ -249,7 +251,4 @@ def main() -> None:
         f"{params.map_frustum_margin}, {WIDTH}x{HEIGHT}, spacing {args.spacing} m, {args.poses} poses\n"
     )
     print(_table(rows))
-
-
-if __name__ == "__main__":
-    main()
+    return 0

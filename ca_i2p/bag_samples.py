@@ -18,7 +18,8 @@ from rosbags.interfaces import QosDurability
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.localization.params import LocalizerParams
-from ca_i2p_core.localization.stamp_sync import NS_PER_S, ApproximateSync
+from ca_i2p_core.localization.stamp_sync import ApproximateSync
+from ca_i2p_core.units import NS_PER_S
 from msg_tools.bag_reader import BagReader
 from msg_tools.camera_info import CameraModel, camera_info_to_model
 from msg_tools.errors import MessageError
