@@ -179,3 +179,12 @@ odometry-eval: $(STAMP)
 	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json --plot $(SE)/$${room}_tracking_time.png || exit 1; \
 	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift $(ODO_TIGHT) --json $(SE)/$${room}_tracking_odometry_tight.json --plot $(SE)/$${room}_tracking_odometry_tight.png || exit 1; \
 	done
+
+# Figures and checks from tools/ (tools/README.md): the import graph and the novel-view augmentation figure
+# (docs/figures/), and which colour model fits 7-Scenes (docs/results.md "Calibration").
+.PHONY: figures calibration-check
+figures: $(STAMP)
+	$(VPY) tools/import_graph.py docs/figures/import_graph.png
+	$(VPY) tools/novel_view_figure.py $(SHARED)/data docs/figures/novel_views.png
+calibration-check: $(STAMP)
+	$(VPY) tools/check_calibration.py --root $(SHARED)/data/7scenes --scene redkitchen

@@ -183,15 +183,9 @@ class PnPConfig:
     """PnP-RANSAC (ca_i2p_core/pose/pnp.py); measurements behind these numbers: docs/latency.md."""
 
     solver: str = "usac"  # usac | usac_magsac | usac_prosac | usac_accurate (OpenCV presets)
-    # | legacy (the solver before issue 11, for before/after runs)
     reprojection_error: float = 8.0  # pixels, inlier threshold of every solver
     confidence: float = 0.99  # RANSAC stops once it is this sure that no better pose is left
     min_correspondences: int = 4
-    # legacy: classic OpenCV RANSAC over all matches, then LM. It runs towards `iterations` whenever the
-    # inlier ratio is low (0.7-1.0 s on frames that fail here, docs/latency.md)
-    method: str = "P3P"
-    iterations: int = 50000
-    refine: bool = True  # Levenberg-Marquardt on the inliers (legacy)
     refine_iterations: int = 100  # OpenCV's default (20) stops short of the optimum
     refine_eps: float = 1e-10
     refine_rounds: int = 5  # LM -> re-select inliers under the refined pose -> LM ...
@@ -368,8 +362,14 @@ class Config:
         return cls(**kwargs)
 
 
+# keys a config no longer has that checkpoints written before still carry: read and dropped. pnp: the
+# classic-RANSAC solver's settings (its RANSAC ran towards 50,000 iterations on frames without a pose)
+RETIRED = {"PnPConfig": {"method", "iterations", "refine"}}
+
+
 def _section_from_dict(section_cls, d: dict):
     names = {f.name: f for f in dataclasses.fields(section_cls)}
+    d = {k: v for k, v in d.items() if k not in RETIRED.get(section_cls.__name__, ())}
     unknown = set(d) - set(names)
     if unknown:
         raise ValueError(f"unknown keys {sorted(unknown)} in config section {section_cls.__name__}")

@@ -1,4 +1,5 @@
-"""PNG figures: correspondence overlays (the paper's Fig. 5), feature t-SNE with MMD (Fig. 4), training curves.
+"""PNG figures: correspondence overlays (the paper's Fig. 5), feature t-SNE with MMD (Fig. 4), training curves,
+trajectories, cumulative distributions.
 
 matplotlib runs headless (Agg) and is imported only here, so the library itself does not need it.
 """
@@ -152,6 +153,21 @@ def _smooth(v: np.ndarray, window: int = 25) -> np.ndarray:
         seg = v[max(0, i - window + 1) : i + 1]
         out[i] = np.nanmean(seg) if np.any(np.isfinite(seg)) else np.nan
     return out
+
+
+def cdf_figure(path, named: dict[str, dict[str, np.ndarray]], labels: dict[str, str], title: str) -> Path:
+    """One panel per quantity (``labels``: key -> axis label), one cumulative curve per named set."""
+    fig, axes = _plt().subplots(1, len(labels), figsize=(4 * len(labels), 3.6), tight_layout=True)
+    for ax, (key, label) in zip(axes, labels.items(), strict=True):
+        for name, values in named.items():
+            v = np.sort(values[key])
+            ax.plot(v, np.arange(1, len(v) + 1) / len(v), label=name)
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
 
 
 def _save(fig, path) -> Path:

@@ -53,7 +53,7 @@ def test_eval_table_json_and_figures(setup, capsys):
             "--set",
             "gos.readout=mutual_argmax",
             "--set",
-            "pnp.iterations=2000",
+            "pnp.usac_max_iterations=2000",
         ]
     )
     assert rc == 0
@@ -72,8 +72,8 @@ def test_eval_table_json_and_figures(setup, capsys):
     assert meta["storage_dtype"] == "float16" and "training_state" not in read_checkpoint(tmp / "shipped.pt")
     assert meta["metrics"]["eval"]["mean"] == report["mean"] and meta["metrics"]["eval"]["data"]["pairs"] == 2
     assert (tmp / "shipped.pt").stat().st_size < 0.6 * setup["ckpt"].stat().st_size
-    assert report["overrides"] == ["gos.readout=mutual_argmax", "pnp.iterations=2000"]
-    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.iterations == 2000  # shipped with the measured values
+    assert report["overrides"] == ["gos.readout=mutual_argmax", "pnp.usac_max_iterations=2000"]
+    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.usac_max_iterations == 2000  # shipped with the measured values
 
 
 @pytest.mark.parametrize(
@@ -81,7 +81,7 @@ def test_eval_table_json_and_figures(setup, capsys):
     [
         ("gos.readout", "expected SECTION.KEY=VALUE"),
         ("image.base_width=8", "a key of matching, gos, pnp, metric"),
-        ("pnp.iterations=many", "pnp.iterations is a int"),
+        ("pnp.usac_max_iterations=many", "pnp.usac_max_iterations is a int"),
         ("gos.enabled=yes", "expected true or false"),
     ],
 )
@@ -130,9 +130,9 @@ def test_bench_pairs_json_schema(setup, capsys):
                 "2",
                 "--solver",
                 "usac",
-                "legacy",
+                "usac_magsac",
                 "--set",
-                "pnp.iterations=2000",
+                "pnp.usac_max_iterations=2000",
                 "--runs",
                 "1",
                 "--warmup",
@@ -149,8 +149,8 @@ def test_bench_pairs_json_schema(setup, capsys):
     d = json.loads(out.read_text())
     assert d["config"] == "compact" and d["weights"] == str(setup["ckpt"]) and d["pairs"] == 2
     assert d["pairs_per_scene"] == {"redkitchen": 2} and d["image_sizes"] == [[640, 480]] and d["peak_memory_mb"] > 0
-    assert set(d["runs"]) == {"gos/usac", "topk/usac", "gos/legacy", "topk/legacy"}
-    assert set(d["gos_topk_ratio"]) == {"usac", "legacy"} and all(x > 0 for x in d["gos_topk_ratio"].values())
+    assert set(d["runs"]) == {"gos/usac", "topk/usac", "gos/usac_magsac", "topk/usac_magsac"}
+    assert set(d["gos_topk_ratio"]) == {"usac", "usac_magsac"} and all(x > 0 for x in d["gos_topk_ratio"].values())
     for name, run in d["runs"].items():
         assert run["solver"] == name.split("/")[1] and run["gos"] == name.startswith("gos/")
         assert 0 < run["total_s"]["median"] <= run["total_s"]["p90"]
@@ -161,8 +161,8 @@ def test_bench_pairs_json_schema(setup, capsys):
         for p in run["per_pair"]:
             assert 0 <= p["pnp_s"] <= p["total_s"] and p["success"] == (p["reason"] == "")
             assert p["RR"] is False or p["RMSE"] < 0.1
-    # random weights: the legacy solver returns its (wrong) poses, the new one says why there is none
-    assert d["runs"]["gos/legacy"]["no_reliable_pose"] == 0 < d["runs"]["gos/usac"]["no_reliable_pose"]
+    # random weights: no solver returns a pose, each says why there is none
+    assert all(run["registered"] == 0 < run["no_reliable_pose"] for run in d["runs"].values())
 
 
 def test_bench_defaults_to_the_shipped_pairs_and_labels_random_weights(capsys, tmp_path):

@@ -1,4 +1,4 @@
-"""PnP-RANSAC (USAC with verdicts, the legacy solver), LM refinement and the pose covariance, on
+"""PnP-RANSAC (USAC with verdicts, OpenCV's presets), LM refinement and the pose covariance, on
 correspondences from a real 7-Scenes frame."""
 
 from __future__ import annotations
@@ -68,17 +68,15 @@ def test_read_only_intrinsics_are_used_and_left_unchanged(scene, solver):
     assert _errors(res.transform, T)[1] < 0.02
 
 
-@pytest.mark.parametrize("solver, key", [("legacy", "refine"), ("usac", "usac_refine")])
-def test_refinement_does_not_hurt(scene, solver, key):
+def test_refinement_does_not_hurt(scene):
     world, pixels, K, T = scene
     rng = np.random.default_rng(1)
     idx = rng.choice(len(world), 300, replace=False)
     pix = pixels[idx] + rng.normal(0, 1.0, (300, 2))
     cfg = get_config("compact").pnp
-    cfg.solver = solver
     errors = {}
     for refine in (False, True):
-        setattr(cfg, key, refine)
+        cfg.usac_refine = refine
         errors[refine] = _errors(solve_pnp(pix, world[idx], K, cfg).transform, T)[1]
     assert errors[True] <= errors[False] + 1e-3
 
@@ -111,8 +109,6 @@ def test_matches_without_a_pose_get_the_verdict_not_a_pose(scene):
     )
     assert not res.success and res.reason.startswith(NO_RELIABLE_POSE) and "inliers" in res.reason
     assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
-    cfg.solver = "legacy"  # the old solver returned a pose for them
-    assert solve_pnp(rng.uniform([0, 0], [640, 480], (300, 2)), world[rng.choice(len(world), 300)], K, cfg).success
 
 
 def test_covariance_matches_the_spread_of_estimates(scene):
@@ -163,16 +159,12 @@ def test_too_few_or_degenerate_correspondences_fail_with_reason(scene):
     res = solve_pnp(pixels[:3], world[:3], K, cfg)
     assert not res.success and res.reason.startswith(f"{NO_RELIABLE_POSE}: 3 matches")
     assert np.array_equal(res.transform, np.eye(4)) and np.isnan(res.covariance).all()
-    cfg.solver = "legacy"
-    res = solve_pnp(pixels[:3], world[:3], K, cfg)
-    assert not res.success and "3 correspondences" in res.reason
-    cfg.solver = "usac"
     rng = np.random.default_rng(4)
     junk = solve_pnp(rng.uniform(0, 640, (50, 2)), rng.normal(0, 1, (50, 3)) + [0, 0, 3], K, cfg)
     assert junk.num_inliers < 25
-    cfg.method = "P5P"
-    with pytest.raises(ValueError, match="pnp.method"):
+    cfg.usac_score = "lmeds"
+    with pytest.raises(ValueError, match="pnp.usac_score"):
         solve_pnp(pixels[:10], world[:10], K, cfg)
-    cfg.method, cfg.solver = "P3P", "ransac"
+    cfg.usac_score, cfg.solver = "msac", "ransac"
     with pytest.raises(ValueError, match="pnp.solver must be one of"):
         solve_pnp(pixels[:10], world[:10], K, cfg)

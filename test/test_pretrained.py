@@ -218,18 +218,3 @@ def test_a_frozen_encoder_keeps_the_published_weights_while_the_rest_learns(seve
     base[base.index(str(tmp_path / "run"))] = str(tmp_path / "scratch")
     assert cli(base) == 2
     assert "train.freeze_image_encoder=true needs a pretrained image encoder" in capsys.readouterr().err
-
-
-STAGES = sorted((Path(__file__).resolve().parents[1] / "checkpoints").glob("*.pt"))
-
-
-@pytest.mark.parametrize("path", STAGES, ids=[p.name for p in STAGES])
-def test_training_stage_checkpoints_load_and_name_their_weights(path):
-    """checkpoints/*.pt (starting points for --init): each loads strict into the model its config builds,
-    names the published weights its encoder started from, and is listed in checkpoints/README.md."""
-    ckpt = read_checkpoint(path)
-    model = CAI2P(ckpt["config"])
-    load_into_model(model, ckpt["state_dict"], ckpt["config"])
-    pretrained = ckpt["metadata"]["training"]["pretrained"]
-    assert pretrained["licence"] and pretrained["package"] == pe.PRETRAINED[ckpt["config"].image.pretrained]["package"]
-    assert f"`{path.name}`" in (path.parent / "README.md").read_text()

@@ -170,7 +170,7 @@ def test_early_verdict_on_unrelated_frames_is_a_failure_not_a_pose(shipped):
     assert res.num_correspondences > 0  # the matcher did match: the verdict judged its matches
 
 
-@pytest.mark.parametrize("solver", ["usac", "legacy"])
+@pytest.mark.parametrize("solver", ["usac", "usac_magsac"])
 def test_a_known_good_pair_registers_without_a_verdict(shipped, solver):
     """redkitchen 600 against the fragment of frames 625-649 (overlap 0.83): the RR criterion, RMSE < 10 cm."""
     pair = _bench_pair("redkitchen", "redkitchen/seq-01/000600/000625-025f")

@@ -14,15 +14,15 @@ look: a cross-scene number mixes both unless the pairs' geometry is matched (doc
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from ca_i2p_core.data.pairs import read_metadata, write_metadata  # noqa: E402
-from ca_i2p_core.figures import _plt, _save  # noqa: E402
-from ca_i2p_core.geometry import rotation_angle_deg  # noqa: E402
+from ca_i2p_core.data.pairs import read_metadata, write_metadata
+from ca_i2p_core.figures import cdf_figure
+from ca_i2p_core.geometry import rotation_angle_deg
+
+LABELS = {"rotation_deg": "rotation (deg)", "translation_m": "translation (m)", "overlap": "overlap"}
 
 
 def geometry(records: list[dict]) -> dict[str, np.ndarray]:
@@ -32,22 +32,6 @@ def geometry(records: list[dict]) -> dict[str, np.ndarray]:
         "translation_m": np.linalg.norm(T[:, :3, 3], axis=1),
         "overlap": np.array([float(r["overlap"]) for r in records]),
     }
-
-
-def cdf_figure(path: Path, named: dict[str, dict[str, np.ndarray]]) -> None:
-    """One panel per quantity, one cumulative curve per pairs file."""
-    fig, axes = _plt().subplots(1, 3, figsize=(12, 3.6), tight_layout=True)
-    labels = {"rotation_deg": "rotation (deg)", "translation_m": "translation (m)", "overlap": "overlap"}
-    for ax, (key, label) in zip(axes, labels.items(), strict=True):
-        for name, g in named.items():
-            v = np.sort(g[key])
-            ax.plot(v, np.arange(1, len(v) + 1) / len(v), label=name)
-        ax.set_xlabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("share of pairs")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("image camera against its fragment's frame, per pairs file")
-    _save(fig, path)
 
 
 def main() -> None:
@@ -78,7 +62,7 @@ def main() -> None:
             write_metadata(args.write, [r for r, k in zip(records, keep, strict=True) if k])
             print(f"wrote {int(keep.sum())} pairs to {args.write}")
     if args.figure:
-        cdf_figure(args.figure, named)
+        cdf_figure(args.figure, named, LABELS, "image camera against its fragment's frame, per pairs file")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 (and any PnP solvers asked for) in one run.
 
     ca-i2p bench [--checkpoint CKPT | --random-init [--config compact|paper] [--ablation Mk]]
-                 [--pairs META.pkl ... --data-root DIR] [--max-pairs N] [--solver usac legacy ...]
+                 [--pairs META.pkl ... --data-root DIR] [--max-pairs N] [--solver usac usac_magsac ...]
                  [--set SECTION.KEY=VALUE ...] [--runs 1] [--warmup 1] [--threads N] [--device cpu] [--json OUT]
 
 Weights: the shipped checkpoint unless ``--checkpoint`` names another; random weights only with
@@ -75,7 +75,7 @@ def add_arguments(p) -> None:
         "--solver",
         nargs="+",
         default=None,
-        help="PnP solvers to time side by side, e.g. usac legacy (default: the config's pnp.solver)",
+        help="PnP solvers to time side by side, e.g. usac usac_magsac (default: the config's pnp.solver)",
     )
     p.add_argument(
         "--set",

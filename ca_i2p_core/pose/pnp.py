@@ -9,8 +9,6 @@ Solvers (``pnp.solver``, numbers in ``PnPConfig``; measurements in docs/latency.
   ``min_inliers`` and ``min_inlier_ratio`` of the matches is reported as no reliable pose, not as a pose.
 - ``usac_magsac`` / ``usac_prosac`` / ``usac_accurate``: OpenCV's presets (same ordering, cap, budget and
   verdicts), for comparison.
-- ``legacy``: the solver before issue 11, kept for before/after comparisons: classic RANSAC over all
-  matches up to ``iterations``, then LM refinement (``refine``), no verdicts.
 
 The covariance is that of a left perturbation T <- Exp(delta) T of the cloud-to-camera pose with
 delta = (x, y, z, rx, ry, rz) (translation in metres, rotation vector in radians, camera frame):
@@ -27,15 +25,8 @@ import numpy as np
 
 from ca_i2p_core.geometry import make_pose
 
-PNP_METHODS = {
-    "P3P": cv2.SOLVEPNP_P3P,
-    "AP3P": cv2.SOLVEPNP_AP3P,
-    "EPNP": cv2.SOLVEPNP_EPNP,
-    "ITERATIVE": cv2.SOLVEPNP_ITERATIVE,
-    "SQPNP": cv2.SOLVEPNP_SQPNP,
-}
 USAC_PRESETS = {"usac_magsac": cv2.USAC_MAGSAC, "usac_prosac": cv2.USAC_PROSAC, "usac_accurate": cv2.USAC_ACCURATE}
-SOLVERS = ("usac", *USAC_PRESETS, "legacy")
+SOLVERS = ("usac", *USAC_PRESETS)
 USAC_SAMPLERS = {"prosac": cv2.SAMPLING_PROSAC, "uniform": cv2.SAMPLING_UNIFORM}
 USAC_SCORES = {"msac": cv2.SCORE_METHOD_MSAC, "magsac": cv2.SCORE_METHOD_MAGSAC}
 USAC_LOCAL_OPTIM = {
@@ -113,7 +104,6 @@ def check_config(cfg_pnp) -> None:
     """ValueError naming the pnp key whose value is not one of its choices."""
     for key, allowed in (
         ("solver", SOLVERS),
-        ("method", PNP_METHODS),
         ("usac_sampler", USAC_SAMPLERS),
         ("usac_score", USAC_SCORES),
         ("usac_local_optim", USAC_LOCAL_OPTIM),
@@ -167,27 +157,6 @@ def _inliers(pixels, points, K, rvec, tvec, threshold) -> np.ndarray:
     return np.linalg.norm(proj - pixels, axis=1) < threshold
 
 
-def _legacy(pixels, points, K, cfg_pnp):
-    """The solver before issue 11: (ok, rvec, tvec, mask)."""
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        points,
-        pixels,
-        K,
-        None,
-        iterationsCount=cfg_pnp.iterations,
-        reprojectionError=cfg_pnp.reprojection_error,
-        confidence=cfg_pnp.confidence,
-        flags=PNP_METHODS[cfg_pnp.method],
-    )
-    if not ok or inliers is None or len(inliers) < 4:
-        return False, None, None, None
-    mask = np.zeros(len(points), dtype=bool)
-    mask[inliers.reshape(-1)] = True
-    if cfg_pnp.refine:
-        rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
-    return True, rvec, tvec, mask
-
-
 def _ratio_base(inliers: np.ndarray, groups) -> int:
     """The match count the inlier ratio is taken of: all matches, or those of the source with the best ratio."""
     if groups is None:
@@ -212,7 +181,7 @@ def solve_pnp(
     pixels = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(points)
-    weak = "" if cfg_pnp.solver == "legacy" else weak_matches(n, scores, cfg_pnp, confident)
+    weak = weak_matches(n, scores, cfg_pnp, confident)
     if weak:
         return _failed(n, f"{NO_RELIABLE_POSE}: {weak}")
     if n < max(cfg_pnp.min_correspondences, 4):
@@ -220,25 +189,20 @@ def solve_pnp(
     # our own writable copy: OpenCV's USAC overload declares cameraMatrix input/output, refuses a read-only
     # K (a ROS message's) and may write to it
     K = np.array(K, dtype=np.float64, order="C")
-    if cfg_pnp.solver == "legacy":
-        ok, rvec, tvec, mask = _legacy(pixels, points, K, cfg_pnp)
-        if not ok:
-            return _failed(n, "PnP-RANSAC found no pose with at least 4 inliers")
-    else:
-        order = np.arange(n) if scores is None else np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-        order = order[: cfg_pnp.max_correspondences]
-        ok, rvec, tvec = _usac(pixels[order], points[order], K, cfg_pnp)
-        if not ok or rvec is None:
-            return _failed(n, f"{NO_RELIABLE_POSE}: PnP-RANSAC found no pose")
-        mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)  # all matches, past the cap too
-        needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * _ratio_base(mask, groups))))
-        if mask.sum() < needed:
-            return _failed(
-                n,
-                f"{NO_RELIABLE_POSE}: the best pose has {int(mask.sum())} inliers of {n} matches, "
-                f"fewer than {needed} (pnp.min_inliers, pnp.min_inlier_ratio)",
-            )
-        if cfg_pnp.usac_refine:
-            rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
+    order = np.arange(n) if scores is None else np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    order = order[: cfg_pnp.max_correspondences]
+    ok, rvec, tvec = _usac(pixels[order], points[order], K, cfg_pnp)
+    if not ok or rvec is None:
+        return _failed(n, f"{NO_RELIABLE_POSE}: PnP-RANSAC found no pose")
+    mask = _inliers(pixels, points, K, rvec, tvec, cfg_pnp.reprojection_error)  # all matches, past the cap too
+    needed = max(cfg_pnp.min_inliers, int(np.ceil(cfg_pnp.min_inlier_ratio * _ratio_base(mask, groups))))
+    if mask.sum() < needed:
+        return _failed(
+            n,
+            f"{NO_RELIABLE_POSE}: the best pose has {int(mask.sum())} inliers of {n} matches, "
+            f"fewer than {needed} (pnp.min_inliers, pnp.min_inlier_ratio)",
+        )
+    if cfg_pnp.usac_refine:
+        rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
     T = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
     return PnPResult(True, T, mask, pose_covariance(pixels[mask], points[mask], K, T))
