@@ -64,19 +64,26 @@ class RegistrationInputError(ValueError):
     """An argument of ``Registrar.register`` is not what it must be."""
 
 
-@dataclass
+def _empty(*shape, dtype=np.float64):
+    return field(default_factory=lambda: np.zeros(shape, dtype=dtype))
+
+
+@dataclass(kw_only=True)
 class RegistrationResult:
-    transform: np.ndarray  # (4, 4) T_cam_cloud; identity when success is False
+    """What one registration gives; built by keyword, a failure's arrays are empty."""
+
     success: bool
     reason: str  # "" on success, else why it failed
-    num_correspondences: int
-    num_inliers: int
-    pixels: np.ndarray  # (M, 2) full-resolution (u, v)
-    points: np.ndarray  # (M, 3) cloud frame
-    inliers: np.ndarray  # (M,) bool, PnP inliers
-    scores: np.ndarray  # (M,) fine matching scores
-    patch_pairs: np.ndarray  # (K, 2) coarse [image patch, node] pairs (for PIR)
-    covariance: np.ndarray  # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
+    transform: np.ndarray = field(default_factory=lambda: np.eye(4))  # (4, 4) T_cam_cloud; identity if failed
+    num_correspondences: int = 0
+    num_inliers: int = 0
+    pixels: np.ndarray = _empty(0, 2)  # (M, 2) full-resolution (u, v)
+    points: np.ndarray = _empty(0, 3)  # (M, 3) cloud frame
+    inliers: np.ndarray = _empty(0, dtype=bool)  # (M,) bool, PnP inliers
+    scores: np.ndarray = _empty(0)  # (M,) fine matching scores
+    patch_pairs: np.ndarray = _empty(0, 2, dtype=np.int64)  # (K, 2) coarse [image patch, node] pairs (for PIR)
+    # (6, 6) x y z rx ry rz (m, rad), left perturbation; NaN if unknown
+    covariance: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
     timings: dict = field(default_factory=dict)  # stage -> seconds
     dropped_points: int = 0  # non-finite input points removed
     used_points: int = 0  # points that went into the network
@@ -91,21 +98,12 @@ def _failed(
     reason: str, timings: dict, dropped: int = 0, used: int = 0, notes=(), mode: str = "global"
 ) -> RegistrationResult:
     return RegistrationResult(
-        np.eye(4),
-        False,
-        reason,
-        0,
-        0,
-        np.zeros((0, 2)),
-        np.zeros((0, 3)),
-        np.zeros(0, dtype=bool),
-        np.zeros(0),
-        np.zeros((0, 2), dtype=np.int64),
-        np.full((6, 6), np.nan),
-        timings,
-        dropped,
-        used,
-        list(notes),
+        success=False,
+        reason=reason,
+        timings=timings,
+        dropped_points=dropped,
+        used_points=used,
+        warnings=list(notes),
         mode=mode,
     )
 
