@@ -163,8 +163,8 @@ class _Collector:
         self.player = BagPlayer(self.node, bag_path, layout["topics"], IMAGE_TOPIC)
         self.published_at: dict[int, float] = {}
         self.poses: dict[int, Result] = {}
-        self.status_count, self.diag = 0, {}
-        self.recorded: list[tuple[str, int, object]] = [] if record else None
+        self.status_count, self.diag = 0, dict[str, str]()
+        self.recorded: list[tuple[str, int, object]] | None = [] if record else None
         self.node.create_subscription(PoseStamped, f"{NODE}/pose", self._on_pose, qos.POSE)
         self.node.create_subscription(String, f"{NODE}/status", self._on_status, qos.STATUS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.DIAGNOSTICS)
@@ -353,7 +353,7 @@ def run(args) -> int:
         odometry = OdometrySpec.parse(args.odometry).odometry(truth) if args.odometry else None
         if args.direct:
             results, played, failed, outcomes = run_direct(source.path, layout, params, initial, odometry)
-            recorded, how, diag = [], "direct (no DDS)", {}
+            recorded, how, diag = list[tuple[str, int, object]](), "direct (no DDS)", dict[str, str]()
         else:
             bag, layout, node_params = _with_odometry(source.path, layout, node_params, odometry, params, scratch.name)
             results, played, failed, recorded, diag = run_dds(bag, layout, node_params, args, initial, set(truth))

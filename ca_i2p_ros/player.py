@@ -88,7 +88,8 @@ class BagPlayer:
         messages (so the caller's subscriptions keep being served)."""
         played = Played(counts={t: 0 for t in self.topics})
         wait = spin or time.sleep
-        start_wall, start_bag, pending_image = None, None, None
+        start_wall: float | None = None
+        start_bag, pending_image = 0, None
         messages = self.bag.messages(self.topics, decode=False)
         current = next(messages, None)
         while current is not None:
