@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from ca_i2p.bag_samples import SampleSync
 from ca_i2p.cli import main as ca_i2p
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.config import BagConfig
+from ca_i2p_core.config import BagConfig, DataConfig
 from ca_i2p_core.data import SevenScenes
 from ca_i2p_core.data.build_pairs import BuildOptions, build
 from ca_i2p_core.units import NS_PER_S
@@ -37,7 +37,7 @@ from msg_tools.topics import (
     MAP_TOPIC,
     TOPIC_TYPES,
 )
-from msg_tools.typestore import stamp_to_ns
+from msg_tools.typestore import deserialize, stamp_to_ns
 
 CFG = BagConfig()
 
@@ -333,8 +333,30 @@ def test_bag_info_prints_topics_types_counts(bags, capsys):
     assert "sensor_msgs/msg/Image | Count: 2" in out and "Duration:          0.666666667s" in out
 
 
+def _assert_same_content(fresh: Path, committed: Path) -> None:
+    """The same messages at the same times: images and camera_info byte for byte; poses and clouds up to
+    the last bits of float arithmetic, which differ between CPUs (a fused cloud may gain or lose a point
+    on a voxel boundary)."""
+    with BagReader(fresh) as a, BagReader(committed) as b:
+        pairs = list(zip(a.messages(decode=False), b.messages(decode=False), strict=True))
+    for m, n in pairs:
+        assert (m.topic, m.log_time_ns) == (n.topic, n.log_time_ns), "run `make bags` and commit"
+        x, y = deserialize(bytes(m.msg), m.msgtype), deserialize(bytes(n.msg), n.msgtype)
+        if m.topic == CLOUD_TOPIC:
+            p, q = cloud_to_numpy(x).points, cloud_to_numpy(y).points
+            assert abs(len(p) - len(q)) <= 0.001 * len(q), "run `make bags` and commit"
+            # a voxel that gains or loses a depth point moves its mean, by less than the voxel
+            d = cKDTree(q).query(p)[0]
+            assert np.mean(d > 1e-5) < 0.02 and d.max() < DataConfig().fragment_voxel, "run `make bags` and commit"
+        elif m.topic == GT_TOPIC:
+            np.testing.assert_allclose(pose_to_matrix(x.pose), pose_to_matrix(y.pose), atol=1e-9)
+        else:
+            assert bytes(m.msg) == bytes(n.msg), f"{m.topic} differs: run `make bags` and commit"
+
+
 def test_committed_sample_bags_are_current(sevenscenes_root, tmp_path):
-    """bags/ is what `make bags` makes today: the pairs bag byte for byte, the map bag by content."""
+    """bags/ is what `make bags` makes today: the pairs bag message by message, the map bag against the
+    dataset."""
     committed = Path(__file__).resolve().parents[1] / "bags"
     fresh = convert(
         seven(
@@ -349,9 +371,7 @@ def test_committed_sample_bags_are_current(sevenscenes_root, tmp_path):
         ),
         progress=False,
     )
-    assert (Path(fresh["bag"]) / "redkitchen_pairs.mcap").read_bytes() == (
-        committed / "redkitchen_pairs" / "redkitchen_pairs.mcap"
-    ).read_bytes(), "run `make bags` and commit"
+    _assert_same_content(Path(fresh["bag"]), committed / "redkitchen_pairs")
     assert sum(p.stat().st_size for p in committed.rglob("*") if p.is_file()) < 20e6
     seq = SevenScenes(sevenscenes_root, "redkitchen", "seq-01", calibration=SAMPLE_CALIBRATION)
     samples = list(SampleSync(committed / "redkitchen_map", depth_topic=DEPTH_TOPIC))
