@@ -236,9 +236,10 @@ class Registrar:
             points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
         return points.astype(np.float32), int((~finite).sum())
 
-    def _prepare(self, image, K, points, timings, max_points=None, fit: bool = False):
-        """Checked arguments and the network's inputs; ``fit``: a large image (and K) downscaled first, its
-        (x, y) scale returned (None when the image is used as it is)."""
+    def prepare(self, image, K, points, timings, max_points=None, fit: bool = False):
+        """Checked arguments and the network's inputs, as ``register`` builds them (evaluation reads them
+        too); ``fit``: a large image (and K) downscaled first, its (x, y) scale returned (None when the
+        image is used as it is)."""
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
@@ -325,7 +326,7 @@ class Registrar:
         """CA-I2P's matches of ``points`` (``network``) and ``looks`` (appearance matches, or None) in one
         PnP, checked against the prior; stage times added to ``timings``."""
         mode = "global" if checked is None else "prior"
-        K, points, dropped, notes, inputs, scale = self._prepare(image, K, points, timings, max_points, fit=True)
+        K, points, dropped, notes, inputs, scale = self.prepare(image, K, points, timings, max_points, fit=True)
 
         def failed(reason: str) -> RegistrationResult:
             timings["total"] = time.perf_counter() - start
@@ -442,39 +443,6 @@ class Registrar:
             f"{PRIOR_REASON}: the PnP pose disagrees with the prior (Mahalanobis distance {distance:.1f} > "
             f"{limit:.1f}, the chi-square {self.cfg.prior.max_mahalanobis_quantile:g} quantile of 6 dof)",
         )
-
-    def coarse_features(self, image, K, points) -> tuple[np.ndarray, np.ndarray]:
-        """L2-normalised coarse features: image patches (P, d) and valid point nodes (Nv, d)."""
-        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
-        if inputs is None:
-            raise RegistrationInputError("points: no finite points to compute features of")
-        with torch.inference_mode():
-            out = self.model(inputs)
-        valid = inputs["node_valid"]
-        return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
-
-    def patch_overlap(self, image, K, points, depth, cloud_to_image) -> np.ndarray:
-        """Ground-truth overlap (P, Nn) of the patches ``register`` builds for these inputs (evaluation
-        only: it needs depth and the true pose). ``res.patch_pairs`` index it; PIR counts overlap > 0."""
-        from ca_i2p_core.data.ground_truth import correspondences
-        from ca_i2p_core.ops.patches import patch_overlaps, pyramid_grids
-
-        _, points, _, _, inputs, _ = self._prepare(image, K, points, {})
-        if inputs is None:
-            t = self.cfg.transformer
-            return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))
-        d, stride = self.cfg.data, self.cfg.matching.patch_pixel_stride
-        pixels, idx = correspondences(
-            np.asarray(depth),
-            np.asarray(K, dtype=np.float64),
-            points,
-            np.asarray(cloud_to_image, dtype=np.float64),
-            d.gt_dist_3d,
-            d.gt_dist_2d,
-            stride,
-        )
-        o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
-        return torch.minimum(o2d, o3d).numpy()
 
 
 SOURCES = ("ca_i2p", "appearance")  # RegistrationResult.inliers_by_source keys

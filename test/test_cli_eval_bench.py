@@ -73,7 +73,8 @@ def test_eval_table_json_and_figures(setup, capsys):
     assert meta["metrics"]["eval"]["mean"] == report["mean"] and meta["metrics"]["eval"]["data"]["pairs"] == 2
     assert (tmp / "shipped.pt").stat().st_size < 0.6 * setup["ckpt"].stat().st_size
     assert report["overrides"] == ["gos.readout=mutual_argmax", "pnp.usac_max_iterations=2000"]
-    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.usac_max_iterations == 2000  # shipped with the measured values
+    # shipped with the values it was measured with
+    assert cfg.gos.readout == "mutual_argmax" and cfg.pnp.usac_max_iterations == 2000
 
 
 @pytest.mark.parametrize(

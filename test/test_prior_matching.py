@@ -19,6 +19,7 @@ from ca_i2p_core.metrics.registration import registration_rmse
 from ca_i2p_core.pose.pnp import reprojection_jacobian, solve_pnp
 from ca_i2p_core.pose.prior import mahalanobis, max_mahalanobis, pose_error, prior_gate
 from ca_i2p_core.registrar import PRIOR_STAGE, STAGES, Registrar, RegistrationInputError
+from ca_i2p_core.training.evaluation import patch_overlap
 
 PAIR_ID = "redkitchen/seq-01/000600/000625-025f"
 
@@ -51,7 +52,7 @@ def pair():
 
 @pytest.fixture(scope="module")
 def overlap(shipped, pair):
-    return shipped.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+    return patch_overlap(shipped, pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
 
 
 def _gate(reg, pair, prior, cov):

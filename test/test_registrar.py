@@ -15,6 +15,7 @@ from ca_i2p_core.metrics.registration import registration_rmse
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.pose.pnp import NO_RELIABLE_POSE
 from ca_i2p_core.registrar import STAGES, Registrar, RegistrationInputError
+from ca_i2p_core.training.evaluation import coarse_features, patch_overlap
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +55,8 @@ def test_from_checkpoint_without_a_shipped_one_warns(recwarn):
 
 def test_gray_and_rgb_images_register_the_same(registrar, pair):
     gray = np.round(pair.image.astype(np.float64) @ [0.2125, 0.7154, 0.0721]).clip(0, 255).astype(np.uint8)
-    a = registrar.coarse_features(gray, pair.K, pair.points)[0]
-    b = registrar.coarse_features(np.repeat(gray[..., None], 3, axis=2), pair.K, pair.points)[0]
+    a = coarse_features(registrar, gray, pair.K, pair.points)[0]
+    b = coarse_features(registrar, np.repeat(gray[..., None], 3, axis=2), pair.K, pair.points)[0]
     np.testing.assert_allclose(a, b, atol=1e-5)
 
 
@@ -138,15 +139,15 @@ def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path):
 
 def test_patch_overlap_for_pir(registrar, pair):
     res = registrar.register(pair.image, pair.K, pair.points)
-    overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+    overlap = patch_overlap(registrar, pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
     assert overlap.shape[0] == 1008 and overlap.min() >= 0 and overlap.max() <= 1
     assert (overlap > 0).sum() > 500  # this pair overlaps almost fully
     assert res.patch_pairs.shape[1] == 2 and res.patch_pairs[:, 1].max() < overlap.shape[1]
-    again = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+    again = patch_overlap(registrar, pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
     np.testing.assert_array_equal(again, overlap)  # deterministic: the same patches each call
     shifted = pair.cloud_to_image.copy()
     shifted[0, 3] += 0.5  # a wrong pose overlaps much less
-    moved = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, shifted)
+    moved = patch_overlap(registrar, pair.image, pair.K, pair.points, pair.depth, shifted)
     assert (moved > 0.3).sum() < 0.5 * (overlap > 0.3).sum()
 
 

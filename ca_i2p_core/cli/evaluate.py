@@ -90,8 +90,9 @@ def write_overlays(outcomes: list, folder: Path, threshold: float, limit: int) -
 
 def write_tsne(registrar, pair, folder: Path) -> float:
     from ca_i2p_core.figures import tsne_figure
+    from ca_i2p_core.training.evaluation import coarse_features
 
-    image_feats, point_feats = registrar.coarse_features(pair.image, pair.K, pair.points)
+    image_feats, point_feats = coarse_features(registrar, pair.image, pair.K, pair.points)
     return tsne_figure(
         folder / f"tsne_{_safe_name(pair.pair_id)}.png", image_feats, point_feats, title="coarse features"
     )

@@ -6,16 +6,50 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ca_i2p_core.data import Pair, load_pair
+from ca_i2p_core.data.ground_truth import correspondences
 from ca_i2p_core.metrics import aggregate, evaluate_pair, median_p90
+from ca_i2p_core.model.inputs import inputs_to
+from ca_i2p_core.ops.patches import patch_overlaps, pyramid_grids
+from ca_i2p_core.registrar import Registrar, RegistrationInputError, RegistrationResult
 
-if TYPE_CHECKING:
-    from ca_i2p_core.registrar import RegistrationResult
+
+def coarse_features(registrar: Registrar, image, K, points) -> tuple[np.ndarray, np.ndarray]:
+    """L2-normalised coarse features of the inputs ``register`` builds: image patches (P, d) and valid point
+    nodes (Nv, d) (the t-SNE figure of ``ca-i2p eval --figures``)."""
+    _, points, _, _, inputs, _ = registrar.prepare(image, K, points, {})
+    if inputs is None:
+        raise RegistrationInputError("points: no finite points to compute features of")
+    with torch.inference_mode():
+        out = registrar.model(inputs)
+    valid = inputs["node_valid"]
+    return out["patch_feats"].cpu().numpy(), out["node_feats"][valid].cpu().numpy()
+
+
+def patch_overlap(registrar: Registrar, image, K, points, depth, cloud_to_image) -> np.ndarray:
+    """Ground-truth overlap (P, Nn) of the patches ``register`` builds for these inputs (it needs depth and
+    the true pose). ``res.patch_pairs`` index it; PIR counts overlap > 0."""
+    _, points, _, _, inputs, _ = registrar.prepare(image, K, points, {})
+    if inputs is None:
+        t = registrar.cfg.transformer
+        return np.zeros((sum(h * w for h, w in pyramid_grids(t.token_grid, t.pyramid_levels)), 0))
+    d, stride = registrar.cfg.data, registrar.cfg.matching.patch_pixel_stride
+    pixels, idx = correspondences(
+        np.asarray(depth),
+        np.asarray(K, dtype=np.float64),
+        points,
+        np.asarray(cloud_to_image, dtype=np.float64),
+        d.gt_dist_3d,
+        d.gt_dist_2d,
+        stride,
+    )
+    o2d, o3d = patch_overlaps(inputs_to(inputs, "cpu"), pixels, idx, np.asarray(depth), stride)
+    return torch.minimum(o2d, o3d).numpy()
 
 
 @dataclass
@@ -101,7 +135,7 @@ def evaluate_records(
             result = registrar.register(pair.image, pair.K, pair.points, keyframes=keyframes, sources="both")
         latency = time.perf_counter() - start
         # PIR needs the ground-truth overlap of the very patches register() built (evaluation only: uses depth)
-        overlap = registrar.patch_overlap(pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
+        overlap = patch_overlap(registrar, pair.image, pair.K, pair.points, pair.depth, pair.cloud_to_image)
         metrics = evaluate_pair(
             result.pixels,
             result.points,
