@@ -68,7 +68,7 @@ $(XS_META)/apt0.pkl: | $(STAMP)
 # ROOM_near: the pairs of a room whose geometry lies within the redkitchen training pairs' (rotation and
 # translation of image camera against fragment at most their 90th percentile, overlap at least their 10th;
 # `python tools/pair_geometry.py`): the other rooms' pairs are much wider apart, so a cross-scene number
-# on all of them mixes a new room with a harder task (docs/results.md, eighth session).
+# on all of them mixes a new room with a harder task (docs/results.md, "Cross-scene protocol").
 NEAR     := --max-rotation-deg 25 --max-translation-m 1.0 --min-overlap 0.5
 $(XS_META)/%_near.pkl: $(XS_META)/%.pkl
 	$(VPY) tools/pair_geometry.py $< $(NEAR) --write $@

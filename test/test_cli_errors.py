@@ -1,5 +1,5 @@
 """Bad input to the CLIs exits 2 with a message that names the file and what was expected, never a
-traceback (issue 13, item 9). Real files: the shipped bench pairs."""
+traceback. Real files: the shipped bench pairs."""
 
 from __future__ import annotations
 

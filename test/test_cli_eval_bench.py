@@ -15,7 +15,7 @@ from ca_i2p_core.figures import mmd
 from ca_i2p_core.model import CAI2P
 from ca_i2p_core.registrar import STAGES
 
-ISSUE_STAGES = STAGES[1:-1]  # the model's and PnP's stages (prepare and total are not per-stage rows)
+MODEL_STAGES = STAGES[1:-1]  # the model's and PnP's stages (prepare and total are not per-stage rows)
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +155,7 @@ def test_bench_pairs_json_schema(setup, capsys):
     for name, run in d["runs"].items():
         assert run["solver"] == name.split("/")[1] and run["gos"] == name.startswith("gos/")
         assert 0 < run["total_s"]["median"] <= run["total_s"]["p90"]
-        assert set(ISSUE_STAGES) <= set(run["stages"])
+        assert set(MODEL_STAGES) <= set(run["stages"])
         assert all(0 <= s["median"] <= s["p90"] for s in run["stages"].values())
         assert 0 <= run["RR"] <= 100 and set(run["RR_per_scene"]) == {"redkitchen"}
         assert len(run["per_pair"]) == 2 and run["registered"] == sum(p["success"] for p in run["per_pair"])

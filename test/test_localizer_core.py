@@ -110,7 +110,7 @@ def test_initial_pose_replaces_the_prior(registrar, samples):
 def test_a_pose_no_camera_could_reach_is_not_published(registrar, samples):
     """Two real views of the map a few tens of cm apart, the second stamped 1 ms after the first: the
     registration is right, but no camera moves that fast, so it is refused and the state is lost
-    (issue 13, the plausibility gate); with the true time between them it is published. Global matching:
+    (the plausibility gate); with the true time between them it is published. Global matching:
     with the prior in matching, the gate around the last pose already refuses such a view."""
     core = _core(registrar, samples, prior_matching=False)
     first, _ = _first_good(core, samples)
@@ -132,7 +132,7 @@ def test_a_pose_no_camera_could_reach_is_not_published(registrar, samples):
     assert core.process(_frame(later)).success  # its own stamp: plausible
 
 
-# --- tracking: the prior in matching (issue 14) ---------------------------------------------------------
+# --- tracking: the prior in matching ---------------------------------------------------------------------
 def test_tracking_matches_with_the_prior_and_each_pose_is_right(registrar, samples):
     core = _core(registrar, samples)
     s, first = _first_good(core, samples)

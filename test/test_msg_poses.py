@@ -102,7 +102,7 @@ def test_bad_camera_info():
         camera_info_to_model(msg)
     with pytest.raises(MessageError, match="width x height"):
         make_camera_info(CameraModel(geo.intrinsics(500, 500, 320, 240), 0, 480))
-    # distortions OpenCV cannot undo, or would undo into garbage (issue 13, item 3)
+    # distortions OpenCV cannot undo, or would undo into garbage
     for model, d, message in [
         ("foo", [0.1, 0.2], "distortion model 'foo' with non-zero coefficients"),
         ("plumb_bob", [0.1, np.nan, 0, 0, 0], "expected finite values"),

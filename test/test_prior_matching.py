@@ -1,4 +1,4 @@
-"""A prior pose in matching (issue 14): the gate, the agreement check, the unchanged global path, bad input.
+"""A prior pose in matching: the gate, the agreement check, the unchanged global path, bad input.
 
 Real pair: redkitchen 600 against the fragment of frames 625-649 (bench pairs), the shipped checkpoint. Priors
 are the ground truth perturbed by a seeded rigid motion; the covariance is in pose.prior's convention."""

@@ -188,7 +188,7 @@ def test_a_known_good_pair_registers_without_a_verdict(shipped, solver):
 @pytest.mark.parametrize("factor", [2.0, 6.25])  # 1280x960, and 4000x3000 (12 MP)
 def test_a_larger_image_of_the_same_view_gives_the_same_pose(shipped, factor):
     """The same frame upscaled with K to match: registered downscaled to data.max_image_size, the pose within
-    5 cm / 1 degree of the 640x480 one (issue 13, items 3 and 10), the matches in the large image's pixels."""
+    5 cm / 1 degree of the 640x480 one, the matches in the large image's pixels."""
     import cv2
 
     from ca_i2p_core.metrics.registration import rotation_translation_errors

@@ -118,7 +118,7 @@ def test_missing_bag_is_a_clear_error(tmp_path):
 
 
 def test_initial_pose_gt_seeds_the_prior_the_same_way_direct_and_over_dds(tmp_path):
-    """--initial-pose gt (issue 14): over DDS the replay waits until the node reports the prior from
+    """--initial-pose gt: over DDS the replay waits until the node reports the prior from
     /initialpose (or fails); both paths then give the same poses."""
     shipped_checkpoint()
     direct = _replay(tmp_path, "direct_gt", "--direct", "--initial-pose", "gt")
