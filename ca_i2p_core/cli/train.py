@@ -2,7 +2,7 @@
 
     ca-i2p train --config compact --ablation M8 --data-root PAIRS/data --metadata PAIRS/metadata/train.pkl \
         --val-metadata VAL/metadata/val.pkl --val-data-root VAL/data --out runs/compact_m8 --resume
-    torchrun --nproc_per_node 2 -m ca_i2p_core.cli train ... --device cuda       # DDP, nccl
+    torchrun --nproc_per_node 2 -m ca_i2p train ... --device cuda       # DDP, nccl
     ca-i2p train ... --pretrained xfeat     # image encoder from published weights (docs/pretrained_encoders.md)
 """
 

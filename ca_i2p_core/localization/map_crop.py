@@ -3,7 +3,7 @@
 Around a prior pose the map is cropped to the camera frustum (widened by a margin for the prior's
 error) and a range. Without a prior the whole map is used. Either way the registrar then subsamples
 to the point budget (the one place that does). The localizer crops through ``map_index.MapIndex``;
-``crop_map`` is the brute-force definition it must equal (tests, ``tools/bench_map_crop.py``).
+``crop_map`` is the brute-force definition it must equal (tests, ``ca-i2p bench map-crop``).
 """
 
 from __future__ import annotations
