@@ -308,7 +308,7 @@ _warned_at: dict[str, float] = {}  # expected warning -> when the test saw it (a
 
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_input_is_reported_and_the_next_good_frame_is_processed(env, case):
-    from ca_i2p_ros.localizer import WARN_THROTTLE_S
+    from ca_i2p_core.localization.warn_throttle import WARN_THROTTLE_S
 
     make, expected, outcome = BAD[case]
     if expected in _warned_at:  # the same warning within the window would be throttled, by design

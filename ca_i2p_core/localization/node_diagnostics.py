@@ -3,7 +3,8 @@
 ``FrameStats`` holds what the node's threads count (frames by fate, input rates, latencies, registration
 stage times, the last outcome); ``diagnostics_values`` turns a snapshot of it and the core's state into the
 key/values; ``Unpaired`` says why images are dropped unpaired; ``level_and_message`` chooses the status
-level and the one-line message. The node only wraps the result in a DiagnosticStatus.
+level and the one-line message; ``report`` does all of it for one diagnostics period. The node only wraps
+the result in a DiagnosticStatus.
 """
 
 from __future__ import annotations
@@ -270,3 +271,30 @@ def level_and_message(
     if stopped:
         level, message = Level.ERROR, "; ".join(stopped)
     return level, message
+
+
+@dataclass(frozen=True)
+class Report:
+    level: Level
+    message: str
+    values: dict[str, str]
+    warning: tuple[str, str] | None  # (throttle key, text) for the log: images dropped unpaired
+
+
+def report(
+    core: LocalizerCore,
+    p: LocalizerParams,
+    snap: StatsSnapshot,
+    sync: ApproximateSync,
+    unpaired: Unpaired,
+    map_stats: MapStats | None,
+    active: bool,
+    workers: Sequence[threading.Thread],
+) -> Report:
+    """One period's diagnostics: values, level and message (``unpaired`` remembers what it has reported)."""
+    values = diagnostics_values(core, p, snap, sync.unsynced, map_stats, active)
+    found = unpaired.since_last(sync, p.sync_slop_s)
+    stale_s = stale_age(snap.input_age_s, p.input_timeout_s)
+    why = "" if found is None else found.text
+    level, message = level_and_message(core.state, values.get("search"), stale_s, active, why, stopped_workers(workers))
+    return Report(level, message, values, None if found is None else (found.key, found.warning))
