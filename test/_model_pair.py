@@ -1,5 +1,5 @@
 """One real 7-Scenes pair for the model tests: image of frame 0 against the fragment fused from
-frames 25-49 (overlap ~0.93), built once per test session with the data layer's build-pairs."""
+frames 25-49 (overlap ~0.93), built once per pytest run with the data layer's build-pairs."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Issue 13's hostile cases against a real node over DDS (scan mode, bags/redkitchen_pairs frames).
+"""Hostile cases against a real node over DDS (scan mode, bags/redkitchen_pairs frames).
 
-Case numbers are the issue's; docs/reliability.md maps every case to its test (some live with the
+docs/reliability.md maps every case to its test (some live with the
 part they exercise: lifecycle, bags, CLIs, training). Faults that no message can cause (an exception of
 another type inside one frame, the worker thread dying) are injected into a node run in this process.
 """

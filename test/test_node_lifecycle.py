@@ -236,8 +236,7 @@ def test_unconfigured_then_configure_advertises_but_does_not_subscribe(unconfigu
 
 def test_an_invalid_transition_is_refused_and_the_node_lives_on(unconfigured):
     """Activate from unconfigured, by id (rclpy 7.1.6 raises out of its executor for this: ros2/rclpy#1209)
-    and by label: both answered false, the state unchanged, and a valid transition still works (issue 13,
-    item 2)."""
+    and by label: both answered false, the state unchanged, and a valid transition still works."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
 
@@ -284,7 +283,7 @@ def test_initial_pose_sets_the_prior(active):
 
 def test_set_pose_sets_the_prior_with_its_covariance(active):
     """~/set_pose (robot_localization's topic) replaces the prior like /initialpose, and the covariance it
-    carries is the prior's (issue 12)."""
+    carries is the prior's."""
     env = active
     diag = _initial_pose(env, env["frames"][1], topic="set_pose", sigma_m=0.3)
     assert diag["prior_position_sigma_m"] == "0.300", diag
@@ -346,7 +345,7 @@ def test_deactivate_unsubscribes_and_cleanup_unconfigures(active):
 
 def test_configure_fails_cleanly_without_the_device(tmp_path):
     """device:=cuda on a CPU-only torch: configure fails with the reason, the plain node exits with code 1,
-    no traceback (issue 12, lifecycle)."""
+    no traceback."""
     import torch
 
     if torch.cuda.is_available():
@@ -360,7 +359,7 @@ def test_configure_fails_cleanly_without_the_device(tmp_path):
 
 def test_an_error_in_a_transition_goes_back_to_unconfigured(tmp_path, monkeypatch):
     """A transition callback that raises ends in on_error, which releases everything and returns to
-    unconfigured, from where the node configures again (issue 12, lifecycle). In this process: the
+    unconfigured, from where the node configures again. In this process: the
     failure is injected into activation."""
     import rclpy
     from rclpy.context import Context
@@ -387,7 +386,7 @@ def test_an_error_in_a_transition_goes_back_to_unconfigured(tmp_path, monkeypatc
 
 
 def test_map_path_is_loaded_and_indexed_without_a_map_topic(tmp_path):
-    """map_path (issue 15): a map file is read and indexed on the worker at configure, its size and
+    """map_path: a map file is read and indexed on the worker at configure, its size and
     timings in /diagnostics, with nothing on the map topic."""
     import numpy as np
 

@@ -421,7 +421,7 @@ def test_reset_returns_to_not_initialized(env):
 
 def test_resets_during_frames_keep_the_accounting_exact(env):
     """Frames sent and reset at once (queued, being registered or done): every frame ends in one counter;
-    received = localized + failed + dropped + unsynced + reset_discarded (issue 13, item 5)."""
+    received = localized + failed + dropped + unsynced + reset_discarded."""
     from std_srvs.srv import Trigger
 
     peer = env["peer"]
@@ -681,7 +681,7 @@ def test_scan_mode_poses_are_moved_into_the_map_frame_they_claim(tmp_path):
 
 def test_stamps_going_back_clear_the_tracking_state(fresh):
     """A bag played again (stamps 5 s back): the TF buffer and the tracker are cleared with a warning, as
-    tf2 does on a time jump, and the frame is processed from not_initialized (issue 12, time)."""
+    tf2 does on a time jump, and the frame is processed from not_initialized."""
     shipped_checkpoint()
     env = fresh
     stamp, diag = _good_frame(env)
@@ -699,7 +699,7 @@ def test_stamps_going_back_clear_the_tracking_state(fresh):
 def test_initial_pose_parameters_set_the_prior_at_activation(tmp_path):
     """set_initial_pose with initial_pose.* (amcl's parameters): the pose of base_frame, here a bare camera
     (tf_mode map_camera, no base -> camera), so base_frame is the camera's REP-103 body frame; applied
-    once the first image names the camera frame, with the parameters' spread (issue 12, inputs)."""
+    once the first image names the camera frame, with the parameters' spread."""
     env = _start(
         tmp_path,
         input_timeout_s=0.0,

@@ -56,7 +56,7 @@ def overlap(shipped, pair):
 
 
 def _gate(reg, pair, prior, cov):
-    _, _, _, _, inputs, _ = reg._prepare(pair.image, pair.K, pair.points, {}, fit=True)
+    _, _, _, _, inputs, _ = reg.prepare(pair.image, pair.K, pair.points, {}, fit=True)
     return prior_gate(inputs, prior, cov, reg.cfg.prior), inputs["node_valid"].numpy()
 
 
@@ -133,7 +133,7 @@ def test_without_a_prior_the_result_is_the_global_pipeline_bit_for_bit(shipped, 
     """register() without a prior = the pipeline of the pieces as they ran before priors existed."""
     res = shipped.register(pair.image, pair.K, pair.points)
     assert res.success and res.mode == "global" and set(res.timings) == set(STAGES)
-    K, _, _, _, inputs, _ = shipped._prepare(pair.image, pair.K, pair.points, {}, fit=True)
+    K, _, _, _, inputs, _ = shipped.prepare(pair.image, pair.K, pair.points, {}, fit=True)
     with torch.inference_mode():
         out = shipped.model(inputs)
         pairs, scores = coarse_match(out["patch_feats"], out["node_feats"], inputs["node_valid"], shipped.cfg)
