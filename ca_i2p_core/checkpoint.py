@@ -150,6 +150,8 @@ def config_differences(a: Config, b: Config) -> list[str]:
     return out
 
 
+APPEARANCE_PREFIX = "point_backbone.appearance."  # point.appearance_input's branch
+
 # Sections that decide the network's shape (matching / pose / metric values may differ freely)
 ARCHITECTURE_SECTIONS = ("image", "point", "transformer", "caa")
 
@@ -174,7 +176,8 @@ def load_into_model(
     """Load weights strictly; a config or shape mismatch raises CheckpointError naming the differences.
 
     ``drop_modules``: a model without some of the checkpoint's CAA modules (an ablation row below it, e.g.
-    M1 from M8) takes every other weight; the dropped modules' weights are left out."""
+    M1 from M8) takes every other weight; the dropped modules' weights are left out. A model with
+    ``point.appearance_input`` takes a checkpoint without it, its appearance branch as initialised."""
     if model_cfg is not None and drop_modules:
         dropped = dropped_modules(ckpt_cfg, model_cfg)
         prefixes = tuple(p for m in dropped for p in MODULE_PREFIXES[m])
@@ -182,8 +185,10 @@ def load_into_model(
         ckpt_cfg = Config.from_dict(
             {**ckpt_cfg.to_dict(), "caa": {**ckpt_cfg.to_dict()["caa"], **{m: False for m in dropped}}}
         )
+    gains_appearance = bool(model_cfg and model_cfg.point.appearance_input and not ckpt_cfg.point.appearance_input)
     if model_cfg is not None:
         diffs = [d for d in config_differences(ckpt_cfg, model_cfg) if d.split(".")[0] in ARCHITECTURE_SECTIONS]
+        diffs = [d for d in diffs if not (gains_appearance and d.startswith("point.appearance_input:"))]
         if diffs:
             raise CheckpointError(
                 f"{source} was trained with another architecture than this model "
@@ -191,6 +196,8 @@ def load_into_model(
                 + (f"; ... {len(diffs) - 8} more" if len(diffs) > 8 else "")
             )
     own = model.state_dict()
+    if gains_appearance:  # the new branch keeps its initial (zero) output
+        state_dict = {**{k: v for k, v in own.items() if k.startswith(APPEARANCE_PREFIX)}, **state_dict}
     missing = sorted(set(own) - set(state_dict))
     unexpected = sorted(set(state_dict) - set(own))
     shapes = [

@@ -123,6 +123,10 @@ class PointBackboneConfig:
     norm_groups: int = 32
     min_group_channels: int = 8
     leaky_slope: float = 0.1
+    # lifted XFeat descriptors (appearance/point_descriptors.py) into the point branch beside the geometry;
+    # off until it measures better (docs/training.md). A checkpoint without it loads, the branch at zero
+    appearance_input: bool = False
+    appearance_dim: int = 64  # XFeat's descriptor size
 
 
 @dataclass
@@ -255,6 +259,10 @@ class AppearanceConfig:
     crop_max_range_m: float = 6.0  # ... up to this depth (the data's max_depth)
     vlad_clusters: int = 64  # site vocabulary of the VLAD global descriptor (k-means over keyframe descriptors)
     vlad_seed: int = 0
+    # point descriptors (appearance/point_descriptors.py): a point takes the mean XFeat descriptor of the pixels
+    # it projects to in the views that see it; seen = its depth there within this of the view's depth image
+    lift_depth_tolerance_m: float = 0.05  # 2.5 x the fused cloud's 2 cm grid; a point behind a surface is 10+ cm off
+    lift_max_views: int = 5  # views a fragment's points are lifted from (evenly spread over its frames)
 
 
 @dataclass

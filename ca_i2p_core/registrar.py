@@ -228,18 +228,23 @@ class Registrar:
         cap = self.cfg.data.max_points
         return min(cap, max_points) if max_points and max_points > 0 else cap
 
-    def _clean_points(self, points: np.ndarray, max_points: int | None) -> tuple[np.ndarray, int]:
+    def _clean_points(
+        self, points: np.ndarray, max_points: int | None, appearance=None
+    ) -> tuple[np.ndarray, int, tuple | None]:
+        """The finite points under the point budget, their count dropped, and their lifted descriptors."""
         finite = np.isfinite(points).all(1)
-        points = points[finite]
+        rows = np.flatnonzero(finite)
         cap = self.point_budget(max_points)
-        if len(points) > cap:
-            points = points[random_subset(len(points), cap, SUBSAMPLE_SEED)]
-        return points.astype(np.float32), int((~finite).sum())
+        if len(rows) > cap:
+            rows = rows[random_subset(len(rows), cap, SUBSAMPLE_SEED)]
+        if appearance is not None:
+            appearance = (np.asarray(appearance[0])[rows], np.asarray(appearance[1])[rows])
+        return points[rows].astype(np.float32), int((~finite).sum()), appearance
 
-    def prepare(self, image, K, points, timings, max_points=None, fit: bool = False):
+    def prepare(self, image, K, points, timings, max_points=None, fit: bool = False, appearance=None):
         """Checked arguments and the network's inputs, as ``register`` builds them (evaluation reads them
         too); ``fit``: a large image (and K) downscaled first, its (x, y) scale returned (None when the
-        image is used as it is)."""
+        image is used as it is); ``appearance``: the points' lifted descriptors, for a model that takes them."""
         check_image(image, self.cfg)
         try:
             K = validate_intrinsics(K)
@@ -248,14 +253,19 @@ class Registrar:
         scale = None
         if fit:
             image, K, scale = self._fit_image(image, K)
-        points, dropped = self._clean_points(check_points(points), max_points)
+        points = check_points(points)
+        if appearance is not None and not (len(appearance[0]) == len(appearance[1]) == len(points)):
+            raise RegistrationInputError(
+                f"point_appearance: {len(appearance[0])} descriptors for {len(points)} points; expected one a point"
+            )
+        points, dropped, appearance = self._clean_points(points, max_points, appearance)
         notes = [self.warning] if self.warning else []
         if dropped:
             notes.append(f"dropped {dropped} non-finite points")
         start = time.perf_counter()
         inputs = None
         if len(points) >= self.cfg.pnp.min_correspondences:
-            inputs = inputs_to(prepare_inputs(image, K, points, self.cfg), self.device)
+            inputs = inputs_to(prepare_inputs(image, K, points, self.cfg, appearance), self.device)
         timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - start
         return K, points, dropped, notes, inputs, scale
 
@@ -288,6 +298,7 @@ class Registrar:
         prior_covariance: np.ndarray | None = None,
         keyframes: KeyframeSet | None = None,
         sources: str = "fallback",
+        point_appearance: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> RegistrationResult:
         """Register one image (HxW / HxWx3 uint8) against one cloud (Nx3) with intrinsics K (3x3).
 
@@ -304,14 +315,20 @@ class Registrar:
         appearance matches together; "fallback" solves the appearance matches alone first and runs CA-I2P
         (then both together) only when they give no pose; "appearance" never runs CA-I2P. Without
         keyframes nothing of this runs.
+
+        ``point_appearance`` ((N, 64) lifted descriptors, (N,) bool seen; ``appearance.point_descriptors``):
+        the cloud's appearance for a model with ``point.appearance_input``; a plain cloud only.
         """
         if sources not in SITE_SOURCES:
             raise RegistrationInputError(f"sources: {sources!r}, expected one of {', '.join(SITE_SOURCES)}")
         start = time.perf_counter()
         timings: dict = {}
         checked = check_prior(prior, prior_covariance, self.cfg.prior)
+        lifted = point_appearance if self.cfg.point.appearance_input else None
         if keyframes is None:
-            return self._solve(image, K, points, max_points, None, checked, timings, start)
+            return self._solve(image, K, points, max_points, None, checked, timings, start, appearance=lifted)
+        if lifted is not None:
+            raise RegistrationInputError("point_appearance: given with keyframes; it describes a plain cloud")
         looks = self._appearance(image, K, keyframes, checked, timings)
         if sources != "both":
             alone = self._solve(image, K, np.zeros((0, 3)), max_points, looks, checked, timings, start, False)
@@ -321,12 +338,24 @@ class Registrar:
         return self._solve(image, K, points, max_points, looks, checked, timings, start)
 
     def _solve(
-        self, image, K, points, max_points, looks: AppearanceMatches | None, checked, timings, start, network=True
+        self,
+        image,
+        K,
+        points,
+        max_points,
+        looks: AppearanceMatches | None,
+        checked,
+        timings,
+        start,
+        network=True,
+        appearance=None,
     ) -> RegistrationResult:
         """CA-I2P's matches of ``points`` (``network``) and ``looks`` (appearance matches, or None) in one
         PnP, checked against the prior; stage times added to ``timings``."""
         mode = "global" if checked is None else "prior"
-        K, points, dropped, notes, inputs, scale = self.prepare(image, K, points, timings, max_points, fit=True)
+        K, points, dropped, notes, inputs, scale = self.prepare(
+            image, K, points, timings, max_points, fit=True, appearance=appearance
+        )
 
         def failed(reason: str) -> RegistrationResult:
             timings["total"] = time.perf_counter() - start

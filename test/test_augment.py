@@ -141,7 +141,7 @@ def test_seeded(frame):
     def run(seed):
         rng = np.random.default_rng(seed)
         view = aug.warp_view(image, depth, K, T, rng, cfg)
-        cloud, _ = aug.augment_cloud(points, view.cloud_to_image, rng, cfg)
+        cloud, _, _ = aug.augment_cloud(points, view.cloud_to_image, rng, cfg)
         return view, cloud, aug.photometric(view.image, rng, cfg)
 
     (v1, c1, p1), (v2, c2, p2), (v3, c3, p3) = run(7), run(7), run(8)
@@ -154,9 +154,12 @@ def test_cloud_augmentation_keeps_correspondence_indices_valid(frame):
     image, depth, K, points, T = frame
     points = points[geo.random_subset(len(points), 20000, 0)].astype(np.float32)
     rng = np.random.default_rng(3)
-    cloud, changed = aug.augment_cloud(points, T, rng, only(*CLOUD))
+    cloud, keep, changed = aug.augment_cloud(points, T, rng, only(*CLOUD))
     cfg = AugmentConfig()
     assert changed and cloud.dtype == np.float32
+    assert keep.shape == (len(points),) and keep.sum() == len(cloud)  # what travels with the points follows keep
+    dropped, kept, _ = aug.augment_cloud(points, T, np.random.default_rng(1), only("density", "dropout"))
+    assert not kept.all() and np.array_equal(dropped, points[kept])
     assert cfg.density_keep[0] * (1 - cfg.dropout_max_share) * len(points) <= len(cloud) < len(points)
     pixels, idx = _gt(depth, K, cloud, T)
     assert len(idx) > 5000 and idx.max() < len(cloud)
@@ -165,13 +168,13 @@ def test_cloud_augmentation_keeps_correspondence_indices_valid(frame):
     back, _ = geo.backproject(depth, K, pixels)
     assert np.linalg.norm(back - cam, axis=1).max() < DATA.gt_dist_3d
     # depth noise moves points along the camera rays only: their bearing from the camera stays
-    noisy, _ = aug.augment_cloud(points, T, np.random.default_rng(0), only("depth_noise", depth_noise=0.01))
+    noisy, _, _ = aug.augment_cloud(points, T, np.random.default_rng(0), only("depth_noise", depth_noise=0.01))
     centre = geo.invert(T)[:3, 3]
     a, b = points - centre, noisy - centre
     assert np.abs(np.linalg.norm(b, axis=1) - np.linalg.norm(a, axis=1)).mean() > 0.005
     cos = np.sum(a * b, axis=1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01
-    unchanged, changed = aug.augment_cloud(points, T, rng, only())
+    unchanged, _, changed = aug.augment_cloud(points, T, rng, only())
     assert unchanged is points and not changed
 
 

@@ -126,6 +126,17 @@ class XFeat:
         uv = pixels.cpu().numpy() * np.array([sx, sy], dtype=np.float32)
         return Features(uv.astype(np.float32), desc.cpu().numpy().astype(np.float32), score.cpu().numpy())
 
+    @torch.inference_mode()
+    def describe(self, image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """(N, 64) unit descriptors of the dense map at (N, 2) (u, v) pixels of the given image, read as
+        ``detect`` reads them at its keypoints (bicubic from the L2-normalised map, normalised again)."""
+        x, sx, sy = self._input(image)
+        desc_map = self.net.encoder(x)[-1]
+        h, w = x.shape[-2:]
+        at = torch.from_numpy(np.asarray(pixels, dtype=np.float32) / np.array([sx, sy], dtype=np.float32))
+        desc = F.normalize(_sample(F.normalize(desc_map, dim=1), at.to(self.device), h, w, "bicubic"), dim=1)
+        return desc.cpu().numpy().astype(np.float32)
+
 
 def _sample(maps: torch.Tensor, pixels: torch.Tensor, h: int, w: int, mode: str) -> torch.Tensor:
     """(N, C) values of (1, C, h/8, w/8) ``maps`` at full-resolution ``pixels`` (N, 2). The coordinates are

@@ -55,6 +55,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"frames layout: depth PNG units a metre (default {d.frames_depth_scale:g}, millimetres)",
     )
     parser.add_argument("--name", default=None, help="metadata/<name>.pkl (default: the split)")
+    parser.add_argument(
+        "--appearance",
+        action="store_true",
+        help="also lift XFeat descriptors onto every fragment's points from its frames that are no pair's image "
+        "(the input of point.appearance_input; cloud-...-appearance.npz next to each cloud)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         calibration=args.calibration,
         depth_scale=args.depth_scale,
         name=args.name,
+        appearance=args.appearance,
     )
     try:
         _, summary = build(opts, progress=not args.quiet)

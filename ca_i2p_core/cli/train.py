@@ -88,6 +88,12 @@ def add_arguments(p) -> None:
         help="with --init: the checkpoint may hold CAA modules (ICE, PCE, CMCF) this ablation row has "
         "not; their weights are left out (e.g. an M1 fine-tuned from an M8)",
     )
+    p.add_argument(
+        "--point-appearance",
+        action="store_true",
+        help="point.appearance_input: the point branch also takes lifted XFeat descriptors (pairs of build-pairs "
+        "--appearance); with --init from a checkpoint without it the new branch starts at zero",
+    )
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (under torchrun: cuda = cuda:LOCAL_RANK)")
     p.add_argument(
         "--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision (default: on for CUDA only)"
@@ -139,6 +145,7 @@ def resolve_config(args):
         args.resume = False
     cfg = get_config(args.config, args.ablation)
     _set_encoder(cfg, args)
+    cfg.point.appearance_input = args.point_appearance
     if args.epochs is not None:
         cfg.train.epochs = args.epochs
     if args.lr is not None:

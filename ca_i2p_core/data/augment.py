@@ -138,8 +138,9 @@ def warp_view(
 
 
 def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random.Generator, cfg):
-    """(points', changed): density change, ball dropout, noise along the camera rays.
-    ``points'`` is a new array (fewer rows when points were dropped) or ``points`` itself when unchanged."""
+    """(points', keep, changed): density change, ball dropout, noise along the camera rays.
+    ``points'`` is a new array (fewer rows when points were dropped) or ``points`` itself when unchanged;
+    ``keep`` (N,) bool says which input rows it holds (what travels with the points follows it)."""
     n = len(points)
     keep = np.ones(n, bool)
     changed = False
@@ -163,4 +164,4 @@ def augment_cloud(points: np.ndarray, cloud_to_image: np.ndarray, rng: np.random
         step = rng.standard_normal((len(out), 1)) * cfg.depth_noise * dist
         out = (out + ray / np.maximum(dist, 1e-9) * step).astype(points.dtype)
         changed = True
-    return out, changed
+    return out, keep, changed

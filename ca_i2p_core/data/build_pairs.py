@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.config import DataConfig
+from ca_i2p_core.config import AppearanceConfig, DataConfig
 from ca_i2p_core.data import frames_layout, rgbdv2, sevenscenes
 from ca_i2p_core.data import ground_truth as gt
 from ca_i2p_core.data.frames import DataError, read_intrinsics_txt, write_depth_mm, write_intrinsics_txt
@@ -56,6 +56,7 @@ class BuildOptions:
     calibration: str = "none"  # 7-Scenes only
     depth_scale: float | None = None  # frames layout only; None: DataConfig.frames_depth_scale
     name: str | None = None  # metadata/<name>.pkl; None: the split
+    appearance: bool = False  # lift XFeat descriptors onto each fragment's points (point.appearance_input)
 
 
 def parse_frames(text: str | None) -> tuple | None:
@@ -191,6 +192,7 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
     if n_frag < 1 or stride < 1 or voxel <= 0:
         raise DataError("--frames-per-fragment and --image-stride must be >= 1 and --voxel-size > 0")
     data_dir = Path(opts.out) / "data"
+    xfeat = _appearance_extractor() if opts.appearance else None
     records, all_overlaps, cloud_sizes, fragment_counts = [], [], [], []
     sources = open_sources(opts, cfg)
     assert min_overlap is not None  # open_sources refused a dataset without a default
@@ -238,13 +240,19 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
                     )
                 )
         used = {r["cloud_file"] for r in records if r["scene_name"] == source.scene}
-        for members, pts, _, _ in fused:
+        for members, pts, pose, _ in fused:
             path = f"{rel}/cloud-{members[0]:06d}-{n_frag:03d}f.npy"
             if path in used:
                 (data_dir / path).parent.mkdir(parents=True, exist_ok=True)
                 np.save(data_dir / path, pts)
                 cloud_sizes.append(len(pts))
                 fragment_counts.append(len(members))
+                if opts.appearance:
+                    lifted = path.replace(".npy", "-appearance.npz")
+                    _write_appearance(data_dir / lifted, source, members, set(images), pts, pose, xfeat)
+                    for r in records:
+                        if r["cloud_file"] == path:
+                            r["appearance_file"] = lifted
         for index, (frame, depth) in kept_images.items():
             dst = data_dir / rel / f"frame-{index:06d}.color{Path(frame.color_path).suffix}"
             shutil.copyfile(frame.color_path, dst)
@@ -269,6 +277,28 @@ def build(opts: BuildOptions, cfg: DataConfig | None = None, progress: bool = Tr
     with open(Path(opts.out) / "metadata" / f"{name}.summary.json", "w") as f:
         json.dump(summary, f, indent=2)
     return records, summary
+
+
+def _write_appearance(path: Path, source, members: list[int], images: set[int], points, T_world_cloud, xfeat) -> None:
+    """The fragment's point descriptors (float16) and seen mask, lifted from the frames of the fragment that
+    are no pair's image (no pair sees its own image's descriptors in its cloud: at run time the keyframes
+    never hold the camera's view), at most ``appearance.lift_max_views`` of them."""
+    from ca_i2p_core.appearance.point_descriptors import View, lift_descriptors, spread_views
+
+    cfg = xfeat.cfg
+    used = spread_views([m for m in members if m not in images], cfg.lift_max_views)
+    views = []
+    for i in used:
+        f = source.frame(i)
+        views.append(View(f.color, f.depth_in_color(), f.K, geo.invert(f.pose) @ T_world_cloud))
+    descriptors, seen = lift_descriptors(points, views, xfeat, cfg.lift_depth_tolerance_m)
+    np.savez(path, descriptors=descriptors.astype(np.float16), seen=seen, frames=np.asarray(used, dtype=np.int64))
+
+
+def _appearance_extractor():
+    from ca_i2p_core.appearance.xfeat import XFeat
+
+    return XFeat(AppearanceConfig())
 
 
 def _write_intrinsics(path: Path, K: np.ndarray) -> None:

@@ -46,6 +46,7 @@ from ca_i2p_core import geometry as geo
 from ca_i2p_core.config import Config
 from ca_i2p_core.data import augment as aug
 from ca_i2p_core.data import ground_truth as gt
+from ca_i2p_core.data.frames import DataError
 from ca_i2p_core.data.novel_view import novel_view
 from ca_i2p_core.data.pairs import load_pair, pair_id_of, read_metadata
 from ca_i2p_core.ops.images import image_tensor
@@ -88,6 +89,18 @@ class PairDataset(Dataset):
             return None
         return geo.random_subset(n, cap, rng if rng is not None else _pair_seed(pair_id))
 
+    def _appearance(self, pair, keep: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """The pair's lifted point descriptors under the cap, when the model takes them."""
+        if not self.cfg.point.appearance_input:
+            return None
+        if pair.appearance is None:
+            raise DataError(
+                f"{pair.pair_id}: no point descriptors, but point.appearance_input is on; build the pairs with "
+                "ca-i2p build-pairs --appearance"
+            )
+        descriptors, seen = pair.appearance
+        return (descriptors, seen) if keep is None else (descriptors[keep], seen[keep])
+
     def __getitem__(self, index: int) -> dict:
         record = self.records[index]
         pair = load_pair(self.data_root, record)
@@ -95,6 +108,7 @@ class PairDataset(Dataset):
         rng = self._rng(index) if self.train else None
         keep = self._cap(len(pair.points), pair.pair_id, rng)
         points = pair.points if keep is None else pair.points[keep]
+        appearance = self._appearance(pair, keep)
         image, depth, K, transform = pair.image, pair.depth, pair.K, pair.cloud_to_image
         augmented = self.train and self.cfg.augment.enabled
         changed = False
@@ -106,7 +120,8 @@ class PairDataset(Dataset):
             view = aug.warp_view(image, depth, K, transform, rng, self.cfg.augment)
             if view is not None:
                 image, depth, K, transform = view.image, view.depth, view.K, view.cloud_to_image
-            points, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment)
+            points, kept, cloud_changed = aug.augment_cloud(points, transform, rng, self.cfg.augment)
+            appearance = None if appearance is None else (appearance[0][kept], appearance[1][kept])
             changed = novel is not None or view is not None or cloud_changed
         cache_file = None
         if self.cache and not changed and (keep is None or not self.train):
@@ -126,7 +141,14 @@ class PairDataset(Dataset):
             if augmented:
                 image = aug.photometric(image, rng, self.cfg.augment)
             points, transform = augment(points, transform, rng, d)
+        lifted = {}
+        if appearance is not None:
+            lifted = {
+                "point_appearance": torch.from_numpy(appearance[0]),
+                "point_seen": torch.from_numpy(appearance[1]),
+            }
         return {
+            **lifted,
             "image": image_tensor(image, d.gray),
             "depth": torch.from_numpy(depth),
             "K": torch.from_numpy(np.asarray(K, dtype=np.float32)),

@@ -36,6 +36,8 @@ class Pair:
     pair_id: str
     overlap: float
     record: dict = field(default_factory=dict)
+    # build-pairs --appearance: ((N, 64) float32 lifted descriptors, (N,) bool seen) of ``points``
+    appearance: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def pair_id_of(record: dict) -> str:
@@ -96,6 +98,15 @@ def _fragment_cloud(path: Path) -> np.ndarray:
     return pts
 
 
+def _fragment_appearance(path: Path, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A fragment's lifted point descriptors (build-pairs --appearance), one row a point of its cloud."""
+    with np.load(require_file(path, "point descriptors (.npz)")) as f:
+        descriptors, seen = f["descriptors"].astype(np.float32), f["seen"].astype(bool)
+    if len(descriptors) != len(points) or len(seen) != len(points):
+        raise DataError(f"{path}: {len(descriptors)} descriptors for a cloud of {len(points)} points; rebuild pairs")
+    return descriptors, seen
+
+
 def load_pair(
     data_root, record: dict, depth_scale: float = DEPTH_SCALE, max_depth: float = MAX_DEPTH, with_image: bool = True
 ) -> Pair:
@@ -108,11 +119,13 @@ def load_pair(
         image = read_color(data_root / record["image_file"], depth.shape)
     else:
         image = np.zeros(depth.shape + (3,), np.uint8)
+    points = _fragment_cloud(data_root / record["cloud_file"])
+    lifted = record.get("appearance_file")
     return Pair(
         image=image,
         depth=depth,
         K=K,
-        points=_fragment_cloud(data_root / record["cloud_file"]),
+        points=points,
         cloud_to_image=check_pose(
             np.asarray(record["cloud_to_image"], dtype=np.float64),
             f"metadata entry {pair_id_of(record)}: cloud_to_image",
@@ -121,4 +134,5 @@ def load_pair(
         pair_id=pair_id_of(record),
         overlap=float(record["overlap"]),
         record=record,
+        appearance=_fragment_appearance(data_root / lifted, points) if lifted else None,
     )

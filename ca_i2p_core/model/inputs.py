@@ -39,7 +39,7 @@ def prepare_image(image, cfg) -> torch.Tensor:
     return tensor.contiguous()
 
 
-def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) -> dict:
+def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg, appearance=None) -> dict:
     """Network inputs for one image / cloud pair.
 
     ``points`` are used as given (level 0 of the pyramid); callers cap their number
@@ -48,7 +48,8 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
     upsampling: lists per pyramid level (see ``kpconv.build_pyramid``); node_points (Nn, max) padded with
     N; node_counts, node_valid (Nn,); point_node (N,) node of each level-0 point or -1; lattice (L, 2)
     full-resolution pixels (u, v); patch_pixels (P, max) padded with L; patch_level (P,);
-    lattice_patch (L, levels).
+    lattice_patch (L, levels). ``appearance``: optional ((N, D) float32 lifted descriptors, (N,) bool seen)
+    of the points, as point_appearance / point_seen (read when ``point.appearance_input`` is on).
     """
     points = np.asarray(points, dtype=np.float32)
     height, width = image.shape[-2:] if torch.is_tensor(image) else np.asarray(image).shape[:2]
@@ -66,6 +67,12 @@ def prepare_inputs(image: np.ndarray, K: np.ndarray, points: np.ndarray, cfg) ->
         inputs[key] = [torch.from_numpy(a) for a in arrays]
     for key, value in {**nodes, **patches}.items():
         inputs[key] = torch.from_numpy(np.asarray(value))
+    if appearance is not None:
+        descriptors, seen = appearance
+        if len(descriptors) != len(points) or len(seen) != len(points):
+            raise ValueError(f"appearance: {len(descriptors)} descriptors for {len(points)} points; expected one each")
+        inputs["point_appearance"] = torch.from_numpy(np.asarray(descriptors, dtype=np.float32))
+        inputs["point_seen"] = torch.from_numpy(np.asarray(seen, dtype=bool))
     return inputs
 
 

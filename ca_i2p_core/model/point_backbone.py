@@ -64,6 +64,24 @@ class ResidualBlock(nn.Module):
         return self.act(y + self.shortcut(shortcut))
 
 
+class AppearanceInput(nn.Module):
+    """Lifted point descriptors (N, D) and their seen mask (N,) -> (N, widths[0]) features added to the stem's.
+    Unseen points take a learned vector. The last layer starts at zero, so a model that gains the branch
+    computes what it computed without it until training moves it."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        width = cfg.widths[0]
+        self.unseen = nn.Parameter(torch.zeros(cfg.appearance_dim))
+        out = nn.Linear(width, width)
+        nn.init.zeros_(out.weight)
+        nn.init.zeros_(out.bias)
+        self.mlp = nn.Sequential(nn.Linear(cfg.appearance_dim, width), nn.LeakyReLU(cfg.leaky_slope), out)
+
+    def forward(self, descriptors: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.where(seen[:, None], descriptors, self.unseen))
+
+
 class PointBackbone(nn.Module):
     kernel: torch.Tensor  # buffer, registered in __init__
 
@@ -78,6 +96,7 @@ class PointBackbone(nn.Module):
             "kernel", torch.from_numpy(kernel_disposition(cfg.kernel_points, cfg.kernel_shell)), persistent=False
         )
         self.stem = KPConvBlock(cfg, 1, w[0])
+        self.appearance = AppearanceInput(cfg) if cfg.appearance_input else None
         self.encoders = nn.ModuleList([nn.ModuleList([ResidualBlock(cfg, w[0], w[1])])])
         for level in range(1, levels):
             self.encoders.append(
@@ -112,6 +131,8 @@ class PointBackbone(nn.Module):
         nbrs, subs = inputs["neighbors"], inputs["subsampling"]
         x = torch.ones(len(inputs["points"][0]), 1, device=self.kernel.device)
         x = self.stem(x, nbrs[0], own[0])
+        if self.appearance is not None and "point_appearance" in inputs:  # a cloud without views: geometry alone
+            x = x + self.appearance(inputs["point_appearance"], inputs["point_seen"])
         skips = []
         for level, blocks in enumerate(self.encoders):
             for block in cast(nn.ModuleList, blocks):

@@ -129,7 +129,7 @@ def evaluate_records(
         keyframes = keyframes_of(record, pair) if keyframes_of is not None else None
         start = time.perf_counter()
         if keyframes is None:
-            result = registrar.register(pair.image, pair.K, pair.points)
+            result = registrar.register(pair.image, pair.K, pair.points, point_appearance=pair.appearance)
         else:
             # both sources on every pair: IR / FMR / PIR score CA-I2P's matches too, not only when the keyframes fail
             result = registrar.register(pair.image, pair.K, pair.points, keyframes=keyframes, sources="both")

@@ -15,8 +15,11 @@ def training_item(sample: dict, cfg) -> dict:
 
     The patch overlaps of the coarse loss depend on geometry only, so they are computed here (in the
     DataLoader worker) as gt["overlap_2d"], gt["overlap_3d"] (P, Nn) tensors."""
+    lifted = None
+    if "point_appearance" in sample:
+        lifted = (to_numpy(sample["point_appearance"]), to_numpy(sample["point_seen"]))
     inputs = prepare_inputs(
-        sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg
+        sample["image"], np.asarray(sample["K"], dtype=np.float64), np.asarray(sample["points"]), cfg, lifted
     )
     gt: dict = {k: to_numpy(sample[k]) for k in ("depth", "K", "transform", "corr_pixels", "corr_points")}
     gt["overlap_2d"], gt["overlap_3d"] = patch_overlaps(
