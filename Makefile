@@ -51,7 +51,10 @@ demo: $(STAMP) $(DEMO_SITE)/site.yaml
 # apartment (frames layout). A run trains on some rooms and is validated on one it never sees.
 XS       ?= work/pairs_xscene
 XS_META  := $(XS)/metadata
-XS_BUILD := $(VPY) -m ca_i2p build-pairs --quiet --out $(XS)
+# XS_APPEARANCE=--appearance (with XS=work/pairs_xscene_app): fragments with lifted point descriptors, for
+# `make train-xscene XS_ARGS="... --point-appearance"` (docs/training.md, "Point appearance")
+XS_APPEARANCE ?=
+XS_BUILD := $(VPY) -m ca_i2p build-pairs --quiet --out $(XS) $(XS_APPEARANCE)
 XS_7S    := $(XS_BUILD) --dataset 7scenes --root $(SHARED)/data/7scenes --scenes redkitchen --calibration community \
 	--frames-per-fragment 25 --image-stride 5
 
