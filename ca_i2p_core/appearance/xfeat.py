@@ -122,7 +122,7 @@ class XFeat:
         score = heat[0, 0, v, u] * _sample(reliability, pixels, h, w, "bilinear")[:, 0]
         keep = torch.argsort(score, descending=True)[: top_k or cfg.top_k]
         pixels, score = pixels[keep], score[keep]
-        desc = F.normalize(_sample(F.normalize(desc_map, dim=1), pixels, h, w, "bicubic"), dim=1)
+        desc = _descriptors_at(desc_map, pixels, h, w)
         uv = pixels.cpu().numpy() * np.array([sx, sy], dtype=np.float32)
         return Features(uv.astype(np.float32), desc.cpu().numpy().astype(np.float32), score.cpu().numpy())
 
@@ -134,8 +134,13 @@ class XFeat:
         desc_map = self.net.encoder(x)[-1]
         h, w = x.shape[-2:]
         at = torch.from_numpy(np.asarray(pixels, dtype=np.float32) / np.array([sx, sy], dtype=np.float32))
-        desc = F.normalize(_sample(F.normalize(desc_map, dim=1), at.to(self.device), h, w, "bicubic"), dim=1)
+        desc = _descriptors_at(desc_map, at.to(self.device), h, w)
         return desc.cpu().numpy().astype(np.float32)
+
+
+def _descriptors_at(desc_map: torch.Tensor, pixels: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(N, 64) unit descriptors read bicubically from the L2-normalised map at full-resolution pixels."""
+    return F.normalize(_sample(F.normalize(desc_map, dim=1), pixels, h, w, "bicubic"), dim=1)
 
 
 def _sample(maps: torch.Tensor, pixels: torch.Tensor, h: int, w: int, mode: str) -> torch.Tensor:
