@@ -171,16 +171,21 @@ site-eval: $(STAMP)
 	done
 
 # tracking with odometry, after site-eval: each room's queries replayed with the first prior from ground truth,
-# with gt-drift odometry and without -> work/site_eval/<room>_tracking_{odometry,time}.json
-# the noise model of a 2 % / 1 deg-per-m odometry instead of amcl's loose default 0.2
-ODO_TIGHT := --param odom_alpha1:=0.001 --param odom_alpha2:=0.0003 --param odom_alpha3:=0.0004 --param odom_alpha4:=0.001
+# with gt-drift odometry (the node told its noise; amcl's loose default alphas; without fusing fixes with it),
+# without odometry, and against the site's cloud alone (CA-I2P) -> work/site_eval/<room>_tracking_*.json
+ODO_AMCL := --param odom_alpha1:=0.2 --param odom_alpha2:=0.2 --param odom_alpha3:=0.2 --param odom_alpha4:=0.2
+ODO_RUN   = $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt
 .PHONY: odometry-eval
 odometry-eval: $(STAMP)
 	for room in $(SE_ROOMS); do \
 	  test -d $(SE)/site_$$room || { echo "run make site-eval first"; exit 1; }; \
-	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift --json $(SE)/$${room}_tracking_odometry.json --plot $(SE)/$${room}_tracking_odometry.png || exit 1; \
-	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json --plot $(SE)/$${room}_tracking_time.png || exit 1; \
-	  $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct --initial-pose gt --map $(SE)/site_$$room --odometry gt-drift $(ODO_TIGHT) --json $(SE)/$${room}_tracking_odometry_tight.json --plot $(SE)/$${room}_tracking_odometry_tight.png || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room --odometry gt-drift --json $(SE)/$${room}_tracking_odometry.json || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room --odometry gt-drift $(ODO_AMCL) --json $(SE)/$${room}_tracking_odometry_amcl.json || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room --odometry gt-drift --param odometry_fusion:=false \
+	    --json $(SE)/$${room}_tracking_odometry_nofusion.json || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room --json $(SE)/$${room}_tracking_time.json || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room/cloud.ply --odometry gt-drift --json $(SE)/$${room}_tracking_cloud_odometry.json || exit 1; \
+	  $(ODO_RUN) --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_tracking_cloud_time.json || exit 1; \
 	done
 
 # Figures and checks from tools/ (tools/README.md): the import graph and the novel-view augmentation figure

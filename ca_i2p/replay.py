@@ -109,8 +109,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--odometry",
         metavar="gt-drift[:TRANS_PCT:ROT_DEG_PER_M]",
         help="give the node odometry (odom -> camera on /tf) made from the ground truth with a seeded random-walk "
-        "drift, as a wheel odometry would (default 2 %% of the distance and 1 deg per metre); the summary then "
-        "scores the pose held between fixes as last fix + odometry",
+        "drift, as a wheel odometry would (default 2 %% of the distance and 1 deg per metre), and set the node's "
+        "odom_alpha1..4 to that drift's noise (--param odom_alpha*:= overrides them); the summary then scores the "
+        "pose held between fixes as last fix + odometry",
     )
     parser.add_argument(
         "--timeout",
@@ -346,11 +347,14 @@ def run(args) -> int:
         truth = ground_truth(source.path, layout, params, site_points)
         frames = {t.cloud_frame for t in truth.values()}
         node_params = _params_from_args(args, layout, next(iter(frames), ""))
+        spec = OdometrySpec.parse(args.odometry) if args.odometry else None
+        if spec:  # the node knows its odometry's noise, as a robot's configuration does; --param overrides it
+            node_params = spec.noise_parameters() | node_params
         params = LocalizerParams.from_strings(node_params)  # what the node runs with, --param included
         initial = None
         if args.initial_pose == "gt":
             initial = initial_pose_from_truth(truth, args.initial_sigma_m, args.initial_sigma_deg)
-        odometry = OdometrySpec.parse(args.odometry).odometry(truth) if args.odometry else None
+        odometry = spec.odometry(truth) if spec else None
         if args.direct:
             results, played, failed, outcomes = run_direct(source.path, layout, params, initial, odometry)
             recorded, how, diag = list[tuple[str, int, object]](), "direct (no DDS)", dict[str, str]()
@@ -369,6 +373,9 @@ def run(args) -> int:
     refused = [o for o in outcomes if o.kind == "odometry"] if args.direct else diag.get("frames_refused_odometry")
     if odometry:
         summary["tracking"]["refused_by_odometry"] = len(refused) if isinstance(refused, list) else int(refused or 0)
+        fields = [f"odom_alpha{i}" for i in range(1, 5)] + ["odometry_fusion"]
+        fields += [f"{source}_fix_sigma_{unit}" for source in ("keyframe", "ca_i2p") for unit in ("m", "deg")]
+        summary["tracking"]["odometry_model"] = {name: getattr(params, name) for name in fields}
     # the prior the last frame was registered with ("odometry" when /tf moved it)
     summary["tracking"]["last_prior"] = outcomes[-1].prior if outcomes else diag.get("last_prior", "")
     if diag:

@@ -163,6 +163,13 @@ class OdometrySpec:
             raise ValueError(f"--odometry {text!r}: TRANS_PCT and ROT_DEG_PER_M must be finite and >= 0")
         return cls(values[0], values[1]) if values else cls()
 
+    def noise_parameters(self) -> dict[str, str]:
+        """The node's odom_alpha1..4 for this odometry's own noise: its translation error is drift_pct % of the
+        distance per axis (alpha3 = that fraction squared), its rotation error drift_deg_per_m per metre
+        (alpha2, in rad^2 per m^2); no error grows with rotation alone (alpha1 = alpha4 = 0)."""
+        alpha2, alpha3 = np.radians(self.drift_deg_per_m) ** 2, (self.drift_pct / 100.0) ** 2
+        return {"odom_alpha1": "0", "odom_alpha2": f"{alpha2:.6g}", "odom_alpha3": f"{alpha3:.6g}", "odom_alpha4": "0"}
+
     def odometry(self, truth: dict[int, Truth]) -> dict[int, np.ndarray]:
         """stamp -> T_odom_cam for every frame with ground truth."""
         from ca_i2p_core.localization.odometry import drifting_odometry

@@ -29,7 +29,7 @@
     # prior's error
     map_frustum_margin: 0.25
     # after this many failures in a row the prior is dropped: matching runs without it and, in map mode,
-    # the whole map (its global downsample) is searched
+    # the whole map (its global downsample) is searched; an odometry prior still gates the pose found
     map_global_after_failures: 3
     # use the prior pose (last pose, /initialpose) in matching: correspondences are gated around it and a pose
     # that disagrees with it is refused; false = every frame is registered globally (the prior only crops the map)
@@ -49,6 +49,19 @@
     odom_alpha3: 0.2
     # odometry noise (amcl's alpha4): translation variance (m^2) per rad^2 of rotation
     odom_alpha4: 0.2
+    # with an odometry prior: publish the fix fused with the odometry's prediction (a Kalman update, each weighted
+    # by its covariance) instead of the raw fix; the next prior starts from the fused pose
+    odometry_fusion: true
+    # with an odometry prior: the least position error (one sigma per axis, m) a fix with a site's keyframe
+    # matches is taken to have in the odometry gate and the fusion (PnP's own covariance says 1-15 mm; such fixes
+    # are a median 4.7 cm off)
+    keyframe_fix_sigma_m: 0.03
+    # the same for its rotation (deg; such fixes: a median 1.1 deg off)
+    keyframe_fix_sigma_deg: 1.0
+    # the same for a fix from CA-I2P's matches alone (a plain cloud map: fixes a median 12 cm off)
+    ca_i2p_fix_sigma_m: 0.08
+    # the same for its rotation (deg; a median 2.0 deg off)
+    ca_i2p_fix_sigma_deg: 1.5
     # a pose whose PnP inliers have a median reprojection error above this (pixels) is not published (the
     # inlier threshold is 8 px; right poses on the sample bags: 4.6-5.3 px); 0 = no check
     max_reprojection_error_px: 6.0

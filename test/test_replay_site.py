@@ -50,6 +50,11 @@ def test_replay_with_odometry_moves_the_prior_between_frames(site, tmp_path, how
     assert tracking["odometry"] and tracking["held_within_pct"] == 100.0 and tracking["refused_by_odometry"] == 0
     assert tracking["time_to_first_fix_s"] == 0.0 and "last fix + odometry" in stdout
     assert summary["RR"] == 100.0 and summary["wrong_poses"] == 0 and tracking["last_prior"] == "odometry"
+    # the node ran with the simulated drift's noise model (2 % of the distance: alpha3 = 0.02^2) and fused its fixes
+    assert (
+        tracking["odometry_model"]["odom_alpha3"] == pytest.approx(4e-4)
+        and tracking["odometry_model"]["odometry_fusion"]
+    )
 
 
 def test_replay_against_the_site_cloud_alone_runs_ca_i2p_only(site, tmp_path):

@@ -74,3 +74,9 @@ def registration_covariance(T_cloud_cam: np.ndarray, cov_cloud: np.ndarray) -> n
     M[:3, :3] = M[3:, 3:] = R_t
     out = M @ np.asarray(cov_cloud, dtype=np.float64) @ M.T
     return 0.5 * (out + out.T)
+
+
+def cloud_covariance(T_cloud_cam: np.ndarray, cov_registration: np.ndarray) -> np.ndarray:
+    """The inverse of ``registration_covariance``: the registrar's covariance of T_cam_cloud -> the camera
+    pose's in the cloud frame (both blocks turn back by R_cloud_cam)."""
+    return registration_covariance(geo.invert(T_cloud_cam), cov_registration)

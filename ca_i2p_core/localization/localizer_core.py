@@ -10,7 +10,8 @@ core keeps the tracking state, the prior pose and, in map mode, the map:
 Reset and a new initial pose bump a generation counter: a frame that was being registered while
 either happened returns no pose (its result belongs to the old state). In map mode the prior crops
 the map to the camera's frustum; after ``map_global_after_failures`` failures in a row (or with no
-prior) the whole map is searched.
+prior) the whole map is searched. With odometry, the prior's prediction still gates what a global search
+finds: a robot's odometry knows where it went while the matches fail.
 """
 
 from __future__ import annotations
@@ -24,10 +25,10 @@ import numpy as np
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.appearance.keyframes import KeyframeSet
 from ca_i2p_core.config import PriorConfig
-from ca_i2p_core.localization.covariance import camera_pose_covariance, registration_covariance
+from ca_i2p_core.localization.covariance import camera_pose_covariance, cloud_covariance, registration_covariance
 from ca_i2p_core.localization.frame import Frame, FrameError, validate_frame
 from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
-from ca_i2p_core.localization.odometry import OdometryNoise, propagate
+from ca_i2p_core.localization.odometry import OdometryNoise, fuse, propagate
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.pose.prior import covariance_problem, mahalanobis, max_mahalanobis
 from ca_i2p_core.registrar import PRIOR_REASON
@@ -201,15 +202,14 @@ class LocalizerCore:
     # --- one frame (worker thread) ------------------------------------------------------------------
     def _prior(self, frame: Frame, cloud_frame: str) -> tuple[np.ndarray | None, np.ndarray | None, str]:
         """(T_cam_cloud prior, its covariance in the registrar's convention, source) for this frame, or
-        (None, None, "none"): no prior, one in another frame, or too many failures in a row (global search).
+        (None, None, "none"): no prior, or one in another frame.
         A last pose is moved by the odometry since it when both stamps have one (``odometry``: its spread grows
         by the odometry noise model), else its spread grows with the time since it (prior_growth_*)."""
         p = self.params
         with self._lock:
             prior, source, prior_frame = self.prior, self.prior_source, self.prior_frame
-            cov, stamp, failures = self.prior_covariance, self.prior_stamp_ns, self.failures
-            odometry = self.prior_odometry
-        if prior is None or prior_frame not in ("", cloud_frame) or failures >= p.map_global_after_failures:
+            cov, stamp, odometry = self.prior_covariance, self.prior_stamp_ns, self.prior_odometry
+        if prior is None or prior_frame not in ("", cloud_frame):
             return None, None, "none"
         if cov is None or not np.any(cov):  # unknown (many tools send zeros): the initial pose's default spread
             sigma_rad = p.initial_pose_yaw_sigma_rad
@@ -226,13 +226,30 @@ class LocalizerCore:
             cov = cov + np.diag(growth)
         return prior, registration_covariance(geo.invert(prior), cov), source
 
+    def _fix_covariance(self, T_cam_cloud: np.ndarray, result) -> np.ndarray:
+        """A fix's covariance in the cloud frame for the odometry gate and the fusion: PnP's, each variance at
+        least the square of what such fixes measure (PnP's own is overconfident: 1-15 mm for fixes cm off):
+        keyframe_fix_sigma_* when a site's keyframe matches took part, else ca_i2p_fix_sigma_*."""
+        p = self.params
+        keyframes = (getattr(result, "inliers_by_source", None) or {}).get("appearance", 0) > 0
+        sigma_m, sigma_deg = (
+            (p.keyframe_fix_sigma_m, p.keyframe_fix_sigma_deg)
+            if keyframes
+            else (p.ca_i2p_fix_sigma_m, p.ca_i2p_fix_sigma_deg)
+        )
+        pnp = getattr(result, "covariance", None)
+        return camera_pose_covariance(T_cam_cloud, pnp, sigma_m**2, np.radians(sigma_deg) ** 2)
+
     def _agrees_with_odometry(self, out: Outcome, result, predicted: tuple, good: bool) -> bool:
         """Whether a fix may be published given the odometry's prediction (``predicted``: T_cam_cloud and its
-        registrar covariance); a pose beyond the prior's Mahalanobis gate, or one the registrar refused for
-        that, is an odometry refusal (``out.kind`` "odometry"), counted apart from the other failures."""
+        registrar covariance); a pose beyond the prior's Mahalanobis gate (under the prediction's covariance
+        plus the fix's, ``_fix_covariance``), or one the registrar refused for that, is an odometry refusal
+        (``out.kind`` "odometry"), counted apart from the other failures."""
         refused = not result.success and str(result.reason).startswith(f"{PRIOR_REASON}: the PnP pose disagrees")
         if good:
-            distance = mahalanobis(result.transform, predicted[0], predicted[1], result.covariance)
+            T_fix = np.asarray(result.transform, dtype=np.float64)
+            fix_cov = registration_covariance(geo.invert(T_fix), self._fix_covariance(T_fix, result))
+            distance = mahalanobis(T_fix, predicted[0], predicted[1], fix_cov)
             limit = max_mahalanobis(self.registrar.cfg.prior)
             if distance > limit:
                 refused = True
@@ -244,6 +261,25 @@ class LocalizerCore:
             out.kind = "odometry"
             out.reason = out.reason if out.reason.startswith("the pose disagrees") else f"odometry: {out.reason}"
         return good and not refused
+
+    def _published(self, T_cam_cloud: np.ndarray, result, estimate: tuple | None, odometry: bool):
+        """(T_cam_cloud, covariance in the cloud frame, each variance at least its covariance_floor_*) to
+        publish for a good fix. Without odometry: the fix with PnP's covariance. With odometry (``odometry``:
+        this frame's odom pose is known) the covariance is the fix's as ``_fix_covariance`` takes it, so the
+        filter that the next priors make never starts overconfident, and with ``estimate`` (the odometry's
+        prediction or the initial pose: T_cam_cloud and its registrar covariance) and odometry_fusion the two
+        are fused."""
+        p = self.params
+        floors = np.array([p.covariance_floor_position_m2] * 3 + [p.covariance_floor_rotation_rad2] * 3)
+        if not (odometry and p.odometry_prior):
+            pnp = getattr(result, "covariance", None)
+            return T_cam_cloud, camera_pose_covariance(T_cam_cloud, pnp, *floors[[0, 3]])
+        T, cov = geo.invert(T_cam_cloud), self._fix_covariance(T_cam_cloud, result)
+        if estimate is not None and p.odometry_fusion:
+            T_pred = geo.invert(estimate[0])
+            T, cov = fuse(T_pred, cloud_covariance(T_pred, estimate[1]), T, cov)
+        cov[np.arange(6), np.arange(6)] = np.maximum(np.diag(cov), floors)
+        return geo.invert(T), cov
 
     def _inputs(self, frame: Frame, prior: np.ndarray | None, source: str) -> tuple[np.ndarray | None, str]:
         """The cloud to register against and its frame (scan mode: the frame's own points, None for a
@@ -268,12 +304,17 @@ class LocalizerCore:
     def process(self, frame: Frame) -> Outcome:
         start, p = time.perf_counter(), self.params
         with self._lock:
-            generation = self._generation
+            generation, failures = self._generation, self.failures
         try:
             validate_frame(frame, self.params)
             cloud_frame = self.map_frame if p.cloud_mode == "map" else frame.cloud_frame
             prior, prior_cov, source = self._prior(frame, cloud_frame)
             predicted = (prior, prior_cov) if source == "odometry" else None
+            # with odometry the node is a filter, started from an operator's initial pose when there is one
+            initial = source == "initialpose" and frame.odometry is not None
+            estimate = (prior, prior_cov) if initial else predicted
+            if failures >= p.map_global_after_failures:  # search the whole map; odometry still gates the pose
+                prior, prior_cov, source = None, None, "none"
             points, cloud_frame = self._inputs(frame, prior, source)
             if not p.prior_matching:  # the prior only crops the map; matching is global
                 prior = prior_cov = None
@@ -344,17 +385,12 @@ class LocalizerCore:
                 out.reason, out.kind = jump, "gate"
                 self.state, self.failures, out.state = LOST, self.failures + 1, LOST
             elif good:
+                T_cam_cloud, out.covariance = self._published(T_cam_cloud, result, estimate, frame.odometry is not None)
                 self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
                 self.prior_stamp_ns, self.prior_odometry = frame.stamp_ns, frame.odometry
                 out.success, out.state = True, TRACKING
                 out.T_cloud_cam = geo.invert(T_cam_cloud)
-                out.covariance = camera_pose_covariance(
-                    T_cam_cloud,
-                    getattr(result, "covariance", None),
-                    self.params.covariance_floor_position_m2,
-                    self.params.covariance_floor_rotation_rad2,
-                )
                 self.prior_covariance = out.covariance
             else:
                 self.state, self.failures = LOST, self.failures + 1

@@ -9,6 +9,10 @@ square of the motion): alpha1 rotation from rotation, alpha2 rotation from trans
 from translation, alpha4 translation from rotation. It is applied isotropically (each block's variance is
 the same along its three axes), so it holds for a camera that moves in 3D, not only on a plane.
 
+A fix that agrees with the prediction is fused with it (``fuse``: a Kalman update, each pose weighted by
+its covariance), as robot_localization's filter does, so one fix that is a few centimetres off moves the
+published pose by the share its covariance earns, not all the way.
+
 ``drifting_odometry`` makes such an odometry from ground truth with a seeded random-walk drift, as a wheel
 odometry would (``ca-i2p replay --odometry gt-drift``): every step's true motion gets a translation error of
 ``drift_pct`` % of its length and a rotation error of ``drift_deg_per_m`` deg per metre travelled (each a
@@ -69,6 +73,23 @@ def propagate(
     J[:3, 3:] = -_skew(lever)  # position now = position + dtheta x lever
     cov = J @ np.asarray(cov_fix, dtype=np.float64) @ J.T + noise.growth(*motion(T_odom_cam_fix, T_odom_cam_now))
     return T_now, 0.5 * (cov + cov.T)
+
+
+def fuse(
+    T_pred: np.ndarray, cov_pred: np.ndarray, T_fix: np.ndarray, cov_fix: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(T_map_cam, 6x6 covariance) of the odometry's prediction updated with a fix: both poses T_map_cam with
+    covariances in the map frame (position, left rotation perturbation, as PoseWithCovariance). The
+    innovation is the fix's offset from the prediction in those coordinates; the gain weighs it by the two
+    covariances."""
+    innovation = np.concatenate(
+        [T_fix[:3, 3] - T_pred[:3, 3], Rotation.from_matrix(T_fix[:3, :3] @ T_pred[:3, :3].T).as_rotvec()]
+    )
+    gain = cov_pred @ np.linalg.inv(cov_pred + cov_fix)
+    step = gain @ innovation
+    T = geo.make_pose(Rotation.from_rotvec(step[3:]).as_matrix() @ T_pred[:3, :3], T_pred[:3, 3] + step[:3])
+    cov = (np.eye(6) - gain) @ cov_pred
+    return T, 0.5 * (cov + cov.T)
 
 
 def drifting_odometry(

@@ -23,6 +23,11 @@ RUNTIME_PARAMETERS = (
     "odom_alpha2",
     "odom_alpha3",
     "odom_alpha4",
+    "odometry_fusion",
+    "keyframe_fix_sigma_m",
+    "keyframe_fix_sigma_deg",
+    "ca_i2p_fix_sigma_m",
+    "ca_i2p_fix_sigma_deg",
     "max_speed_m_s",
     "max_turn_rate_deg_s",
     "jump_margin_m",
@@ -50,6 +55,10 @@ RANGES = {
     "odom_alpha2": (0.0, 100.0),
     "odom_alpha3": (0.0, 100.0),
     "odom_alpha4": (0.0, 100.0),
+    "keyframe_fix_sigma_m": (0.0, 1000.0),
+    "keyframe_fix_sigma_deg": (0.0, 180.0),
+    "ca_i2p_fix_sigma_m": (0.0, 1000.0),
+    "ca_i2p_fix_sigma_deg": (0.0, 180.0),
     "max_reprojection_error_px": (0.0, 10_000.0),
     "map_voxel_m": (0.0, 1000.0),
     "map_global_voxel_m": (0.0, 1000.0),
@@ -131,7 +140,7 @@ class LocalizerParams:
     map_global_after_failures: int = _p(
         3,
         "after this many failures in a row the prior is dropped: matching runs without it and, in map mode, "
-        "the whole map (its global downsample) is searched",
+        "the whole map (its global downsample) is searched; an odometry prior still gates the pose found",
     )
     prior_matching: bool = _p(
         True,
@@ -153,6 +162,22 @@ class LocalizerParams:
     odom_alpha2: float = _p(0.2, "odometry noise (amcl's alpha2): rotation variance (rad^2) per m^2 of translation")
     odom_alpha3: float = _p(0.2, "odometry noise (amcl's alpha3): translation variance per m^2 of translation")
     odom_alpha4: float = _p(0.2, "odometry noise (amcl's alpha4): translation variance (m^2) per rad^2 of rotation")
+    odometry_fusion: bool = _p(
+        True,
+        "with an odometry prior: publish the fix fused with the odometry's prediction (a Kalman update, each "
+        "weighted by its covariance) instead of the raw fix; the next prior starts from the fused pose",
+    )
+    keyframe_fix_sigma_m: float = _p(
+        0.03,
+        "with an odometry prior: the least position error (one sigma per axis, m) a fix with a site's keyframe "
+        "matches is taken to have in the odometry gate and the fusion (PnP's own covariance says 1-15 mm; such "
+        "fixes are a median 4.7 cm off)",
+    )
+    keyframe_fix_sigma_deg: float = _p(1.0, "the same for its rotation (deg; such fixes: a median 1.1 deg off)")
+    ca_i2p_fix_sigma_m: float = _p(
+        0.08, "the same for a fix from CA-I2P's matches alone (a plain cloud map: fixes a median 12 cm off)"
+    )
+    ca_i2p_fix_sigma_deg: float = _p(1.5, "the same for its rotation (deg; a median 2.0 deg off)")
     max_reprojection_error_px: float = _p(
         6.0,
         "a pose whose PnP inliers have a median reprojection error above this (pixels) is not published "
