@@ -240,16 +240,16 @@ class LocalizerCore:
         pnp = getattr(result, "covariance", None)
         return camera_pose_covariance(T_cam_cloud, pnp, sigma_m**2, np.radians(sigma_deg) ** 2)
 
-    def _agrees_with_odometry(self, out: Outcome, result, predicted: tuple, good: bool) -> bool:
+    def _agrees_with_odometry(self, out: Outcome, result, predicted: tuple, good: bool, fix_cov) -> bool:
         """Whether a fix may be published given the odometry's prediction (``predicted``: T_cam_cloud and its
         registrar covariance); a pose beyond the prior's Mahalanobis gate (under the prediction's covariance
-        plus the fix's, ``_fix_covariance``), or one the registrar refused for that, is an odometry refusal
-        (``out.kind`` "odometry"), counted apart from the other failures."""
+        plus ``fix_cov``, the fix's from ``_fix_covariance``), or one the registrar refused for that, is an
+        odometry refusal (``out.kind`` "odometry"), counted apart from the other failures."""
         refused = not result.success and str(result.reason).startswith(f"{PRIOR_REASON}: the PnP pose disagrees")
-        if good:
+        if good and fix_cov is not None:
             T_fix = np.asarray(result.transform, dtype=np.float64)
-            fix_cov = registration_covariance(geo.invert(T_fix), self._fix_covariance(T_fix, result))
-            distance = mahalanobis(T_fix, predicted[0], predicted[1], fix_cov)
+            fix_registration = registration_covariance(geo.invert(T_fix), fix_cov)
+            distance = mahalanobis(T_fix, predicted[0], predicted[1], fix_registration)
             limit = max_mahalanobis(self.registrar.cfg.prior)
             if distance > limit:
                 refused = True
@@ -262,19 +262,19 @@ class LocalizerCore:
             out.reason = out.reason if out.reason.startswith("the pose disagrees") else f"odometry: {out.reason}"
         return good and not refused
 
-    def _published(self, T_cam_cloud: np.ndarray, result, estimate: tuple | None, odometry: bool):
+    def _published(self, T_cam_cloud: np.ndarray, result, estimate: tuple | None, fix_cov):
         """(T_cam_cloud, covariance in the cloud frame, each variance at least its covariance_floor_*) to
-        publish for a good fix. Without odometry: the fix with PnP's covariance. With odometry (``odometry``:
-        this frame's odom pose is known) the covariance is the fix's as ``_fix_covariance`` takes it, so the
+        publish for a good fix. Without odometry: the fix with PnP's covariance. With odometry (``fix_cov``,
+        given when this frame's odom pose is known) the covariance is the fix's from ``_fix_covariance``, so the
         filter that the next priors make never starts overconfident, and with ``estimate`` (the odometry's
         prediction or the initial pose: T_cam_cloud and its registrar covariance) and odometry_fusion the two
         are fused."""
         p = self.params
         floors = np.array([p.covariance_floor_position_m2] * 3 + [p.covariance_floor_rotation_rad2] * 3)
-        if not (odometry and p.odometry_prior):
+        if fix_cov is None or not p.odometry_prior:
             pnp = getattr(result, "covariance", None)
             return T_cam_cloud, camera_pose_covariance(T_cam_cloud, pnp, *floors[[0, 3]])
-        T, cov = geo.invert(T_cam_cloud), self._fix_covariance(T_cam_cloud, result)
+        T, cov = geo.invert(T_cam_cloud), fix_cov.copy()
         if estimate is not None and p.odometry_fusion:
             T_pred = geo.invert(estimate[0])
             T, cov = fuse(T_pred, cloud_covariance(T_pred, estimate[1]), T, cov)
@@ -374,8 +374,9 @@ class LocalizerCore:
                 T_cam_cloud = geo.validate_pose(result.transform, atol=1e-3, what="registered pose")
             except geo.GeometryError as err:
                 good, out.reason, out.kind = False, str(err), "gate"
+        fix_cov = self._fix_covariance(T_cam_cloud, result) if good and frame.odometry is not None else None
         if predicted is not None:
-            good = self._agrees_with_odometry(out, result, predicted, good)
+            good = self._agrees_with_odometry(out, result, predicted, good, fix_cov)
         with self._lock:
             jump = self._jump(T_cam_cloud, frame.stamp_ns, cloud_frame) if good else ""
             if generation != self._generation:
@@ -385,7 +386,7 @@ class LocalizerCore:
                 out.reason, out.kind = jump, "gate"
                 self.state, self.failures, out.state = LOST, self.failures + 1, LOST
             elif good:
-                T_cam_cloud, out.covariance = self._published(T_cam_cloud, result, estimate, frame.odometry is not None)
+                T_cam_cloud, out.covariance = self._published(T_cam_cloud, result, estimate, fix_cov)
                 self.state, self.failures = TRACKING, 0
                 self.prior, self.prior_source, self.prior_frame = T_cam_cloud, "last_pose", cloud_frame
                 self.prior_stamp_ns, self.prior_odometry = frame.stamp_ns, frame.odometry
