@@ -142,7 +142,8 @@ clean-venv:
 # Site maps (docs/site_maps.md, docs/results.md "Site maps"): per room a site built from one part of the
 # trajectory (alternate blocks of frames) and a bag of query views from the other blocks, replayed with
 # CA-I2P alone (the site's cloud.ply), the appearance source alone and both; globally and from the
-# ground-truth initial pose. Writes work/site_eval/<room>_<variant>.json and prints the view distances.
+# ground-truth initial pose. Writes work/site_eval/<room>_<variant>.json and prints the view distances and
+# how well each site's keyframes agree with each other (tools/keyframe_agreement.py).
 SE       ?= work/site_eval
 SE_7S    := --dataset 7scenes --root $(SHARED)/data/7scenes --calibration community
 SE_FR    := --dataset frames --root $(SHARED)/data
@@ -152,16 +153,20 @@ SE_SITE_hololens     := $(SE_FR) --scenes hololens --frames 0:40,80:120,160:200,
 SE_QUERY_hololens    := $(SE_FR) --scene hololens --frames 40:80,120:160,200:240,280:320,360:400 --stride 6
 SE_SITE_apt0         := $(SE_FR) --scenes bundlefusion-apt0 --frames 0:40,80:120,160:200
 SE_QUERY_apt0        := $(SE_FR) --scene bundlefusion-apt0 --frames 40:80,120:160,200:219 --stride 3 --frame-rate 1
-SE_ROOMS ?= redkitchen hololens apt0
+# far views: a site from the first 250 frames, queries the camera took 0.5-1.5 m from every one of them
+SE_SITE_redkitchen_far  := $(SE_7S) --scenes redkitchen --frames 0:250
+SE_QUERY_redkitchen_far := $(SE_7S) --scene redkitchen --frames 316:518 --stride 10
+SE_ROOMS ?= redkitchen hololens apt0 redkitchen_far
+CLOSE := )
 .PHONY: site-eval
 site-eval: $(STAMP)
 	mkdir -p $(SE)
 	for room in $(SE_ROOMS); do \
-	  case $$room in redkitchen) s="$(SE_SITE_redkitchen)"; q="$(SE_QUERY_redkitchen)";; \
-	    hololens) s="$(SE_SITE_hololens)"; q="$(SE_QUERY_hololens)";; apt0) s="$(SE_SITE_apt0)"; q="$(SE_QUERY_apt0)";; esac; \
+	  case $$room in $(foreach r,$(SE_ROOMS),$(r)$(CLOSE) s="$(SE_SITE_$(r))"; q="$(SE_QUERY_$(r))";;) esac; \
 	  $(VPY) -m ca_i2p map build --out $(SE)/site_$$room $$s --force --quiet || exit 1; \
 	  $(VPY) -m ca_i2p bag convert $$q --mode map --with-depth --force --quiet --out $(SE)/$${room}_queries || exit 1; \
 	  $(VPY) tools/view_distance.py $(SE)/site_$$room $(SE)/$${room}_queries; \
+	  $(VPY) tools/keyframe_agreement.py $(SE)/site_$$room; \
 	  for prior in no-prior gt; do p=$$( [ $$prior = gt ] && echo "--initial-pose gt" || echo "--no-prior" ); \
 	    $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room/cloud.ply --json $(SE)/$${room}_ca_i2p_$$prior.json --plot $(SE)/$${room}_ca_i2p_$$prior.png || exit 1; \
 	    for src in appearance fallback both; do \

@@ -58,6 +58,7 @@ STAGES = (
 )
 PRIOR_STAGE = "prior_gate"  # one more timings key of a registration with a prior (before the network)
 PRIOR_REASON = "prior"  # reason prefix of a failure the prior caused (too few pairs in its gate, disagreement)
+PRIOR_DISAGREES = f"{PRIOR_REASON}: the PnP pose disagrees with the prior"  # reason prefix of a pose it refused
 
 
 class RegistrationInputError(ValueError):
@@ -469,7 +470,7 @@ class Registrar:
             np.eye(4),
             np.zeros_like(pnp.inliers),
             np.full((6, 6), np.nan),
-            f"{PRIOR_REASON}: the PnP pose disagrees with the prior (Mahalanobis distance {distance:.1f} > "
+            f"{PRIOR_DISAGREES} (Mahalanobis distance {distance:.1f} > "
             f"{limit:.1f}, the chi-square {self.cfg.prior.max_mahalanobis_quantile:g} quantile of 6 dof)",
         )
 

@@ -164,6 +164,31 @@ def test_a_fix_that_contradicts_the_odometry_is_refused_and_counted(site, apt0, 
     assert "odometry" in wrong.reason
 
 
+def test_a_pose_a_lagging_motion_prior_refuses_is_found_again_from_the_keyframes(site, apt0, shipped):
+    """An initial pose 0.5 m off with a 5 cm spread (a prior that lags the camera): the keyframes' pose disagrees
+    with it, so the registrar refuses it; the tracker looks again without the prior, from the keyframe matches
+    alone, and publishes their pose (an odometry prior keeps its refusal: the test above)."""
+    from ca_i2p_core.localization.frame import Frame
+    from ca_i2p_core.localization.localizer_core import LocalizerCore
+    from ca_i2p_core.localization.params import LocalizerParams
+
+    f = apt0.frame(QUERIES[3])
+    core = LocalizerCore(shipped, LocalizerParams(cloud_mode="map"))
+    core.load_map_file(site.path)
+    lagging = f.pose @ geo.make_pose(np.eye(3), [0.5, 0.0, 0.0])
+    tight = np.diag([0.05**2] * 3 + [np.radians(3) ** 2] * 3)
+    prior = geo.invert(lagging)
+    refused = shipped.register(
+        f.color, f.K, site.points, prior=prior, prior_covariance=tight, keyframes=site.keyframes, sources="appearance"
+    )
+    assert not refused.success and "disagrees with the prior" in refused.reason, refused.reason
+    core.set_initial_pose(lagging, core.map_frame, tight)
+    out = core.process(Frame(10**9, f.color, f.K, f.color.shape[1], f.color.shape[0]))
+    assert out.success and out.prior == "initialpose" and out.mode == "global", out.reason
+    assert "image_backbone" not in out.timings  # the keyframes gave a pose: CA-I2P (fallback) was not asked
+    assert _error(geo.invert(out.T_cloud_cam), f)[0] < 0.05
+
+
 def test_with_a_prior_the_keyframes_near_it_are_matched(site, apt0, shipped):
     frame = apt0.frame(QUERIES[3])
     prior = geo.make_pose(np.eye(3), [0.05, 0.0, 0.0]) @ geo.invert(frame.pose)
@@ -321,6 +346,37 @@ def test_our_xfeat_network_equals_the_package_reference(apt0, xfeat):
     with torch.no_grad():
         for ours, theirs in zip(xfeat.net(x), reference(x), strict=True):
             assert torch.allclose(ours, theirs, atol=1e-5)
+
+
+def test_keyframe_agreement_poses_each_keyframe_from_its_neighbours(site):
+    """tools/keyframe_agreement.py on the apt0 site: most keyframes are posed from another one's lifted features,
+    within a few cm of their stored pose (BundleFusion's poses and the registered depth agree that well here)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("keyframe_agreement", REPO / "tools" / "keyframe_agreement.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    cfg = get_config("compact")
+    errors = []
+    for i, kf in enumerate(site.keyframes.keyframes):
+        T, inliers = tool.neighbour_pose(site.keyframes, i, cfg)
+        if T is not None:
+            assert inliers >= cfg.appearance.min_inliers
+            errors.append(float(np.linalg.norm((T @ kf.T_map_cam)[:3, 3])))
+    assert len(errors) >= 0.8 * len(site.keyframes)
+    assert np.median(errors) < 0.05 and max(errors) < 0.15, errors
+
+
+def test_the_same_image_again_reuses_its_features_and_another_does_not(apt0):
+    xfeat = XFeat(AppearanceConfig())
+    image = apt0.frame(0).color
+    first = xfeat.detect(image)
+    assert xfeat.detect(image.copy()) is first  # a tracker's retry of the frame: not recomputed
+    changed = image.copy()
+    changed[0, 0, 0] ^= 1
+    assert xfeat.detect(changed) is not first
+    fewer = xfeat.detect(image, top_k=100)
+    assert len(fewer) == 100 and np.array_equal(fewer.keypoints, first.keypoints[:100])
 
 
 def test_map_build_takes_the_camera_poses_from_tf(tmp_path, frames_root, apt0):

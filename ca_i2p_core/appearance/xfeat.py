@@ -12,6 +12,7 @@ bicubically from the L2-normalised map and normalised again. The image is resize
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,7 @@ class XFeat:
             net = XFeatNet()
             net.load_package_weights()
         self.net = net.to(self.device).eval()
+        self._last: tuple[bytes, Features] | None = None  # the last image's key and features
 
     def _input(self, image: np.ndarray) -> tuple[torch.Tensor, float, float]:
         """(B=1 gray tensor resized to multiples of 32 within max_image_side, x scale, y scale back to the image)."""
@@ -108,9 +110,21 @@ class XFeat:
             x = F.interpolate(x, (th, tw), mode="bilinear", align_corners=False)
         return x, w / tw, h / th
 
-    @torch.inference_mode()
     def detect(self, image: np.ndarray, top_k: int | None = None) -> Features:
-        """Keypoints of an (H, W) or (H, W, 3) uint8 image, best first."""
+        """Keypoints of an (H, W) or (H, W, 3) uint8 image, best first. The same image again (a tracker's
+        second registration of a frame) gets the features of the first time, not recomputed: treat them as
+        read-only."""
+        top_k = top_k or self.cfg.top_k
+        key = hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16)
+        key.update(f"{image.shape} {top_k}".encode())
+        if self._last is not None and self._last[0] == key.digest():
+            return self._last[1]
+        features = self._detect(image, top_k)
+        self._last = (key.digest(), features)
+        return features
+
+    @torch.inference_mode()
+    def _detect(self, image: np.ndarray, top_k: int) -> Features:
         cfg = self.cfg
         x, sx, sy = self._input(image)
         desc_map, logits, reliability = self.net(x)
@@ -120,7 +134,7 @@ class XFeat:
         v, u = torch.nonzero(((heat == peak) & (heat > cfg.detection_threshold))[0, 0], as_tuple=True)
         pixels = torch.stack([u, v], 1).float()
         score = heat[0, 0, v, u] * _sample(reliability, pixels, h, w, "bilinear")[:, 0]
-        keep = torch.argsort(score, descending=True)[: top_k or cfg.top_k]
+        keep = torch.argsort(score, descending=True)[:top_k]
         pixels, score = pixels[keep], score[keep]
         desc = _descriptors_at(desc_map, pixels, h, w)
         uv = pixels.cpu().numpy() * np.array([sx, sy], dtype=np.float32)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -31,12 +32,17 @@ from ca_i2p_core.localization.map_index import MapIndex, MapStats, read_map
 from ca_i2p_core.localization.odometry import OdometryNoise, fuse, propagate
 from ca_i2p_core.localization.params import LocalizerParams
 from ca_i2p_core.pose.prior import covariance_problem, mahalanobis, max_mahalanobis
-from ca_i2p_core.registrar import PRIOR_REASON
+from ca_i2p_core.registrar import PRIOR_DISAGREES
 from ca_i2p_core.site.format import is_site
 from ca_i2p_core.site.load import load_site
 
 NOT_INITIALIZED, TRACKING, LOST = "not_initialized", "tracking", "lost"
 MAP_FILE_FRAME = "map"  # frame of a map read from a file when map_frame is empty (a file names none)
+
+
+def prior_refused(result) -> bool:
+    """Whether the registrar found a pose and refused it for disagreeing with the prior."""
+    return not result.success and str(result.reason).startswith(PRIOR_DISAGREES)
 
 
 @dataclass
@@ -245,7 +251,7 @@ class LocalizerCore:
         registrar covariance); a pose beyond the prior's Mahalanobis gate (under the prediction's covariance
         plus ``fix_cov``, the fix's from ``_fix_covariance``), or one the registrar refused for that, is an
         odometry refusal (``out.kind`` "odometry"), counted apart from the other failures."""
-        refused = not result.success and str(result.reason).startswith(f"{PRIOR_REASON}: the PnP pose disagrees")
+        refused = prior_refused(result)
         if good and fix_cov is not None:
             T_fix = np.asarray(result.transform, dtype=np.float64)
             fix_registration = registration_covariance(geo.invert(T_fix), fix_cov)
@@ -301,6 +307,30 @@ class LocalizerCore:
             )
         return points, map_frame
 
+    def _register(self, frame: Frame, points: np.ndarray | None, prior, prior_cov, source: str):
+        """The registrar's result for the frame. With a site's keyframes and a motion-model prior (the last pose
+        grown with time, /initialpose: a guess of where the camera went), a keyframe pose that disagrees with
+        the prior is looked for again without it, from the keyframe matches alone: those hold their own inlier
+        floors (appearance.min_inliers, min_inlier_ratio) globally, and a prior that lags a fast camera must not
+        refuse what relocalization finds. So that guess is tried on the keyframe matches first, and CA-I2P
+        (site_sources fallback) only runs where they give no pose. An odometry prior keeps its refusals: it
+        knows where the robot went."""
+        p = self.params
+        keyframes = self.keyframes if p.cloud_mode == "map" else None
+        register = partial(self.registrar.register, frame.image, frame.K, points, max_points=p.max_points)
+        if keyframes is None:
+            return register(prior=prior, prior_covariance=prior_cov)
+        site = partial(register, keyframes=keyframes)
+        if prior is None or source == "odometry":
+            return site(prior=prior, prior_covariance=prior_cov, sources=p.site_sources)
+        first = "both" if p.site_sources == "both" else "appearance"
+        result = site(prior=prior, prior_covariance=prior_cov, sources=first)
+        if prior_refused(result):
+            return site(sources="appearance")  # the frame's XFeat features are reused
+        if result.success or first == p.site_sources:
+            return result
+        return site(prior=prior, prior_covariance=prior_cov, sources=p.site_sources)
+
     def process(self, frame: Frame) -> Outcome:
         start, p = time.perf_counter(), self.params
         with self._lock:
@@ -318,16 +348,7 @@ class LocalizerCore:
             points, cloud_frame = self._inputs(frame, prior, source)
             if not p.prior_matching:  # the prior only crops the map; matching is global
                 prior = prior_cov = None
-            keyframes = self.keyframes if p.cloud_mode == "map" else None
-            result = self.registrar.register(
-                frame.image,
-                frame.K,
-                points,
-                max_points=p.max_points,
-                prior=prior,
-                prior_covariance=prior_cov,
-                **({"keyframes": keyframes, "sources": p.site_sources} if keyframes is not None else {}),
-            )
+            result = self._register(frame, points, prior, prior_cov, source)
         except ValueError as err:  # FrameError, the registrar's own input errors, msg_tools errors
             with self._lock:  # a failure under a prior counts, whatever caused it: the prior is a hint, never a lock
                 if self.prior is not None and generation == self._generation:
