@@ -11,7 +11,8 @@ Reset and a new initial pose bump a generation counter: a frame that was being r
 either happened returns no pose (its result belongs to the old state). In map mode the prior crops
 the map to the camera's frustum; after ``map_global_after_failures`` failures in a row (or with no
 prior) the whole map is searched. With odometry, the prior's prediction still gates what a global search
-finds: a robot's odometry knows where it went while the matches fail.
+finds: a robot's odometry knows where it went while the matches fail. Without it, a site's keyframe pose that
+the prior (a guess of the camera's motion) refuses is looked for again without the prior (``_register``).
 """
 
 from __future__ import annotations
