@@ -367,9 +367,10 @@ def test_keyframe_agreement_poses_each_keyframe_from_its_neighbours(site):
     assert np.median(errors) < 0.05 and max(errors) < 0.15, errors
 
 
-def test_the_same_image_again_reuses_its_features_and_another_does_not(apt0):
-    xfeat = XFeat(AppearanceConfig())
-    image = apt0.frame(0).color
+def test_the_same_image_again_reuses_its_features_and_matches(site, apt0):
+    cfg = AppearanceConfig()
+    xfeat = XFeat(cfg)
+    image = apt0.frame(QUERIES[1]).color
     first = xfeat.detect(image)
     assert xfeat.detect(image.copy()) is first  # a tracker's retry of the frame: not recomputed
     changed = image.copy()
@@ -377,6 +378,13 @@ def test_the_same_image_again_reuses_its_features_and_another_does_not(apt0):
     assert xfeat.detect(changed) is not first
     fewer = xfeat.detect(image, top_k=100)
     assert len(fewer) == 100 and np.array_equal(fewer.keypoints, first.keypoints[:100])
+    # the keyframe matches of the retry are the first look's, and another query's are its own
+    once = site.keyframes.match(first, None, cfg)
+    again = site.keyframes.match(first, None, cfg)
+    assert len(once) > 0 and once.keyframes == again.keyframes
+    np.testing.assert_array_equal(once.points, again.points)
+    other = site.keyframes.match(xfeat.detect(apt0.frame(QUERIES[2]).color), None, cfg)
+    assert not np.array_equal(other.pixels[: len(once)], once.pixels[: len(other)])
 
 
 def test_map_build_takes_the_camera_poses_from_tf(tmp_path, frames_root, apt0):

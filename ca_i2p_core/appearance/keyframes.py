@@ -126,6 +126,7 @@ class KeyframeSet:
         self._axes = np.array([k.T_map_cam[:3, 2] for k in self.keyframes]).reshape(-1, 3)
         # float32 once: converting a keyframe's float16 rows every frame cost more than matching them
         self._reference = torch.from_numpy(self.descriptors.astype(np.float32))
+        self._matched: tuple[tuple, dict] = ((None, None), {})  # (query, min_cosine) -> its matches per keyframe
 
     def __len__(self) -> int:
         return len(self.keyframes)
@@ -162,13 +163,21 @@ class KeyframeSet:
         return self.match_candidates(features, *self.candidates(features, T_cam_map, cfg), cfg)
 
     def match_candidates(self, features: Features, chosen: list[int], how: str, cfg) -> AppearanceMatches:
-        """``match`` on given candidate keyframes."""
+        """``match`` on given candidate keyframes. The matches of the last query (the same Features object, as
+        XFeat gives for the same image) are kept per keyframe: looking at a frame again re-matches none."""
         query = torch.from_numpy(features.descriptors)
+        key = self._matched[0]
+        if key[0] is not features or key[1] != cfg.min_cosine:  # a tracker's second look at a frame: none twice
+            self._matched = ((features, cfg.min_cosine), {})
+        memo = self._matched[1]
         found = []
         for k in chosen:
-            r = self.rows(k)
-            i, j = mutual_nearest(query @ self._reference[r].T, cfg.min_cosine)
-            found.append((len(i), k, i, j + r.start))
+            if k not in memo:
+                r = self.rows(k)
+                i, j = mutual_nearest(query @ self._reference[r].T, cfg.min_cosine)
+                memo[k] = (i, j + r.start)
+            i, j = memo[k]
+            found.append((len(i), k, i, j))
         best = sorted(found, key=lambda f: -f[0])[: cfg.keyframes]
         i = np.concatenate([f[2] for f in best]) if best else np.zeros(0, dtype=np.int64)
         j = np.concatenate([f[3] for f in best]) if best else np.zeros(0, dtype=np.int64)
