@@ -223,6 +223,12 @@ class Registrar:
         load_into_model(model, state, cfg, cfg, source=str(path or DEFAULT_CHECKPOINT))
         return cls(model, cfg, device)
 
+    def forget_frame(self) -> None:
+        """Drop the last image's cached XFeat features and so its keyframe matches (a tracker's second look
+        at a frame reuses them): the next registration of it costs what a new frame's does (``ca-i2p bench``)."""
+        if self._xfeat is not None:
+            self._xfeat.forget()
+
     # ------------------------------------------------------------------------------------------ inputs
     def point_budget(self, max_points: int | None = None) -> int:
         """Points the network gets: the model's ``data.max_points``, lowered by a caller's positive cap."""

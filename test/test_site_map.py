@@ -312,10 +312,13 @@ def test_eval_keyframes_uses_each_fragment_first_frame(tmp_path, capsys):
     assert "pairs registered with their fragment's first frame" in capsys.readouterr().out
 
 
-def test_bench_times_the_appearance_stages_against_a_site(site, capsys):
-    args = ["bench", "--no-progress", "--max-pairs", "2", "--site", str(site.path)]
+def test_bench_times_the_appearance_stages_against_a_site(site, capsys, tmp_path):
+    args = ["bench", "--no-progress", "--max-pairs", "2", "--site", str(site.path), "--json", str(tmp_path / "b.json")]
     assert cli([*args, "--pairs", str(BENCH / "metadata" / "apt0.pkl"), "--data-root", str(BENCH / "data")]) == 0
     out = capsys.readouterr().out
+    # every variant's XFeat pass is timed as a new frame's, not read from the last variant's (a cache hit: ~1 ms)
+    runs = json.loads((tmp_path / "b.json").read_text())["runs"]
+    assert all(r["stages"]["appearance_features"]["median"] > 0.01 for r in runs.values()), runs
     for stage in (
         "appearance_features",
         "retrieval",

@@ -123,6 +123,10 @@ class XFeat:
         self._last = (key.digest(), features)
         return features
 
+    def forget(self) -> None:
+        """Drop the last image's features: the next ``detect`` of it computes them (timing a new frame)."""
+        self._last = None
+
     @torch.inference_mode()
     def _detect(self, image: np.ndarray, top_k: int) -> Features:
         cfg = self.cfg

@@ -182,7 +182,8 @@ def time_pairs(registrars: dict, pairs: list, runs: int, warmup: int, device, pr
         start = time.perf_counter()
         if site is None:
             res = variant.register(pair.image, pair.K, pair.points)
-        else:
+        else:  # each timed registration as a new frame's: nothing the last one of this image computed is reused
+            variant[0].forget_frame()
             res = variant[0].register(pair.image, pair.K, site.points, keyframes=site.keyframes, sources=variant[1])
         if str(device).startswith("cuda"):
             torch.cuda.synchronize()
