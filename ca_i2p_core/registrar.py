@@ -20,7 +20,6 @@ numbers in ``prior``), and a PnP pose that disagrees with the prior is a failure
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ import torch
 
 from ca_i2p_core.appearance import SITE_SOURCES
 from ca_i2p_core.appearance.keyframes import AppearanceMatches, KeyframeSet
-from ca_i2p_core.appearance.source import appearance_matches, keyframe_crop
+from ca_i2p_core.appearance.source import appearance_matches, appearance_pnp, keyframe_crop
 from ca_i2p_core.appearance.xfeat import XFeat
 from ca_i2p_core.config import Config, get_config
 from ca_i2p_core.geometry import GeometryError, project, random_subset, transform, validate_intrinsics, validate_pose
@@ -379,13 +378,7 @@ class Registrar:
         c = _Correspondences.of(matches, looks, scale, self.cfg.pnp.verdict_score)
         cfg_pnp = self.cfg.pnp
         if looks is not None:
-            a = self.cfg.appearance
-            cfg_pnp = dataclasses.replace(
-                cfg_pnp,
-                reprojection_error=a.reprojection_error_px,
-                min_inliers=a.min_inliers,
-                min_inlier_ratio=a.min_inlier_ratio,
-            )
+            cfg_pnp = appearance_pnp(cfg_pnp, self.cfg.appearance)
         groups = None if looks is None else c.source
         pnp = solve_pnp(c.pixels, c.points, K, cfg_pnp, scores=c.scores, confident=c.confident, groups=groups)
         if checked is not None:

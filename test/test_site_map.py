@@ -361,8 +361,9 @@ def test_keyframe_agreement_poses_each_keyframe_from_its_neighbours(site):
     spec.loader.exec_module(tool)
     cfg = get_config("compact")
     errors = []
+    descriptors = tool.float32_descriptors(site.keyframes)
     for i, kf in enumerate(site.keyframes.keyframes):
-        T, inliers = tool.neighbour_pose(site.keyframes, i, cfg)
+        T, inliers = tool.neighbour_pose(site.keyframes, descriptors, i, cfg)
         if T is not None:
             assert inliers >= cfg.appearance.min_inliers
             errors.append(float(np.linalg.norm((T @ kf.T_map_cam)[:3, 3])))

@@ -7,7 +7,6 @@ these keyframes cannot be more right than they agree. Prints a table and the key
     .venv/bin/python tools/keyframe_agreement.py SITE [SITE...]
 """
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import torch
 
 from ca_i2p_core import geometry as geo
 from ca_i2p_core.appearance.keyframes import mutual_nearest
+from ca_i2p_core.appearance.source import appearance_pnp
 from ca_i2p_core.config import get_config
 from ca_i2p_core.pose.pnp import solve_pnp
 from ca_i2p_core.site.load import load_site
@@ -23,16 +23,16 @@ from ca_i2p_core.site.load import load_site
 WORST = 5  # keyframes listed by name
 
 
-def neighbour_pose(keyframes, i: int, cfg) -> tuple[np.ndarray | None, int]:
-    """(T_cam_map of keyframe i from the neighbour whose matches give the most PnP inliers, inliers)."""
+def float32_descriptors(keyframes) -> torch.Tensor:
+    """All the keyframes' descriptors as one float32 tensor (converted once, not per keyframe)."""
+    return torch.from_numpy(keyframes.descriptors.astype(np.float32))
+
+
+def neighbour_pose(keyframes, descriptors: torch.Tensor, i: int, cfg) -> tuple[np.ndarray | None, int]:
+    """(T_cam_map of keyframe i from the neighbour whose matches give the most PnP inliers, inliers);
+    ``descriptors`` are the keyframes' as float32 (``float32_descriptors``)."""
     a = cfg.appearance
-    pnp_cfg = dataclasses.replace(
-        cfg.pnp,
-        reprojection_error=a.reprojection_error_px,
-        min_inliers=a.min_inliers,
-        min_inlier_ratio=a.min_inlier_ratio,
-    )
-    descriptors = torch.from_numpy(keyframes.descriptors.astype(np.float32))
+    pnp_cfg = appearance_pnp(cfg.pnp, a)
     own = keyframes.rows(i)
     best, best_inliers = None, 0
     for j in range(len(keyframes)):
@@ -59,9 +59,10 @@ def main(paths: list[str]) -> None:
     for path in paths:
         site = load_site(path, cfg.appearance)
         kfs = site.keyframes
+        descriptors = float32_descriptors(kfs)
         found = []
         for i, kf in enumerate(kfs.keyframes):
-            T, _ = neighbour_pose(kfs, i, cfg)
+            T, _ = neighbour_pose(kfs, descriptors, i, cfg)
             if T is not None:
                 D = T @ kf.T_map_cam
                 name = Path(kf.source).name if kf.source else kf.name

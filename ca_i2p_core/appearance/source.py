@@ -5,6 +5,8 @@ prior like CA-I2P's matches, and the map crop those keyframes see (where CA-I2P 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ca_i2p_core import geometry as geo
@@ -50,3 +52,15 @@ def keyframe_crop(points: np.ndarray, keyframes: KeyframeSet, chosen: list, cfg)
         margin = -cfg.crop_margin * max(kf.width, kf.height)
         keep |= geo.in_image(uv, kf.width, kf.height, margin) & (z > 0) & (z <= cfg.crop_max_range_m)
     return points[keep] if keep.any() else points
+
+
+def appearance_pnp(cfg_pnp, cfg_appearance):
+    """The PnP settings when appearance matches take part: ``cfg_pnp`` with the appearance inlier threshold
+    (``reprojection_error_px``) and inlier floors (``min_inliers``, ``min_inlier_ratio``)."""
+    a = cfg_appearance
+    return dataclasses.replace(
+        cfg_pnp,
+        reprojection_error=a.reprojection_error_px,
+        min_inliers=a.min_inliers,
+        min_inlier_ratio=a.min_inlier_ratio,
+    )
