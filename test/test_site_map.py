@@ -12,6 +12,7 @@ import pytest
 
 from ca_i2p.cli import main as cli
 from ca_i2p_core import geometry as geo
+from ca_i2p_core.appearance.keyframes import mutual_nearest
 from ca_i2p_core.appearance.xfeat import XFeat
 from ca_i2p_core.cloud_io import read_cloud
 from ca_i2p_core.config import AppearanceConfig, DataConfig, get_config
@@ -81,6 +82,15 @@ def test_a_lifted_match_lands_on_the_query_ground_truth_pixel(site, apt0, xfeat)
     error = np.linalg.norm(projected - looks.pixels, axis=1)
     assert np.median(error) < 3.0  # the mutual matches are mostly right, to a few pixels
     assert (error < 8.0).mean() > 0.7
+
+
+def test_mutual_nearest_keeps_exactly_the_pairs_that_pick_each_other(site):
+    kfs = site.keyframes
+    sim = kfs._reference[kfs.rows(0)] @ kfs._reference[kfs.rows(1)].T
+    i, j = mutual_nearest(sim, 0.82)
+    s = sim.numpy()
+    expected = [(a, b) for a, b in enumerate(s.argmax(1)) if s[:, b].argmax() == a and s[a, b] >= 0.82]
+    assert len(expected) > 50 and list(zip(i.tolist(), j.tolist(), strict=True)) == expected
 
 
 def test_retrieval_returns_a_keyframe_that_sees_the_query_scene(site, apt0, xfeat):
