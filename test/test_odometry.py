@@ -115,6 +115,8 @@ def test_tracking_scores_the_pose_held_between_fixes(trajectory):
     assert held_still < with_odometry["held_within_pct"]  # the camera walked away from its last fix
     assert tracking({}, truth)["time_to_first_fix_s"] is None
     summary = score(fixes, truth, n, n - 3) | {"tracking": with_odometry}
+    assert [i for i, f in enumerate(summary["frames"]) if f["pose"]] == [2, 3, 9]
+    assert not any(f["wrong"] for f in summary["frames"]) and summary["frames"][2]["RTE"] == pytest.approx(0.0)
     assert "pose held within 0.1 m" in format_summary(summary, "t") and "first fix after 1.0 s" in format_summary(
         summary, "t"
     )

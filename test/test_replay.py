@@ -12,6 +12,7 @@ import pytest
 from _dds import BAGS, dds_env, new_domain, shipped_checkpoint
 
 KEYS = {
+    "frames",
     "frames_played",
     "frames_processed",
     "frames_dropped",
@@ -74,6 +75,11 @@ def test_accounting_adds_up_and_json_has_every_key(runs):
             summary["frames_processed"] + summary["frames_dropped"] + summary["frames_failed"]
         )
         assert summary["frames_dropped"] == 0  # --direct never drops; --fast waits for every result
+        frames = summary["frames"]  # one record a frame, in stamp order, adding up to the totals
+        assert len(frames) == 4 and [f["stamp_ns"] for f in frames] == sorted(f["stamp_ns"] for f in frames)
+        assert sum(f["pose"] for f in frames) == summary["frames_processed"]
+        assert 100.0 * sum(f["registered"] for f in frames) / 4 == summary["RR"]
+        assert sum(f["wrong"] for f in frames) == summary["wrong_poses"]
         # per-stage times: from the frames' timings (--direct), from the node's /diagnostics (over DDS)
         assert {"prepare", "point_backbone", "pnp", "total"} <= set(summary["stages_s"])
         assert 0 < summary["stages_s"]["pnp"]["median"] < summary["stages_s"]["total"]["median"]

@@ -6,7 +6,8 @@ there is one) within ``metric.wrong_pose_m``, time to the first fix, the longest
 A frame counts as registered when the RMSE of its cloud under the estimated vs the true pose is below
 ``metric.rr_rmse``; RRE / RTE are averaged over registered frames. Frame accounting: every image played
 is processed (a pose came back), failed (processed, no pose) or dropped (never processed: superseded by
-a newer frame or lost); the three add up to frames_played.
+a newer frame or lost); the three add up to frames_played. ``frames`` has each frame with ground truth
+(pose, registered, wrong, RRE / RTE), for tools that ask which views failed (tools/map_coverage.py).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ def score(
     cfg = cfg or MetricConfig()
     processed = [r for r in results.values() if r.T_cloud_cam is not None]
     ok, wrong, rre, rte = 0, 0, [], []
+    frames: dict[int, dict] = {s: {"stamp_ns": s, "pose": False, "registered": False, "wrong": False} for s in truth}
     for r in processed:
         if r.stamp_ns not in truth or r.T_cloud_cam is None:  # (every processed frame has a pose; narrows the type)
             continue
@@ -59,12 +61,15 @@ def score(
         gt, est = geo.invert(t.T_cloud_cam), geo.invert(r.T_cloud_cam)  # T_cam_cloud, as the metrics take
         e_r, e_t = rotation_translation_errors(gt, est)
         moved = float(np.linalg.norm(r.T_cloud_cam[:3, 3] - t.T_cloud_cam[:3, 3]))  # where the camera is said to be
-        wrong += bool(moved > cfg.wrong_pose_m or e_r > cfg.wrong_pose_deg)
+        is_wrong = bool(moved > cfg.wrong_pose_m or e_r > cfg.wrong_pose_deg)
+        wrong += is_wrong
         rmse = registration_rmse(t.points, gt, est) if len(t.points) else float("inf")
-        if rmse < cfg.rr_rmse:
+        registered = bool(rmse < cfg.rr_rmse)
+        if registered:
             ok += 1
             rre.append(e_r)
             rte.append(e_t)
+        frames[r.stamp_ns].update(pose=True, registered=registered, wrong=is_wrong, RRE=float(e_r), RTE=float(e_t))
     latencies = [r.latency_s for r in processed if r.latency_s is not None]
     stages = sorted({k for t in stage_timings or [] for k in t})
     return {
@@ -80,6 +85,7 @@ def score(
         "RTE": float(np.mean(rte)) if rte else None,
         "latency_s": median_p90(latencies),
         "stages_s": {k: median_p90([t[k] for t in stage_timings or [] if k in t]) for k in stages},
+        "frames": [frames[s] for s in sorted(frames)],  # each frame with ground truth: which to look at
     }
 
 
