@@ -143,7 +143,8 @@ clean-venv:
 # trajectory (alternate blocks of frames) and a bag of query views from the other blocks, replayed with
 # CA-I2P alone (the site's cloud.ply), the appearance source alone and both; globally and from the
 # ground-truth initial pose. Writes work/site_eval/<room>_<variant>.json and prints the view distances and
-# how well each site's keyframes agree with each other (tools/keyframe_agreement.py).
+# how well each site's keyframes agree with each other (tools/keyframe_agreement.py), and what of the query views
+# the site holds with each replay's rate on them (tools/map_coverage.py).
 SE       ?= work/site_eval
 SE_7S    := --dataset 7scenes --root $(SHARED)/data/7scenes --calibration community
 SE_FR    := --dataset frames --root $(SHARED)/data
@@ -173,6 +174,8 @@ site-eval: $(STAMP)
 	      $(VPY) -m ca_i2p replay $(SE)/$${room}_queries --direct $$p --map $(SE)/site_$$room --param site_sources:=$$src --json $(SE)/$${room}_$${src}_$$prior.json --plot $(SE)/$${room}_$${src}_$$prior.png || exit 1; \
 	    done; \
 	  done; \
+	  $(VPY) tools/map_coverage.py $(SE)/site_$$room $(SE)/$${room}_queries \
+	    $$(for prior in no-prior gt; do for src in ca_i2p appearance fallback both; do echo $(SE)/$${room}_$${src}_$$prior.json; done; done); \
 	done
 
 # tracking with odometry, after site-eval: each room's queries replayed with the first prior from ground truth,

@@ -430,3 +430,28 @@ def test_map_build_takes_the_camera_poses_from_tf(tmp_path, frames_root, apt0):
     truth = [apt0.frame(i).pose for i in range(6)]
     for kf in keyframes:  # every keyframe's pose is its frame's ground truth, read back from /tf
         assert min(np.abs(kf.T_map_cam - T).max() for T in truth) < 1e-4
+
+
+def test_map_coverage_finds_a_view_in_the_site_and_not_one_moved_or_turned_away(site, apt0):
+    """tools/map_coverage.py: a view inside the site's range has its surfaces in the cloud and a keyframe near
+    it; the same depth 0.5 m further along the view is mostly off the cloud; a camera turned 90 deg has no
+    keyframe near it."""
+    import importlib.util
+
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    spec = importlib.util.spec_from_file_location("map_coverage", REPO / "tools" / "map_coverage.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    frame = apt0.frame(QUERIES[1])
+    tree, depth = cKDTree(site.points), frame.depth_in_color()
+    moved = frame.pose.copy()
+    moved[:3, 3] += 0.5 * frame.pose[:3, 2]  # along the optical axis: off the surfaces it faces
+    assert tool.surface_share(tree, depth, frame.K, frame.pose, 0.05) > 0.9
+    assert tool.surface_share(tree, depth, frame.K, moved, 0.05) < 0.5
+    cameras = np.stack([kf.T_map_cam for kf in site.keyframes.keyframes])
+    turned = frame.pose.copy()
+    turned[:3, :3] = frame.pose[:3, :3] @ Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    assert tool.seen_from_near(cameras, frame.pose, 0.5, 30.0)
+    assert not tool.seen_from_near(cameras, turned, 0.5, 30.0)
