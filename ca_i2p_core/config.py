@@ -209,6 +209,8 @@ class PnPConfig:
     min_inlier_ratio: float = 0.1  # of all matches; chance: 0.03-0.15 (0.06 at 366 matches), good 0.16+
     verdict_score: float = 0.9  # early verdict before RANSAC: fewer than verdict_min_confident
     verdict_min_confident: int = 10  # matches scoring >= verdict_score (good pairs: 137+, failing: 0-19)
+    max_position_sigma_m: float = 0.0  # a pose whose covariance gives the camera position a larger sigma
+    # (sqrt of the trace of its position block) is no reliable pose; 0 = no check (appearance: its own value)
 
 
 @dataclass
@@ -245,6 +247,9 @@ class AppearanceConfig:
     min_inliers: int = 50  # pnp.min_inliers and pnp.min_inlier_ratio when appearance matches take part: chance
     min_inlier_ratio: float = 0.15  # consensus at 3 px reached 41-45 inliers (ratio 0.12-0.14) on apt0 / HoloLens
     # query views, 0.7 m off; right poses had 56+ (ratio 0.18+)
+    max_position_sigma_m: float = 0.015  # pnp.max_position_sigma_m when appearance matches take part: right
+    # poses on the site-eval queries 0.1-0.8 cm (one 1.6 cm, 0.099 m off), 8 of their 13 wrong ones 1.5-5.5 cm
+    # (inliers bunched in a corner of the image do not pin the pose; docs/results.md)
     keyframes: int = 3  # best keyframes a query is matched against
     retrieval_candidates: int = 6  # global descriptor: this many ranked by it, then by mutual matches
     prior_candidates: int = 2  # with a prior: its nearest keyframes, tried beside the retrieved ones

@@ -168,3 +168,23 @@ def test_too_few_or_degenerate_correspondences_fail_with_reason(scene):
     cfg.usac_score, cfg.solver = "msac", "ransac"
     with pytest.raises(ValueError, match="pnp.solver must be one of"):
         solve_pnp(pixels[:10], world[:10], K, cfg)
+
+
+def test_a_pose_its_inliers_do_not_pin_is_no_reliable_pose(scene):
+    """max_position_sigma_m: 60 matches with 2 px noise pin the camera when spread over the image, not when
+    bunched in a 100 px patch (the wrong poses that passed the appearance floors were of that kind)."""
+    world, pixels, K, T = scene
+    rng = np.random.default_rng(3)
+    cfg = get_config("compact").pnp
+    cfg.min_inliers, cfg.max_position_sigma_m = 20, 0.015
+    patch = np.flatnonzero((np.abs(pixels[:, 0] - 330) < 50) & (np.abs(pixels[:, 1] - 240) < 50))
+    for idx, pinned in (
+        (rng.choice(len(world), 60, replace=False), True),
+        (rng.choice(patch, 60, replace=False), False),
+    ):
+        res = solve_pnp(pixels[idx] + rng.normal(0, 2.0, (60, 2)), world[idx], K, cfg)
+        assert res.success == pinned, res.reason
+    assert res.reason.startswith(f"{NO_RELIABLE_POSE}: the camera position's sigma is")
+    assert "more than pnp.max_position_sigma_m 1.5 cm" in res.reason
+    cfg.max_position_sigma_m = 0.0  # off: the loose pose is given as it is
+    assert solve_pnp(pixels[idx] + rng.normal(0, 2.0, (60, 2)), world[idx], K, cfg).success

@@ -56,11 +56,13 @@ def keyframe_crop(points: np.ndarray, keyframes: KeyframeSet, chosen: list, cfg)
 
 def appearance_pnp(cfg_pnp, cfg_appearance):
     """The PnP settings when appearance matches take part: ``cfg_pnp`` with the appearance inlier threshold
-    (``reprojection_error_px``) and inlier floors (``min_inliers``, ``min_inlier_ratio``)."""
+    (``reprojection_error_px``), inlier floors (``min_inliers``, ``min_inlier_ratio``) and position sigma limit
+    (``max_position_sigma_m``)."""
     a = cfg_appearance
     return dataclasses.replace(
         cfg_pnp,
         reprojection_error=a.reprojection_error_px,
         min_inliers=a.min_inliers,
         min_inlier_ratio=a.min_inlier_ratio,
+        max_position_sigma_m=a.max_position_sigma_m,
     )

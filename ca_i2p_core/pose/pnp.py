@@ -6,7 +6,8 @@ Solvers (``pnp.solver``, numbers in ``PnPConfig``; measurements in docs/latency.
   stops as soon as the best pose's inlier ratio makes ``confidence`` reachable, and after
   ``usac_max_iterations`` at most. Before it, an early verdict: matches too few or too weak to hold a
   pose (``min_inliers``, ``verdict_*``) fail at once; after it, a pose with fewer inliers than
-  ``min_inliers`` and ``min_inlier_ratio`` of the matches is reported as no reliable pose, not as a pose.
+  ``min_inliers`` and ``min_inlier_ratio`` of the matches is reported as no reliable pose, not as a pose,
+  and so is one whose covariance leaves the camera's position loose (``max_position_sigma_m``, when set).
 - ``usac_magsac`` / ``usac_prosac`` / ``usac_accurate``: OpenCV's presets (same ordering, cap, budget and
   verdicts), for comparison.
 
@@ -205,4 +206,22 @@ def solve_pnp(
     if cfg_pnp.usac_refine:
         rvec, tvec, mask = _refine(pixels, points, K, rvec, tvec, mask, cfg_pnp)
     T = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
-    return PnPResult(True, T, mask, pose_covariance(pixels[mask], points[mask], K, T))
+    covariance = pose_covariance(pixels[mask], points[mask], K, T)
+    loose = loose_position(covariance, cfg_pnp)
+    if loose:
+        return _failed(n, f"{NO_RELIABLE_POSE}: {loose}")
+    return PnPResult(True, T, mask, covariance)
+
+
+def loose_position(covariance: np.ndarray, cfg_pnp) -> str:
+    """Why the inliers do not pin the camera's position ("" if they do): its sigma (the square root of the
+    trace of the covariance's position block, the camera centre's for a left perturbation) above
+    ``max_position_sigma_m``, or unknown. Few inliers, or inliers bunched in one part of the image, leave the
+    pose free to slide; such poses were the wrong ones that passed the inlier floors."""
+    limit = cfg_pnp.max_position_sigma_m
+    if limit <= 0:
+        return ""
+    sigma = float(np.sqrt(np.trace(covariance[:3, :3])))
+    if np.isfinite(sigma) and sigma <= limit:
+        return ""
+    return f"the camera position's sigma is {sigma * 100:.1f} cm, more than pnp.max_position_sigma_m {limit * 100:g} cm"
