@@ -450,8 +450,7 @@ def test_map_coverage_finds_a_view_in_the_site_and_not_one_moved_or_turned_away(
     moved[:3, 3] += 0.5 * frame.pose[:3, 2]  # along the optical axis: off the surfaces it faces
     assert tool.surface_share(tree, depth, frame.K, frame.pose, 0.05) > 0.9
     assert tool.surface_share(tree, depth, frame.K, moved, 0.05) < 0.5
-    cameras = np.stack([kf.T_map_cam for kf in site.keyframes.keyframes])
     turned = frame.pose.copy()
     turned[:3, :3] = frame.pose[:3, :3] @ Rotation.from_euler("y", 90, degrees=True).as_matrix()
-    assert tool.seen_from_near(cameras, frame.pose, 0.5, 30.0)
-    assert not tool.seen_from_near(cameras, turned, 0.5, 30.0)
+    assert tool.seen_from_near(site.keyframes, frame.pose, 0.5, 30.0)
+    assert not tool.seen_from_near(site.keyframes, turned, 0.5, 30.0)

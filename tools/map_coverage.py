@@ -9,6 +9,7 @@ near is left to matching across a large change of viewpoint. With replay summari
 """
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,8 +18,9 @@ from scipy.spatial import cKDTree
 
 from ca_i2p.bag_samples import SampleSync
 from ca_i2p_core import geometry as geo
-from ca_i2p_core.cloud_io import read_cloud
-from ca_i2p_core.site.format import read_manifest
+from ca_i2p_core.appearance.keyframes import KeyframeSet
+from ca_i2p_core.config import AppearanceConfig
+from ca_i2p_core.site.load import load_site
 from msg_tools.topics import DEPTH_TOPIC, MAP_TOPIC
 
 SAMPLE_STRIDE = 4  # every 4th depth pixel each way: ~19k points of a 640 x 480 image, a stable share
@@ -27,30 +29,28 @@ SAMPLE_STRIDE = 4  # every 4th depth pixel each way: ~19k points of a 640 x 480 
 def surface_share(tree: cKDTree, depth: np.ndarray, K: np.ndarray, T_cloud_cam: np.ndarray, tolerance: float) -> float:
     """Share of the valid depth pixels whose point lies within ``tolerance`` of the cloud in ``tree``."""
     v, u = np.nonzero(depth[::SAMPLE_STRIDE, ::SAMPLE_STRIDE] > 0)
-    u, v = u * SAMPLE_STRIDE, v * SAMPLE_STRIDE
-    z = depth[v, u].astype(np.float64)
-    if not len(z):
+    if not len(u):
         return 0.0
-    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    cam, _ = geo.backproject(depth, K, np.stack([u, v], axis=1) * SAMPLE_STRIDE)
     distance, _ = tree.query(geo.transform(T_cloud_cam, cam), distance_upper_bound=tolerance)
     return float(np.isfinite(distance).mean())
 
 
-def seen_from_near(keyframes: np.ndarray, T_cloud_cam: np.ndarray, near_m: float, near_deg: float) -> bool:
-    """Whether a keyframe camera (``keyframes``: (n, 4, 4) T_map_cam) is within ``near_m`` and ``near_deg``."""
-    distance = np.linalg.norm(keyframes[:, :3, 3] - T_cloud_cam[:3, 3], axis=1)
-    angle = np.degrees(np.arccos(np.clip(keyframes[:, :3, 2] @ T_cloud_cam[:3, 2], -1.0, 1.0)))
-    return bool(np.any((distance <= near_m) & (angle <= near_deg)))
+def seen_from_near(keyframes: KeyframeSet, T_cloud_cam: np.ndarray, near_m: float, near_deg: float) -> bool:
+    """Whether a keyframe camera is within ``near_m`` and ``near_deg`` (the site's own test of keyframes
+    near a prior, ``KeyframeSet.near``, at these limits)."""
+    limits = dataclasses.replace(AppearanceConfig(), prior_max_distance_m=near_m, prior_max_angle_deg=near_deg)
+    return bool(keyframes.near(geo.invert(T_cloud_cam), limits))
 
 
 def views(args) -> dict[int, tuple[float, bool]]:
     """image stamp -> (surface share in the cloud, seen from near by a keyframe)."""
-    tree = cKDTree(read_cloud(args.site / "cloud.ply"))
-    keyframes = np.stack([kf.T_map_cam for kf in read_manifest(args.site)[1]])
+    site = load_site(args.site, AppearanceConfig())
+    tree = cKDTree(site.points)
     return {
         s.stamp_ns: (
             surface_share(tree, s.depth, s.K, s.T_cloud_cam, args.tolerance),
-            seen_from_near(keyframes, s.T_cloud_cam, args.near_m, args.near_deg),
+            seen_from_near(site.keyframes, s.T_cloud_cam, args.near_m, args.near_deg),
         )
         for s in SampleSync(args.bag, cloud_topic=MAP_TOPIC, depth_topic=DEPTH_TOPIC)
     }
